@@ -1,0 +1,64 @@
+//! Error types.
+//!
+//! Two kinds, on purpose: [`ModelError`] is returned while a model is being built (allocating a
+//! message is fine there), [`EvalError`] is returned from evaluation functions that run inside a
+//! real-time tick, so it is `Copy` and never allocates.
+
+use thiserror::Error;
+
+/// Why a URDF could not be turned into a kinematic [`crate::Model`].
+#[derive(Debug, Error, Clone, PartialEq)]
+pub enum ModelError {
+    /// The file could not be read (missing, permissions, ...).
+    #[error("cannot read URDF file {path:?}: {message}")]
+    Io {
+        /// The path that was asked for.
+        path: String,
+        /// The operating system's reason.
+        message: String,
+        /// `std::io::ErrorKind` as text, so bindings can pick the right exception.
+        not_found: bool,
+    },
+    /// The text is not a well-formed URDF document.
+    #[error("invalid URDF: {0}")]
+    Parse(String),
+    /// The document is well formed but does not describe a kinematic tree we can use.
+    #[error("invalid URDF: {0}")]
+    Structure(String),
+    /// A joint type this library does not model.
+    #[error("invalid URDF: joint {joint:?} has unsupported type {kind:?} (supported: fixed, revolute, continuous, prismatic)")]
+    UnsupportedJoint {
+        /// Joint name.
+        joint: String,
+        /// Its type as written in the URDF.
+        kind: String,
+    },
+}
+
+/// Why an evaluation was refused. `Copy`, allocation-free: safe to return from a tick.
+#[derive(Debug, Error, Clone, Copy, PartialEq, Eq)]
+pub enum EvalError {
+    /// A vector argument has the wrong length.
+    #[error("{what} has length {got}, expected {expected}")]
+    Length {
+        /// Argument name.
+        what: &'static str,
+        /// Required length.
+        expected: usize,
+        /// Given length.
+        got: usize,
+    },
+    /// An output matrix has the wrong shape.
+    #[error("{what} has shape {got:?}, expected {expected:?}")]
+    Shape {
+        /// Argument name.
+        what: &'static str,
+        /// Required (rows, columns).
+        expected: (usize, usize),
+        /// Given (rows, columns).
+        got: (usize, usize),
+    },
+    /// A frame index that the model does not have.
+    #[error("frame index {0} is out of range")]
+    Frame(usize),
+}

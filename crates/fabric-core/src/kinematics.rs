@@ -1,0 +1,152 @@
+//! Forward kinematics: link poses, velocities and bias accelerations in one root-to-leaves sweep.
+
+use nalgebra::{Matrix3, Vector3};
+
+use crate::data::Data;
+use crate::error::EvalError;
+use crate::model::{FrameId, JointKind, Model};
+
+pub(crate) fn check_len(what: &'static str, v: &[f64], n: usize) -> Result<(), EvalError> {
+    if v.len() == n {
+        Ok(())
+    } else {
+        Err(EvalError::Length {
+            what,
+            expected: n,
+            got: v.len(),
+        })
+    }
+}
+
+pub(crate) fn check_frame(model: &Model, frame: FrameId) -> Result<usize, EvalError> {
+    if frame.0 < model.nframes() {
+        Ok(frame.0)
+    } else {
+        Err(EvalError::Frame(frame.0))
+    }
+}
+
+/// Rotation by `angle` about the unit `axis` (Rodrigues).
+#[inline]
+fn axis_angle(axis: &Vector3<f64>, angle: f64) -> Matrix3<f64> {
+    let (s, c) = angle.sin_cos();
+    let t = 1.0 - c;
+    let (x, y, z) = (axis.x, axis.y, axis.z);
+    Matrix3::new(
+        t * x * x + c,
+        t * x * y - s * z,
+        t * x * z + s * y,
+        t * x * y + s * z,
+        t * y * y + c,
+        t * y * z - s * x,
+        t * x * z - s * y,
+        t * y * z + s * x,
+        t * z * z + c,
+    )
+}
+
+/// The one sweep behind every evaluation. `qd`/`qdd` absent means zero; `base_acc` is the
+/// linear acceleration given to the root (`-gravity` turns RNEA's sweep into one with gravity).
+#[inline]
+pub(crate) fn sweep(
+    model: &Model,
+    data: &mut Data,
+    q: &[f64],
+    qd: Option<&[f64]>,
+    qdd: Option<&[f64]>,
+    base_acc: Vector3<f64>,
+) {
+    let with_motion = qd.is_some() || qdd.is_some();
+    for (i, link) in model.links.iter().enumerate() {
+        let Some(p) = link.parent else {
+            data.rot[i] = Matrix3::identity();
+            data.pos[i] = Vector3::zeros();
+            data.omega[i] = Vector3::zeros();
+            data.vel[i] = Vector3::zeros();
+            data.alpha[i] = Vector3::zeros();
+            data.acc[i] = base_acc;
+            continue;
+        };
+        let rp = data.rot[p];
+        let joint_rot = rp * link.origin_rot;
+        let mut pos = data.pos[p] + rp * link.origin_pos;
+        let axis = joint_rot * link.axis;
+        let (value, rate, accel) = match link.coord {
+            Some(c) => (
+                link.multiplier * q[c] + link.offset,
+                qd.map_or(0.0, |v| link.multiplier * v[c]),
+                qdd.map_or(0.0, |v| link.multiplier * v[c]),
+            ),
+            None => (0.0, 0.0, 0.0),
+        };
+        data.rot[i] = match link.kind {
+            JointKind::Revolute => joint_rot * axis_angle(&link.axis, value),
+            _ => joint_rot,
+        };
+        if link.kind == JointKind::Prismatic {
+            pos += axis * value;
+        }
+        data.pos[i] = pos;
+        data.axis[i] = axis;
+        if !with_motion && base_acc == Vector3::zeros() {
+            continue;
+        }
+        let (wp, vp, ap, accp) = (data.omega[p], data.vel[p], data.alpha[p], data.acc[p]);
+        let r = pos - data.pos[p];
+        let wxr = wp.cross(&r);
+        let mut omega = wp;
+        let mut vel = vp + wxr;
+        let mut alpha = ap;
+        let mut acc = accp + ap.cross(&r) + wp.cross(&wxr);
+        match link.kind {
+            JointKind::Revolute => {
+                let w = axis * rate;
+                omega += w;
+                alpha += wp.cross(&w) + axis * accel;
+            }
+            JointKind::Prismatic => {
+                let v = axis * rate;
+                vel += v;
+                acc += 2.0 * wp.cross(&v) + axis * accel;
+            }
+            JointKind::Fixed => {}
+        }
+        data.omega[i] = omega;
+        data.vel[i] = vel;
+        data.alpha[i] = alpha;
+        data.acc[i] = acc;
+    }
+}
+
+/// Link poses for configuration `q` into `data.rot` / `data.pos` (and joint axes into
+/// `data.axis`): all that Jacobians need.
+pub fn forward_kinematics(model: &Model, data: &mut Data, q: &[f64]) -> Result<(), EvalError> {
+    check_len("q", q, model.dof())?;
+    sweep(model, data, q, None, None, Vector3::zeros());
+    Ok(())
+}
+
+/// Poses, velocities and the bias accelerations at qdd = 0 (so `data.acc[f]` = Jd*qd of the
+/// origin of frame f), in one sweep.
+pub fn forward_velocities(
+    model: &Model,
+    data: &mut Data,
+    q: &[f64],
+    qd: &[f64],
+) -> Result<(), EvalError> {
+    check_len("q", q, model.dof())?;
+    check_len("qd", qd, model.dof())?;
+    sweep(model, data, q, Some(qd), None, Vector3::zeros());
+    Ok(())
+}
+
+/// Jd*qd of the origin of `frame`: its classical linear acceleration at qdd = 0. Valid after
+/// [`forward_velocities`].
+pub fn point_jdot_qdot(
+    model: &Model,
+    data: &Data,
+    frame: FrameId,
+) -> Result<Vector3<f64>, EvalError> {
+    let f = check_frame(model, frame)?;
+    Ok(data.acc[f])
+}

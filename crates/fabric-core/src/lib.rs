@@ -1,0 +1,24 @@
+//! `fabric-core`: the pure-Rust half of ngf_rt.
+//!
+//! Data flows one way: a URDF becomes an immutable [`Model`]; every evaluation is a free function
+//! over `&Model` and a preallocated [`Data`] workspace (the pinocchio pattern), so nothing is
+//! allocated after construction and a control tick has a fixed, known cost.
+//!
+//! Conventions (binding, see `shared/spec/ngf-policy.md`): joint order is the URDF document order
+//! of the actuated joints (revolute, continuous, prismatic; not fixed, not mimic); every position,
+//! Jacobian and acceleration is expressed in the axes of the root link ("world").
+
+pub mod data;
+pub mod error;
+pub mod jacobian;
+pub mod kinematics;
+pub mod model;
+pub mod rnea;
+mod urdf;
+
+pub use data::Data;
+pub use error::{EvalError, ModelError};
+pub use jacobian::{frame_jacobian, point_jacobian};
+pub use kinematics::{forward_kinematics, forward_velocities, point_jdot_qdot};
+pub use model::{FrameId, JointKind, Link, Model, GRAVITY};
+pub use rnea::{gravity_torques, rnea};

@@ -1,0 +1,162 @@
+//! The immutable kinematic and inertial model: a flat, index-based tree of links.
+//!
+//! Links are stored in topological order (a parent always precedes its children), so one forward
+//! sweep over the array visits the tree root-to-leaves and one backward sweep leaves-to-root,
+//! with no recursion and no pointer chasing. Every link is a frame.
+
+use nalgebra::{Matrix3, Vector3};
+
+use crate::error::ModelError;
+
+/// Gravity in world axes, m/s^2.
+pub const GRAVITY: [f64; 3] = [0.0, 0.0, -9.81];
+
+/// How a link moves relative to its parent. A URDF `continuous` joint is a `Revolute` one
+/// without position limits.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum JointKind {
+    /// Rigidly attached (also the root link, which has no joint).
+    Fixed,
+    /// Rotation about `axis` through the joint origin.
+    Revolute,
+    /// Translation along `axis`.
+    Prismatic,
+}
+
+/// Index of a frame (= link) in [`Model::links`]. Resolve names once, outside the tick.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct FrameId(pub usize);
+
+/// One link and the joint that connects it to its parent.
+#[derive(Debug, Clone)]
+pub struct Link {
+    /// Link (= frame) name.
+    pub name: String,
+    /// Parent link index; `None` for the root.
+    pub parent: Option<usize>,
+    /// Name of the joint from the parent (empty for the root).
+    pub joint_name: String,
+    /// Joint type.
+    pub kind: JointKind,
+    /// Rotation of the joint frame in the parent link frame (URDF `<origin rpy>`).
+    pub origin_rot: Matrix3<f64>,
+    /// Position of the joint frame in the parent link frame (URDF `<origin xyz>`).
+    pub origin_pos: Vector3<f64>,
+    /// Unit joint axis in the joint frame.
+    pub axis: Vector3<f64>,
+    /// Index into q of the coordinate that drives this joint (the master, for a mimic joint).
+    pub coord: Option<usize>,
+    /// Joint value = `multiplier * q[coord] + offset` (1 and 0 unless mimic).
+    pub multiplier: f64,
+    /// See `multiplier`.
+    pub offset: f64,
+    /// Mass, kg.
+    pub mass: f64,
+    /// Centre of mass in the link frame.
+    pub com: Vector3<f64>,
+    /// Rotational inertia about the centre of mass, in link axes.
+    pub inertia: Matrix3<f64>,
+}
+
+/// One entry of a frame's support: a movable joint on the path from the root to the frame.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct SupportEntry {
+    /// Link whose parent joint this is.
+    pub link: usize,
+    /// Column of the Jacobian it contributes to.
+    pub coord: usize,
+    /// Scale of its contribution (mimic multiplier, else 1).
+    pub multiplier: f64,
+}
+
+/// A kinematic tree built from a URDF. Immutable after construction; evaluate it with a
+/// [`crate::Data`] workspace.
+#[derive(Debug, Clone)]
+pub struct Model {
+    /// Robot name from the URDF.
+    pub name: String,
+    /// Links in topological order.
+    pub links: Vec<Link>,
+    /// Actuated joint names, in joint (= URDF document) order.
+    pub joint_names: Vec<String>,
+    /// Lower position limits (rad or m), `-inf` for continuous joints.
+    pub lower: Vec<f64>,
+    /// Upper position limits, `+inf` for continuous joints.
+    pub upper: Vec<f64>,
+    /// Velocity limits (URDF `velocity`).
+    pub velocity: Vec<f64>,
+    /// Effort limits (URDF `effort`).
+    pub effort: Vec<f64>,
+    pub(crate) support: Vec<SupportEntry>,
+    pub(crate) support_range: Vec<(usize, usize)>,
+}
+
+impl Model {
+    /// Parses a URDF document.
+    pub fn from_urdf_str(urdf: &str) -> Result<Self, ModelError> {
+        crate::urdf::model_from_str(urdf)
+    }
+
+    /// Reads and parses a URDF file.
+    pub fn from_urdf_file(path: impl AsRef<std::path::Path>) -> Result<Self, ModelError> {
+        let path = path.as_ref();
+        let text = std::fs::read_to_string(path).map_err(|e| ModelError::Io {
+            path: path.display().to_string(),
+            message: e.to_string(),
+            not_found: e.kind() == std::io::ErrorKind::NotFound,
+        })?;
+        Self::from_urdf_str(&text)
+    }
+
+    /// Number of actuated joints (length of q).
+    pub fn dof(&self) -> usize {
+        self.joint_names.len()
+    }
+
+    /// Number of frames (= links).
+    pub fn nframes(&self) -> usize {
+        self.links.len()
+    }
+
+    /// Looks a frame up by name.
+    pub fn frame_id(&self, name: &str) -> Option<FrameId> {
+        self.links.iter().position(|l| l.name == name).map(FrameId)
+    }
+
+    /// Index of an actuated joint by name.
+    pub fn joint_index(&self, name: &str) -> Option<usize> {
+        self.joint_names.iter().position(|j| j == name)
+    }
+
+    /// Movable joints between the root and `frame`, root first.
+    pub(crate) fn support_of(&self, frame: usize) -> &[SupportEntry] {
+        let (a, b) = self.support_range[frame];
+        &self.support[a..b]
+    }
+
+    pub(crate) fn build_support(links: &[Link]) -> (Vec<SupportEntry>, Vec<(usize, usize)>) {
+        let mut support = Vec::new();
+        let mut ranges = Vec::with_capacity(links.len());
+        let mut chain = Vec::new();
+        for i in 0..links.len() {
+            chain.clear();
+            let mut cur = Some(i);
+            while let Some(c) = cur {
+                let l = &links[c];
+                if let (JointKind::Revolute | JointKind::Prismatic, Some(coord)) = (l.kind, l.coord)
+                {
+                    chain.push(SupportEntry {
+                        link: c,
+                        coord,
+                        multiplier: l.multiplier,
+                    });
+                }
+                cur = l.parent;
+            }
+            let start = support.len();
+            support.extend(chain.iter().rev());
+            ranges.push((start, support.len()));
+        }
+        (support, ranges)
+    }
+}

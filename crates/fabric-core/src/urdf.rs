@@ -1,0 +1,274 @@
+//! URDF document -> [`Model`]: parse with `urdf-rs`, then check that the joints form one tree
+//! and resolve names into indices, so that evaluation never touches a string.
+
+use std::collections::HashMap;
+
+use nalgebra::{Matrix3, Rotation3, Vector3};
+use urdf_rs::JointType;
+
+use crate::error::ModelError;
+use crate::model::{JointKind, Link, Model};
+
+fn structure(msg: impl Into<String>) -> ModelError {
+    ModelError::Structure(msg.into())
+}
+
+fn rpy_matrix(rpy: &[f64; 3]) -> Matrix3<f64> {
+    // URDF: R = Rz(yaw) Ry(pitch) Rx(roll), which is nalgebra's `from_euler_angles`.
+    *Rotation3::from_euler_angles(rpy[0], rpy[1], rpy[2]).matrix()
+}
+
+fn check_finite(what: &str, values: &[f64]) -> Result<(), ModelError> {
+    if values.iter().all(|v| v.is_finite()) {
+        Ok(())
+    } else {
+        Err(structure(format!(
+            "{what} has a non-finite value: {values:?}"
+        )))
+    }
+}
+
+pub(crate) fn model_from_str(text: &str) -> Result<Model, ModelError> {
+    let robot = urdf_rs::read_from_string(text).map_err(|e| ModelError::Parse(e.to_string()))?;
+    if robot.links.is_empty() {
+        return Err(structure("the robot has no links"));
+    }
+
+    let mut link_index: HashMap<&str, usize> = HashMap::new();
+    for (i, l) in robot.links.iter().enumerate() {
+        if link_index.insert(l.name.as_str(), i).is_some() {
+            return Err(structure(format!("link {:?} is defined twice", l.name)));
+        }
+    }
+    let mut joint_index: HashMap<&str, usize> = HashMap::new();
+    for (i, j) in robot.joints.iter().enumerate() {
+        if joint_index.insert(j.name.as_str(), i).is_some() {
+            return Err(structure(format!("joint {:?} is defined twice", j.name)));
+        }
+    }
+
+    // Parent joint of every link, and per-joint checks.
+    let mut parent_joint: Vec<Option<usize>> = vec![None; robot.links.len()];
+    let mut children: Vec<Vec<usize>> = vec![Vec::new(); robot.links.len()];
+    for (ji, j) in robot.joints.iter().enumerate() {
+        let kind = match j.joint_type {
+            JointType::Fixed
+            | JointType::Revolute
+            | JointType::Continuous
+            | JointType::Prismatic => (),
+            ref other => {
+                return Err(ModelError::UnsupportedJoint {
+                    joint: j.name.clone(),
+                    kind: format!("{other:?}").to_lowercase(),
+                })
+            }
+        };
+        let _ = kind;
+        let parent = *link_index.get(j.parent.link.as_str()).ok_or_else(|| {
+            structure(format!(
+                "joint {:?} names parent link {:?}, which is not defined",
+                j.name, j.parent.link
+            ))
+        })?;
+        let child = *link_index.get(j.child.link.as_str()).ok_or_else(|| {
+            structure(format!(
+                "joint {:?} names child link {:?}, which is not defined",
+                j.name, j.child.link
+            ))
+        })?;
+        if parent == child {
+            return Err(structure(format!(
+                "joint {:?} connects link {:?} to itself",
+                j.name, j.child.link
+            )));
+        }
+        if let Some(other) = parent_joint[child] {
+            return Err(structure(format!(
+                "link {:?} has two parents: joints {:?} and {:?}",
+                j.child.link, robot.joints[other].name, j.name
+            )));
+        }
+        parent_joint[child] = Some(ji);
+        children[parent].push(ji);
+        check_finite(
+            &format!("joint {:?} origin", j.name),
+            &[&j.origin.xyz[..], &j.origin.rpy[..]].concat(),
+        )?;
+        if j.joint_type != JointType::Fixed {
+            check_finite(&format!("joint {:?} axis", j.name), &j.axis.xyz[..])?;
+            let a = Vector3::from_column_slice(&j.axis.xyz[..]);
+            if a.norm() < 1e-12 {
+                return Err(structure(format!("joint {:?} has a zero axis", j.name)));
+            }
+        }
+    }
+
+    let roots: Vec<usize> = (0..robot.links.len())
+        .filter(|&i| parent_joint[i].is_none())
+        .collect();
+    match roots.len() {
+        0 => {
+            return Err(structure(
+                "the joints form a cycle: every link has a parent, so there is no root link",
+            ))
+        }
+        1 => {}
+        _ => {
+            let names: Vec<&str> = roots
+                .iter()
+                .map(|&i| robot.links[i].name.as_str())
+                .collect();
+            return Err(structure(format!(
+                "the robot has several root links (links without a parent joint): {names:?}"
+            )));
+        }
+    }
+
+    // Actuated joints in document order; mimic joints resolved to their master.
+    let is_movable = |j: &urdf_rs::Joint| j.joint_type != JointType::Fixed;
+    let mut coord_of_joint: Vec<Option<usize>> = vec![None; robot.joints.len()];
+    let mut joint_names = Vec::new();
+    let (mut lower, mut upper, mut velocity, mut effort) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    for (ji, j) in robot.joints.iter().enumerate() {
+        if is_movable(j) && j.mimic.is_none() {
+            coord_of_joint[ji] = Some(joint_names.len());
+            joint_names.push(j.name.clone());
+            if j.joint_type == JointType::Continuous {
+                lower.push(f64::NEG_INFINITY);
+                upper.push(f64::INFINITY);
+            } else {
+                lower.push(j.limit.lower);
+                upper.push(j.limit.upper);
+            }
+            velocity.push(j.limit.velocity);
+            effort.push(j.limit.effort);
+        }
+    }
+    let mut mimic: Vec<(f64, f64)> = vec![(1.0, 0.0); robot.joints.len()];
+    for (ji, j) in robot.joints.iter().enumerate() {
+        let Some(m) = j.mimic.as_ref().filter(|_| is_movable(j)) else {
+            continue;
+        };
+        let master = *joint_index.get(m.joint.as_str()).ok_or_else(|| {
+            structure(format!(
+                "joint {:?} mimics joint {:?}, which is not defined",
+                j.name, m.joint
+            ))
+        })?;
+        let Some(coord) = coord_of_joint[master] else {
+            return Err(structure(format!(
+                "joint {:?} mimics joint {:?}, which is not an actuated joint (fixed or itself a mimic)",
+                j.name, m.joint
+            )));
+        };
+        coord_of_joint[ji] = Some(coord);
+        let (mul, off) = (m.multiplier.unwrap_or(1.0), m.offset.unwrap_or(0.0));
+        check_finite(&format!("joint {:?} mimic", j.name), &[mul, off])?;
+        mimic[ji] = (mul, off);
+    }
+
+    // Breadth-first from the root, children in document order: a topological order.
+    let mut order = vec![roots[0]];
+    let mut head = 0;
+    while head < order.len() {
+        let l = order[head];
+        head += 1;
+        for &ji in &children[l] {
+            order.push(link_index[robot.joints[ji].child.link.as_str()]);
+        }
+    }
+    if order.len() != robot.links.len() {
+        let mut seen = vec![false; robot.links.len()];
+        order.iter().for_each(|&i| seen[i] = true);
+        let names: Vec<&str> = (0..robot.links.len())
+            .filter(|&i| !seen[i])
+            .map(|i| robot.links[i].name.as_str())
+            .collect();
+        return Err(structure(format!(
+            "the joints form a cycle through links {names:?}"
+        )));
+    }
+    let mut position = vec![0usize; robot.links.len()];
+    for (pos, &l) in order.iter().enumerate() {
+        position[l] = pos;
+    }
+
+    let mut links = Vec::with_capacity(order.len());
+    for &li in &order {
+        let ul = &robot.links[li];
+        let inertial = &ul.inertial;
+        let inertia_in = Matrix3::new(
+            inertial.inertia.ixx,
+            inertial.inertia.ixy,
+            inertial.inertia.ixz,
+            inertial.inertia.ixy,
+            inertial.inertia.iyy,
+            inertial.inertia.iyz,
+            inertial.inertia.ixz,
+            inertial.inertia.iyz,
+            inertial.inertia.izz,
+        );
+        check_finite(
+            &format!("link {:?} inertial", ul.name),
+            inertia_in.as_slice(),
+        )?;
+        check_finite(
+            &format!("link {:?} inertial origin", ul.name),
+            &[&inertial.origin.xyz[..], &inertial.origin.rpy[..]].concat(),
+        )?;
+        if !(inertial.mass.value.is_finite() && inertial.mass.value >= 0.0) {
+            return Err(structure(format!(
+                "link {:?} has an invalid mass {}",
+                ul.name, inertial.mass.value
+            )));
+        }
+        let r_in = rpy_matrix(&inertial.origin.rpy);
+        let mut link = Link {
+            name: ul.name.clone(),
+            parent: None,
+            joint_name: String::new(),
+            kind: JointKind::Fixed,
+            origin_rot: Matrix3::identity(),
+            origin_pos: Vector3::zeros(),
+            axis: Vector3::z(),
+            coord: None,
+            multiplier: 1.0,
+            offset: 0.0,
+            mass: inertial.mass.value,
+            com: Vector3::from_column_slice(&inertial.origin.xyz[..]),
+            inertia: r_in * inertia_in * r_in.transpose(),
+        };
+        if let Some(ji) = parent_joint[li] {
+            let j = &robot.joints[ji];
+            link.parent = Some(position[link_index[j.parent.link.as_str()]]);
+            link.joint_name = j.name.clone();
+            link.origin_rot = rpy_matrix(&j.origin.rpy);
+            link.origin_pos = Vector3::from_column_slice(&j.origin.xyz[..]);
+            link.kind = match j.joint_type {
+                JointType::Revolute | JointType::Continuous => JointKind::Revolute,
+                JointType::Prismatic => JointKind::Prismatic,
+                _ => JointKind::Fixed,
+            };
+            if link.kind != JointKind::Fixed {
+                link.axis = Vector3::from_column_slice(&j.axis.xyz[..]).normalize();
+                link.coord = coord_of_joint[ji];
+                (link.multiplier, link.offset) = mimic[ji];
+            }
+        }
+        links.push(link);
+    }
+
+    let (support, support_range) = Model::build_support(&links);
+    Ok(Model {
+        name: robot.name,
+        links,
+        joint_names,
+        lower,
+        upper,
+        velocity,
+        effort,
+        support,
+        support_range,
+    })
+}

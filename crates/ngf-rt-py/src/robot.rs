@@ -1,0 +1,343 @@
+//! `ngf_rt.Robot`: URDF kinematics and gravity from Python.
+
+use std::sync::Mutex;
+
+use fabric_core::{self as fc, Data, FrameId, Model};
+use nalgebra::DMatrixViewMut;
+use numpy::{PyArray1, PyArray2, PyArray3, PyArrayMethods};
+use pyo3::exceptions::PyValueError;
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+
+use crate::convert::{eval_err, model_err, vector};
+
+/// A robot loaded from a URDF: kinematics (poses, Jacobians, Jd*qd) and gravity torques.
+///
+/// Joint order is the URDF document order of the actuated joints; all results are in the axes
+/// of the URDF root link. Arrays are numpy float64; the GIL is released while computing.
+#[pyclass(module = "ngf_rt", frozen)]
+pub struct Robot {
+    model: Model,
+    data: Mutex<Data>,
+    source: String,
+}
+
+impl Robot {
+    fn from_model(model: Model, source: String) -> Self {
+        let data = Mutex::new(Data::new(&model));
+        Robot {
+            model,
+            data,
+            source,
+        }
+    }
+
+    fn frame(&self, name: &str) -> PyResult<FrameId> {
+        self.model.frame_id(name).ok_or_else(|| {
+            let names: Vec<&str> = self.model.links.iter().map(|l| l.name.as_str()).collect();
+            PyValueError::new_err(format!(
+                "unknown frame {name:?}; the robot's frames are {names:?}"
+            ))
+        })
+    }
+
+    /// Runs `f` on the workspace with the GIL released.
+    fn with_data<T: Send>(
+        &self,
+        py: Python<'_>,
+        f: impl FnOnce(&Model, &mut Data) -> T + Send,
+    ) -> T {
+        py.detach(|| {
+            let mut data = self.data.lock().unwrap_or_else(|p| p.into_inner());
+            f(&self.model, &mut data)
+        })
+    }
+}
+
+/// A row-major `rows x cols` buffer seen as an nalgebra matrix.
+fn row_major(
+    buf: &mut [f64],
+    rows: usize,
+    cols: usize,
+) -> DMatrixViewMut<'_, f64, nalgebra::Dyn, nalgebra::Dyn> {
+    DMatrixViewMut::from_slice_with_strides_mut(buf, rows, cols, cols, 1)
+}
+
+fn write_pose(data: &Data, f: usize, out: &mut [f64]) {
+    let (r, p) = (&data.rot[f], &data.pos[f]);
+    for i in 0..3 {
+        for j in 0..3 {
+            out[4 * i + j] = r[(i, j)];
+        }
+        out[4 * i + 3] = p[i];
+    }
+    out[12..16].copy_from_slice(&[0.0, 0.0, 0.0, 1.0]);
+}
+
+#[pymethods]
+impl Robot {
+    /// Loads a URDF file. Raises FileNotFoundError / OSError if it cannot be read, and
+    /// `ngf_rt.UrdfError` (a ValueError) naming the problem if it is not a usable tree.
+    #[new]
+    fn new(path: std::path::PathBuf) -> PyResult<Self> {
+        let model = Model::from_urdf_file(&path).map_err(model_err)?;
+        Ok(Self::from_model(model, path.display().to_string()))
+    }
+
+    /// Builds a robot from URDF text.
+    #[staticmethod]
+    fn from_string(urdf: &str) -> PyResult<Self> {
+        let model = Model::from_urdf_str(urdf).map_err(model_err)?;
+        Ok(Self::from_model(model, "<string>".into()))
+    }
+
+    /// Robot name from the URDF.
+    #[getter]
+    fn name(&self) -> &str {
+        &self.model.name
+    }
+
+    /// Number of actuated joints.
+    #[getter]
+    fn dof(&self) -> usize {
+        self.model.dof()
+    }
+
+    /// Actuated joint names, in joint order.
+    #[getter]
+    fn joint_names(&self) -> Vec<String> {
+        self.model.joint_names.clone()
+    }
+
+    /// Every frame (= link) name, parents before children.
+    #[getter]
+    fn frame_names(&self) -> Vec<String> {
+        self.model.links.iter().map(|l| l.name.clone()).collect()
+    }
+
+    /// (n, 2) lower and upper position limits; -inf/+inf for continuous joints.
+    #[getter]
+    fn position_limits<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        let rows: Vec<Vec<f64>> = self
+            .model
+            .lower
+            .iter()
+            .zip(&self.model.upper)
+            .map(|(l, u)| vec![*l, *u])
+            .collect();
+        PyArray2::from_vec2(py, &rows).unwrap_or_else(|_| PyArray2::zeros(py, [0, 2], false))
+    }
+
+    /// (n,) velocity limits from the URDF.
+    #[getter]
+    fn velocity_limits<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        PyArray1::from_slice(py, &self.model.velocity)
+    }
+
+    /// (n,) effort limits from the URDF.
+    #[getter]
+    fn effort_limits<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        PyArray1::from_slice(py, &self.model.effort)
+    }
+
+    /// (4, 4) homogeneous pose of `frame` in world.
+    fn frame_pose<'py>(
+        &self,
+        py: Python<'py>,
+        q: &Bound<'py, PyAny>,
+        frame: &str,
+    ) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        let f = self.frame(frame)?;
+        let q = vector(q, "q", self.model.dof())?;
+        let q = q.as_slice()?;
+        let out = PyArray2::<f64>::zeros(py, [4, 4], false);
+        let mut w = out.readwrite();
+        let buf = w.as_slice_mut()?;
+        self.with_data(py, |m, d| {
+            fc::forward_kinematics(m, d, q)?;
+            write_pose(d, f.0, buf);
+            Ok::<_, fc::EvalError>(())
+        })
+        .map_err(eval_err)?;
+        drop(w);
+        Ok(out)
+    }
+
+    /// (6, n) Jacobian of `frame`: linear velocity of its origin (rows 0-2), then angular.
+    fn frame_jacobian<'py>(
+        &self,
+        py: Python<'py>,
+        q: &Bound<'py, PyAny>,
+        frame: &str,
+    ) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        self.jacobian(py, q, frame, 6)
+    }
+
+    /// (3, n) Jacobian of the origin of `frame`.
+    fn point_jacobian<'py>(
+        &self,
+        py: Python<'py>,
+        q: &Bound<'py, PyAny>,
+        frame: &str,
+    ) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        self.jacobian(py, q, frame, 3)
+    }
+
+    /// (3,) Jd*qd of the origin of `frame`: its linear acceleration when qdd = 0.
+    fn point_jdot_qdot<'py>(
+        &self,
+        py: Python<'py>,
+        q: &Bound<'py, PyAny>,
+        qd: &Bound<'py, PyAny>,
+        frame: &str,
+    ) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        let f = self.frame(frame)?;
+        let n = self.model.dof();
+        let (q, qd) = (vector(q, "q", n)?, vector(qd, "qd", n)?);
+        let (q, qd) = (q.as_slice()?, qd.as_slice()?);
+        let a = self
+            .with_data(py, |m, d| {
+                fc::forward_velocities(m, d, q, qd)?;
+                fc::point_jdot_qdot(m, d, f)
+            })
+            .map_err(eval_err)?;
+        Ok(PyArray1::from_slice(py, a.as_slice()))
+    }
+
+    /// (n,) gravity torques g(q), gravity (0, 0, -9.81) in world.
+    fn gravity_torques<'py>(
+        &self,
+        py: Python<'py>,
+        q: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        let n = self.model.dof();
+        let q = vector(q, "q", n)?;
+        let q = q.as_slice()?;
+        let out = PyArray1::<f64>::zeros(py, n, false);
+        let mut w = out.readwrite();
+        let tau = w.as_slice_mut()?;
+        self.with_data(py, |m, d| fc::gravity_torques(m, d, q, tau))
+            .map_err(eval_err)?;
+        drop(w);
+        Ok(out)
+    }
+
+    /// (n,) inverse dynamics M(q) qdd + C(q, qd) qd + g(q) (recursive Newton-Euler).
+    fn inverse_dynamics<'py>(
+        &self,
+        py: Python<'py>,
+        q: &Bound<'py, PyAny>,
+        qd: &Bound<'py, PyAny>,
+        qdd: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        let n = self.model.dof();
+        let (q, qd, qdd) = (
+            vector(q, "q", n)?,
+            vector(qd, "qd", n)?,
+            vector(qdd, "qdd", n)?,
+        );
+        let (q, qd, qdd) = (q.as_slice()?, qd.as_slice()?, qdd.as_slice()?);
+        let out = PyArray1::<f64>::zeros(py, n, false);
+        let mut w = out.readwrite();
+        let tau = w.as_slice_mut()?;
+        self.with_data(py, |m, d| fc::rnea(m, d, q, qd, qdd, tau))
+            .map_err(eval_err)?;
+        drop(w);
+        Ok(out)
+    }
+
+    /// Several frames for one state in one call. Returns a dict of stacked arrays, frames in
+    /// the order given: `pose` (m, 4, 4), `jacobian` (m, 6, n), and, when `qd` is given,
+    /// `jdot_qdot` (m, 3).
+    #[pyo3(signature = (q, frames, qd=None))]
+    fn frames<'py>(
+        &self,
+        py: Python<'py>,
+        q: &Bound<'py, PyAny>,
+        frames: Vec<String>,
+        qd: Option<&Bound<'py, PyAny>>,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        let n = self.model.dof();
+        let ids = frames
+            .iter()
+            .map(|f| self.frame(f))
+            .collect::<PyResult<Vec<_>>>()?;
+        let q = vector(q, "q", n)?;
+        let q = q.as_slice()?;
+        let qd = qd.map(|v| vector(v, "qd", n)).transpose()?;
+        let qd = qd.as_ref().map(|v| v.as_slice()).transpose()?;
+        let m = ids.len();
+        let poses = PyArray3::<f64>::zeros(py, [m, 4, 4], false);
+        let jacs = PyArray3::<f64>::zeros(py, [m, 6, n], false);
+        let accs = PyArray2::<f64>::zeros(py, [m, 3], false);
+        {
+            let (mut pw, mut jw, mut aw) = (poses.readwrite(), jacs.readwrite(), accs.readwrite());
+            let (pbuf, jbuf, abuf) = (pw.as_slice_mut()?, jw.as_slice_mut()?, aw.as_slice_mut()?);
+            self.with_data(py, |model, d| {
+                match qd {
+                    Some(qd) => fc::forward_velocities(model, d, q, qd)?,
+                    None => fc::forward_kinematics(model, d, q)?,
+                }
+                for (k, f) in ids.iter().enumerate() {
+                    write_pose(d, f.0, &mut pbuf[16 * k..16 * (k + 1)]);
+                    fc::frame_jacobian(
+                        model,
+                        d,
+                        *f,
+                        &mut row_major(&mut jbuf[6 * n * k..6 * n * (k + 1)], 6, n),
+                    )?;
+                    abuf[3 * k..3 * k + 3].copy_from_slice(d.acc[f.0].as_slice());
+                }
+                Ok::<_, fc::EvalError>(())
+            })
+            .map_err(eval_err)?;
+        }
+        let out = PyDict::new(py);
+        out.set_item("pose", poses)?;
+        out.set_item("jacobian", jacs)?;
+        if qd.is_some() {
+            out.set_item("jdot_qdot", accs)?;
+        }
+        Ok(out)
+    }
+
+    fn __repr__(&self) -> String {
+        format!(
+            "Robot(name={:?}, dof={}, frames={}, source={:?})",
+            self.model.name,
+            self.model.dof(),
+            self.model.nframes(),
+            self.source
+        )
+    }
+}
+
+impl Robot {
+    fn jacobian<'py>(
+        &self,
+        py: Python<'py>,
+        q: &Bound<'py, PyAny>,
+        frame: &str,
+        rows: usize,
+    ) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        let f = self.frame(frame)?;
+        let n = self.model.dof();
+        let q = vector(q, "q", n)?;
+        let q = q.as_slice()?;
+        let out = PyArray2::<f64>::zeros(py, [rows, n], false);
+        let mut w = out.readwrite();
+        let buf = w.as_slice_mut()?;
+        self.with_data(py, |m, d| {
+            fc::forward_kinematics(m, d, q)?;
+            let mut view = row_major(buf, rows, n);
+            if rows == 6 {
+                fc::frame_jacobian(m, d, f, &mut view)
+            } else {
+                fc::point_jacobian(m, d, f, &mut view)
+            }
+        })
+        .map_err(eval_err)?;
+        drop(w);
+        Ok(out)
+    }
+}

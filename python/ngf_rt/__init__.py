@@ -1,0 +1,21 @@
+"""ngf_rt: neural geometric fabrics, trained in torch and run in Rust.
+
+The runtime (this package's top level) never imports torch: `Robot` gives URDF kinematics and
+gravity torques from the compiled core. Training lives in `ngf_rt.train` (needs torch).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from ngf_rt._core import Robot, UrdfError, __version__
+
+__all__ = ["Robot", "UrdfError", "__version__", "default_urdf", "KUKA_ALLEGRO_FRAMES"]
+
+#: The named frames of the reference robot: palm, then the four fingertips (the order of fk).
+KUKA_ALLEGRO_FRAMES = ("palm", "index_tip", "middle_tip", "ring_tip", "thumb_tip")
+
+
+def default_urdf() -> Path:
+    """Path of the bundled `kuka_allegro.urdf` (KUKA iiwa7 + right Allegro hand, 23 DOF)."""
+    return Path(__file__).parent / "data" / "kuka_allegro.urdf"

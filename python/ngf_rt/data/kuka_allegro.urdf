@@ -1,0 +1,1 @@
+../../../urdf/kuka_allegro.urdf
