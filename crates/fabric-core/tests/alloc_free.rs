@@ -1,0 +1,71 @@
+//! After construction, evaluations allocate nothing on the heap. A counting global allocator
+//! (this test binary's own) proves it.
+
+mod common;
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use fabric_core::{
+    forward_kinematics, forward_velocities, frame_jacobian, gravity_torques, point_jacobian, point_jdot_qdot,
+    rnea, Data,
+};
+use nalgebra::DMatrix;
+
+struct Counting;
+static ALLOCS: AtomicUsize = AtomicUsize::new(0);
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
+        ALLOCS.fetch_add(1, Ordering::SeqCst);
+        unsafe { System.alloc(l) }
+    }
+    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
+        unsafe { System.dealloc(p, l) }
+    }
+    unsafe fn realloc(&self, p: *mut u8, l: Layout, s: usize) -> *mut u8 {
+        ALLOCS.fetch_add(1, Ordering::SeqCst);
+        unsafe { System.realloc(p, l, s) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+#[test]
+fn evaluations_do_not_allocate() {
+    let model = common::kuka_allegro();
+    let mut data = Data::new(&model);
+    let n = model.dof();
+    let frames: Vec<_> = ["palm", "index_tip", "middle_tip", "ring_tip", "thumb_tip"]
+        .iter()
+        .map(|f| model.frame_id(f).unwrap())
+        .collect();
+    let mut rng = common::Rng(1);
+    let states: Vec<(Vec<f64>, Vec<f64>)> = (0..50).map(|_| (rng.vec(n, -1.0, 1.0), rng.vec(n, -2.0, 2.0))).collect();
+    let mut j6 = DMatrix::zeros(6, n);
+    let mut j3 = DMatrix::zeros(3, n);
+    let mut tau = vec![0.0; n];
+    let zeros = vec![0.0; n];
+
+    let before = ALLOCS.load(Ordering::SeqCst);
+    let mut sink = 0.0;
+    for (q, qd) in &states {
+        forward_kinematics(&model, &mut data, q).unwrap();
+        forward_velocities(&model, &mut data, q, qd).unwrap();
+        for &f in &frames {
+            frame_jacobian(&model, &data, f, &mut j6).unwrap();
+            point_jacobian(&model, &data, f, &mut j3).unwrap();
+            sink += point_jdot_qdot(&model, &data, f).unwrap().x + j6[(0, 0)] + j3[(1, 1)];
+        }
+        gravity_torques(&model, &mut data, q, &mut tau).unwrap();
+        rnea(&model, &mut data, q, qd, &zeros, &mut tau).unwrap();
+        sink += tau[0];
+        // Error paths must not allocate either.
+        assert!(forward_kinematics(&model, &mut data, &q[1..]).is_err());
+        assert!(frame_jacobian(&model, &data, frames[0], &mut j3).is_err());
+    }
+    let after = ALLOCS.load(Ordering::SeqCst);
+    assert!(sink.is_finite());
+    assert_eq!(after - before, 0, "{} heap allocations during evaluation", after - before);
+}
