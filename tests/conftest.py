@@ -25,8 +25,9 @@ def erd_robots_dir() -> Path:
 
 REFERENCE_ROBOTS = {
     "kuka_allegro": lambda: ROOT / "urdf" / "kuka_allegro.urdf",
-    "allegro_right_hand": lambda: erd_robots_dir()
-    / "allegro_hand_description/urdf/allegro_right_hand.urdf",
+    "allegro_right_hand": lambda: (
+        erd_robots_dir() / "allegro_hand_description/urdf/allegro_right_hand.urdf"
+    ),
     "panda": lambda: erd_robots_dir() / "panda_description/urdf/panda.urdf",
     "ur5_robot": lambda: erd_robots_dir() / "ur_description/urdf/ur5_robot.urdf",
 }

@@ -16,9 +16,9 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 import pytest
-from conftest import REFERENCE_ROBOTS
 
 import ngf_rt
+from conftest import REFERENCE_ROBOTS
 
 N_STATES = 100
 TOL = {"pose": 1e-12, "jacobian": 1e-10, "jdot_qdot": 1e-9, "gravity": 1e-9, "rnea": 1e-9}
@@ -152,9 +152,7 @@ def test_agrees_with_pinocchio(pair: Pair) -> None:
         np.testing.assert_array_equal(ours.frame_pose(q, frames[k]), got["pose"][k])
         np.testing.assert_array_equal(ours.frame_jacobian(q, frames[k]), got["jacobian"][k])
         np.testing.assert_array_equal(ours.point_jacobian(q, frames[k]), got["jacobian"][k][:3])
-        np.testing.assert_array_equal(
-            ours.point_jdot_qdot(q, qd, frames[k]), got["jdot_qdot"][k]
-        )
+        np.testing.assert_array_equal(ours.point_jdot_qdot(q, qd, frames[k]), got["jdot_qdot"][k])
         for key, e in errs.items():
             worst[key] = max(worst[key], e)
     for key, tol in TOL.items():

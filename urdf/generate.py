@@ -122,18 +122,10 @@ ARM_JOINTS: tuple[ArmJoint, ...] = (
 # iiwa_link_0 .. iiwa_link_7, as in the iiwa source.
 ARM_INERTIALS: tuple[Inertial, ...] = (
     Inertial(5.0, (-0.1, 0.0, 0.07), (0.05, 0.0, 0.0, 0.06, 0.0, 0.03)),
-    Inertial(
-        3.4525, (0.0, -0.03, 0.12), (0.02183, 0.0, 0.0, 0.007703, -0.003887, 0.02083)
-    ),
-    Inertial(
-        3.4821, (0.0003, 0.059, 0.042), (0.02076, 0.0, -0.003626, 0.02179, 0.0, 0.00779)
-    ),
-    Inertial(
-        4.05623, (0.0, 0.03, 0.13), (0.03204, 0.0, 0.0, 0.00972, 0.006227, 0.03042)
-    ),
-    Inertial(
-        3.4822, (0.0, 0.067, 0.034), (0.02178, 0.0, 0.0, 0.02075, -0.003625, 0.007785)
-    ),
+    Inertial(3.4525, (0.0, -0.03, 0.12), (0.02183, 0.0, 0.0, 0.007703, -0.003887, 0.02083)),
+    Inertial(3.4821, (0.0003, 0.059, 0.042), (0.02076, 0.0, -0.003626, 0.02179, 0.0, 0.00779)),
+    Inertial(4.05623, (0.0, 0.03, 0.13), (0.03204, 0.0, 0.0, 0.00972, 0.006227, 0.03042)),
+    Inertial(3.4822, (0.0, 0.067, 0.034), (0.02178, 0.0, 0.0, 0.02075, -0.003625, 0.007785)),
     Inertial(
         2.1633,
         (0.0001, 0.021, 0.076),
@@ -144,9 +136,7 @@ ARM_INERTIALS: tuple[Inertial, ...] = (
         (0.0, 0.0006, 0.0004),
         (0.006509, 0.0, 0.0, 0.006259, 0.00031891, 0.004527),
     ),
-    Inertial(
-        3.129, (0.0, 0.0, 0.02), (0.01464, 0.0005912, 0.0, 0.01465, 0.0, 0.002872)
-    ),
+    Inertial(3.129, (0.0, 0.0, 0.02), (0.01464, 0.0005912, 0.0, 0.01465, 0.0, 0.002872)),
 )
 
 ARM_RADIUS = 0.07  # iiwa7 housings are about 0.136 m across
@@ -409,9 +399,7 @@ def build() -> list[Link | Joint]:
                     spec.xyz,
                     spec.rpy,
                     (0.0, 0.0, 1.0),
-                    Limits(
-                        -limit, limit, math.radians(spec.speed_deg_s), spec.torque_nm
-                    ),
+                    Limits(-limit, limit, math.radians(spec.speed_deg_s), spec.torque_nm),
                 )
             )
     items.append(Link("palm_link", PALM_INERTIAL, (PALM_COLLISION,)))
@@ -477,9 +465,7 @@ def link_xml(link: Link) -> list[str]:
     if link.inertial is not None:
         ine = link.inertial
         names = ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")
-        tensor = " ".join(
-            f'{n}="{num(v)}"' for n, v in zip(names, ine.inertia, strict=True)
-        )
+        tensor = " ".join(f'{n}="{num(v)}"' for n, v in zip(names, ine.inertia, strict=True))
         lines.append("    <inertial>")
         if ine.comment:
             lines.append(f"      <!-- {ine.comment} -->")

@@ -16,11 +16,11 @@ pub enum ModelError {
         path: String,
         /// The operating system's reason.
         message: String,
-        /// `std::io::ErrorKind` as text, so bindings can pick the right exception.
+        /// Whether the file does not exist, so bindings can pick the right exception.
         not_found: bool,
     },
     /// The text is not a well-formed URDF document.
-    #[error("invalid URDF: {0}")]
+    #[error("invalid URDF: the text is not a well-formed URDF XML document ({0})")]
     Parse(String),
     /// The document is well formed but does not describe a kinematic tree we can use.
     #[error("invalid URDF: {0}")]

@@ -24,6 +24,18 @@ fn check_shape<R: Dim, C: Dim, S: RawStorage<f64, R, C>>(
     }
 }
 
+/// Zeroes `out` by index: nalgebra's `fill` on a generically strided matrix goes through an
+/// iterator that costs several times more than these 3n or 6n stores.
+#[inline]
+fn zero<R: Dim, C: Dim, S: StorageMut<f64, R, C>>(out: &mut Matrix<f64, R, C, S>) {
+    let (rows, cols) = out.shape();
+    for c in 0..cols {
+        for r in 0..rows {
+            out[(r, c)] = 0.0;
+        }
+    }
+}
+
 /// Visits the column contributions `(column, linear, angular)` of every movable joint that
 /// supports `frame`; a mimic joint contributes to its master's column, scaled.
 #[inline]
@@ -55,7 +67,7 @@ pub fn frame_jacobian<R: Dim, C: Dim, S: StorageMut<f64, R, C>>(
 ) -> Result<(), EvalError> {
     let f = check_frame(model, frame)?;
     check_shape("jacobian", out, 6, model.dof())?;
-    out.fill(0.0);
+    zero(out);
     for_each_column(model, data, f, |c, lin, ang| {
         for k in 0..3 {
             out[(k, c)] += lin[k];
@@ -74,7 +86,7 @@ pub fn point_jacobian<R: Dim, C: Dim, S: StorageMut<f64, R, C>>(
 ) -> Result<(), EvalError> {
     let f = check_frame(model, frame)?;
     check_shape("point jacobian", out, 3, model.dof())?;
-    out.fill(0.0);
+    zero(out);
     for_each_column(model, data, f, |c, lin, _| {
         for k in 0..3 {
             out[(k, c)] += lin[k];

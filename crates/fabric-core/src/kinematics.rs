@@ -4,7 +4,7 @@ use nalgebra::{Matrix3, Vector3};
 
 use crate::data::Data;
 use crate::error::EvalError;
-use crate::model::{FrameId, JointKind, Model};
+use crate::model::{AxisKind, FrameId, JointKind, Model};
 
 pub(crate) fn check_len(what: &'static str, v: &[f64], n: usize) -> Result<(), EvalError> {
     if v.len() == n {
@@ -23,6 +23,32 @@ pub(crate) fn check_frame(model: &Model, frame: FrameId) -> Result<usize, EvalEr
         Ok(frame.0)
     } else {
         Err(EvalError::Frame(frame.0))
+    }
+}
+
+/// `m * R(axis, angle)`: for a coordinate axis only two columns of `m` mix.
+#[inline]
+fn rotate(m: &Matrix3<f64>, kind: AxisKind, axis: &Vector3<f64>, angle: f64) -> Matrix3<f64> {
+    let (s, c) = angle.sin_cos();
+    let (m0, m1, m2) = (
+        m.column(0).into_owned(),
+        m.column(1).into_owned(),
+        m.column(2).into_owned(),
+    );
+    match kind {
+        AxisKind::X(sign) => {
+            let s = sign * s;
+            Matrix3::from_columns(&[m0, m1 * c + m2 * s, m2 * c - m1 * s])
+        }
+        AxisKind::Y(sign) => {
+            let s = sign * s;
+            Matrix3::from_columns(&[m0 * c - m2 * s, m1, m0 * s + m2 * c])
+        }
+        AxisKind::Z(sign) => {
+            let s = sign * s;
+            Matrix3::from_columns(&[m0 * c + m1 * s, m1 * c - m0 * s, m2])
+        }
+        AxisKind::General => m * axis_angle(axis, angle),
     }
 }
 
@@ -68,7 +94,11 @@ pub(crate) fn sweep(
             continue;
         };
         let rp = data.rot[p];
-        let joint_rot = rp * link.origin_rot;
+        let joint_rot = if link.origin_is_identity {
+            rp
+        } else {
+            rp * link.origin_rot
+        };
         let mut pos = data.pos[p] + rp * link.origin_pos;
         let axis = joint_rot * link.axis;
         let (value, rate, accel) = match link.coord {
@@ -80,7 +110,7 @@ pub(crate) fn sweep(
             None => (0.0, 0.0, 0.0),
         };
         data.rot[i] = match link.kind {
-            JointKind::Revolute => joint_rot * axis_angle(&link.axis, value),
+            JointKind::Revolute => rotate(&joint_rot, link.axis_kind, &link.axis, value),
             _ => joint_rot,
         };
         if link.kind == JointKind::Prismatic {

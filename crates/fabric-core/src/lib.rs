@@ -20,5 +20,5 @@ pub use data::Data;
 pub use error::{EvalError, ModelError};
 pub use jacobian::{frame_jacobian, point_jacobian};
 pub use kinematics::{forward_kinematics, forward_velocities, point_jdot_qdot};
-pub use model::{FrameId, JointKind, Link, Model, GRAVITY};
+pub use model::{AxisKind, FrameId, JointKind, Link, Model, GRAVITY};
 pub use rnea::{gravity_torques, rnea};

@@ -23,6 +23,32 @@ pub enum JointKind {
     Prismatic,
 }
 
+/// A joint axis that is a signed coordinate axis lets the joint rotation be applied as a
+/// two-column mix instead of a 3x3 product (every joint of the reference robot is one).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum AxisKind {
+    /// +-x; the payload is the sign.
+    X(f64),
+    /// +-y.
+    Y(f64),
+    /// +-z.
+    Z(f64),
+    /// Any other unit axis.
+    General,
+}
+
+impl AxisKind {
+    /// Classifies a unit axis.
+    pub fn of(axis: &Vector3<f64>) -> Self {
+        match (axis.x, axis.y, axis.z) {
+            (x, 0.0, 0.0) if x.abs() == 1.0 => AxisKind::X(x),
+            (0.0, y, 0.0) if y.abs() == 1.0 => AxisKind::Y(y),
+            (0.0, 0.0, z) if z.abs() == 1.0 => AxisKind::Z(z),
+            _ => AxisKind::General,
+        }
+    }
+}
+
 /// Index of a frame (= link) in [`Model::links`]. Resolve names once, outside the tick.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub struct FrameId(pub usize);
@@ -44,6 +70,10 @@ pub struct Link {
     pub origin_pos: Vector3<f64>,
     /// Unit joint axis in the joint frame.
     pub axis: Vector3<f64>,
+    /// `axis` classified, for the fast rotation path.
+    pub axis_kind: AxisKind,
+    /// Whether `origin_rot` is exactly the identity (skips a 3x3 product).
+    pub origin_is_identity: bool,
     /// Index into q of the coordinate that drives this joint (the master, for a mimic joint).
     pub coord: Option<usize>,
     /// Joint value = `multiplier * q[coord] + offset` (1 and 0 unless mimic).

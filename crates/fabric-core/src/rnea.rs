@@ -11,8 +11,8 @@ use crate::error::EvalError;
 use crate::kinematics::{check_len, sweep};
 use crate::model::{JointKind, Model, GRAVITY};
 
-fn backward(model: &Model, data: &mut Data, tau: &mut [f64]) {
-    tau.fill(0.0);
+/// Net force and moment (about the link origin) that each link needs, from the forward sweep.
+fn link_wrenches(model: &Model, data: &mut Data) {
     for (i, l) in model.links.iter().enumerate() {
         let rot = data.rot[i];
         let c = rot * l.com;
@@ -24,6 +24,22 @@ fn backward(model: &Model, data: &mut Data, tau: &mut [f64]) {
         data.force[i] = f;
         data.moment[i] = n + c.cross(&f);
     }
+}
+
+/// At rest only gravity acts: the wrench is the weight at the centre of mass, no inertia term.
+fn static_wrenches(model: &Model, data: &mut Data) {
+    let up = -Vector3::from(GRAVITY);
+    for (i, l) in model.links.iter().enumerate() {
+        let c = data.rot[i] * l.com;
+        let f = up * l.mass;
+        data.force[i] = f;
+        data.moment[i] = c.cross(&f);
+    }
+}
+
+/// Leaves-to-root accumulation of the wrenches; each joint's torque is its share along its axis.
+fn backward(model: &Model, data: &mut Data, tau: &mut [f64]) {
+    tau.fill(0.0);
     for i in (0..model.links.len()).rev() {
         let l = &model.links[i];
         let (f, m) = (data.force[i], data.moment[i]);
@@ -59,11 +75,13 @@ pub fn rnea(
     check_len("qdd", qdd, n)?;
     check_len("tau", tau, n)?;
     sweep(model, data, q, Some(qd), Some(qdd), -Vector3::from(GRAVITY));
+    link_wrenches(model, data);
     backward(model, data, tau);
     Ok(())
 }
 
-/// Gravity torques `g(q)` (RNEA at qd = qdd = 0) into `tau`.
+/// Gravity torques `g(q)` (RNEA at qd = qdd = 0) into `tau`. At rest every link's acceleration
+/// is the root's, so the forward sweep needs poses only.
 pub fn gravity_torques(
     model: &Model,
     data: &mut Data,
@@ -73,7 +91,8 @@ pub fn gravity_torques(
     let n = model.dof();
     check_len("q", q, n)?;
     check_len("tau", tau, n)?;
-    sweep(model, data, q, None, None, -Vector3::from(GRAVITY));
+    sweep(model, data, q, None, None, Vector3::zeros());
+    static_wrenches(model, data);
     backward(model, data, tau);
     Ok(())
 }

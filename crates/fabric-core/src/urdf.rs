@@ -7,7 +7,7 @@ use nalgebra::{Matrix3, Rotation3, Vector3};
 use urdf_rs::JointType;
 
 use crate::error::ModelError;
-use crate::model::{JointKind, Link, Model};
+use crate::model::{AxisKind, JointKind, Link, Model};
 
 fn structure(msg: impl Into<String>) -> ModelError {
     ModelError::Structure(msg.into())
@@ -51,7 +51,7 @@ pub(crate) fn model_from_str(text: &str) -> Result<Model, ModelError> {
     let mut parent_joint: Vec<Option<usize>> = vec![None; robot.links.len()];
     let mut children: Vec<Vec<usize>> = vec![Vec::new(); robot.links.len()];
     for (ji, j) in robot.joints.iter().enumerate() {
-        let kind = match j.joint_type {
+        match j.joint_type {
             JointType::Fixed
             | JointType::Revolute
             | JointType::Continuous
@@ -63,7 +63,6 @@ pub(crate) fn model_from_str(text: &str) -> Result<Model, ModelError> {
                 })
             }
         };
-        let _ = kind;
         let parent = *link_index.get(j.parent.link.as_str()).ok_or_else(|| {
             structure(format!(
                 "joint {:?} names parent link {:?}, which is not defined",
@@ -232,6 +231,8 @@ pub(crate) fn model_from_str(text: &str) -> Result<Model, ModelError> {
             origin_rot: Matrix3::identity(),
             origin_pos: Vector3::zeros(),
             axis: Vector3::z(),
+            axis_kind: AxisKind::Z(1.0),
+            origin_is_identity: true,
             coord: None,
             multiplier: 1.0,
             offset: 0.0,
@@ -245,6 +246,7 @@ pub(crate) fn model_from_str(text: &str) -> Result<Model, ModelError> {
             link.joint_name = j.name.clone();
             link.origin_rot = rpy_matrix(&j.origin.rpy);
             link.origin_pos = Vector3::from_column_slice(&j.origin.xyz[..]);
+            link.origin_is_identity = link.origin_rot == Matrix3::identity();
             link.kind = match j.joint_type {
                 JointType::Revolute | JointType::Continuous => JointKind::Revolute,
                 JointType::Prismatic => JointKind::Prismatic,
@@ -252,6 +254,7 @@ pub(crate) fn model_from_str(text: &str) -> Result<Model, ModelError> {
             };
             if link.kind != JointKind::Fixed {
                 link.axis = Vector3::from_column_slice(&j.axis.xyz[..]).normalize();
+                link.axis_kind = AxisKind::of(&link.axis);
                 link.coord = coord_of_joint[ji];
                 (link.multiplier, link.offset) = mimic[ji];
             }

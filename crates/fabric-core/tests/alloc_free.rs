@@ -7,8 +7,8 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use fabric_core::{
-    forward_kinematics, forward_velocities, frame_jacobian, gravity_torques, point_jacobian, point_jdot_qdot,
-    rnea, Data,
+    forward_kinematics, forward_velocities, frame_jacobian, gravity_torques, point_jacobian,
+    point_jdot_qdot, rnea, Data,
 };
 use nalgebra::DMatrix;
 
@@ -42,7 +42,9 @@ fn evaluations_do_not_allocate() {
         .map(|f| model.frame_id(f).unwrap())
         .collect();
     let mut rng = common::Rng(1);
-    let states: Vec<(Vec<f64>, Vec<f64>)> = (0..50).map(|_| (rng.vec(n, -1.0, 1.0), rng.vec(n, -2.0, 2.0))).collect();
+    let states: Vec<(Vec<f64>, Vec<f64>)> = (0..50)
+        .map(|_| (rng.vec(n, -1.0, 1.0), rng.vec(n, -2.0, 2.0)))
+        .collect();
     let mut j6 = DMatrix::zeros(6, n);
     let mut j3 = DMatrix::zeros(3, n);
     let mut tau = vec![0.0; n];
@@ -67,5 +69,10 @@ fn evaluations_do_not_allocate() {
     }
     let after = ALLOCS.load(Ordering::SeqCst);
     assert!(sink.is_finite());
-    assert_eq!(after - before, 0, "{} heap allocations during evaluation", after - before);
+    assert_eq!(
+        after - before,
+        0,
+        "{} heap allocations during evaluation",
+        after - before
+    );
 }

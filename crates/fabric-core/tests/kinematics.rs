@@ -3,8 +3,8 @@
 mod common;
 
 use fabric_core::{
-    forward_kinematics, forward_velocities, frame_jacobian, gravity_torques, point_jdot_qdot, rnea, Data,
-    EvalError, FrameId, Model,
+    forward_kinematics, forward_velocities, frame_jacobian, gravity_torques, point_jdot_qdot, rnea,
+    Data, EvalError, FrameId, Model,
 };
 use nalgebra::DMatrix;
 
@@ -36,7 +36,10 @@ fn two_link_closed_form() {
     assert!((p.x - x).abs() < 1e-15 && p.y.abs() < 1e-15 && (p.z - z).abs() < 1e-15);
     let mut j = DMatrix::zeros(6, 2);
     frame_jacobian(&m, &d, tip, &mut j).unwrap();
-    let expected = [(t1.cos() + (t1 + t2).cos(), (t1 + t2).cos()), (-t1.sin() - (t1 + t2).sin(), -(t1 + t2).sin())];
+    let expected = [
+        (t1.cos() + (t1 + t2).cos(), (t1 + t2).cos()),
+        (-t1.sin() - (t1 + t2).sin(), -(t1 + t2).sin()),
+    ];
     assert!((j[(0, 0)] - expected[0].0).abs() < 1e-15 && (j[(0, 1)] - expected[0].1).abs() < 1e-15);
     assert!((j[(2, 0)] - expected[1].0).abs() < 1e-15 && (j[(2, 1)] - expected[1].1).abs() < 1e-15);
     assert_eq!((j[(4, 0)], j[(4, 1)]), (1.0, 1.0));
@@ -45,7 +48,10 @@ fn two_link_closed_form() {
     let acc = point_jdot_qdot(&m, &d, tip).unwrap();
     let ax = -t1.sin() * w1 * w1 - (t1 + t2).sin() * s * s;
     let az = -t1.cos() * w1 * w1 - (t1 + t2).cos() * s * s;
-    assert!((acc.x - ax).abs() < 1e-14 && (acc.z - az).abs() < 1e-14, "{acc:?}");
+    assert!(
+        (acc.x - ax).abs() < 1e-14 && (acc.z - az).abs() < 1e-14,
+        "{acc:?}"
+    );
     // Gravity: masses 2 at link-1 tip and 1 at link-2 tip; torque = sum m g x-offset.
     let mut tau = [0.0; 2];
     gravity_torques(&m, &mut d, &[t1, t2], &mut tau).unwrap();
@@ -70,13 +76,29 @@ fn kuka_allegro_structure() {
         names.extend((0..4).map(|k| format!("{f}_joint_{k}")));
     }
     assert_eq!(m.joint_names, names);
-    for f in ["palm", "index_tip", "middle_tip", "ring_tip", "thumb_tip", "palm_link", "iiwa_link_7"] {
+    for f in [
+        "palm",
+        "index_tip",
+        "middle_tip",
+        "ring_tip",
+        "thumb_tip",
+        "palm_link",
+        "iiwa_link_7",
+    ] {
         assert!(m.frame_id(f).is_some(), "{f}");
     }
     let deg = std::f64::consts::PI / 180.0;
-    for (i, (p, v, e)) in [(170., 98., 176.), (120., 98., 176.), (170., 100., 110.), (120., 130., 110.), (170., 140., 110.), (120., 180., 40.), (175., 180., 40.)]
-        .iter()
-        .enumerate()
+    for (i, (p, v, e)) in [
+        (170., 98., 176.),
+        (120., 98., 176.),
+        (170., 100., 110.),
+        (120., 130., 110.),
+        (170., 140., 110.),
+        (120., 180., 40.),
+        (175., 180., 40.),
+    ]
+    .iter()
+    .enumerate()
     {
         assert!((m.upper[i] - p * deg).abs() < 1e-12 && (m.lower[i] + p * deg).abs() < 1e-12);
         assert!((m.velocity[i] - v * deg).abs() < 1e-12);
@@ -84,7 +106,7 @@ fn kuka_allegro_structure() {
     }
     // The palm is mounted 0.145 m along link 7's z: at q = 0 the arm is straight up.
     let mut d = Data::new(&m);
-    forward_kinematics(&m, &mut d, &vec![0.0; 23]).unwrap();
+    forward_kinematics(&m, &mut d, &[0.0; 23]).unwrap();
     let palm = d.pos[m.frame_id("palm").unwrap().0];
     let l7 = d.pos[m.frame_id("iiwa_link_7").unwrap().0];
     assert!((palm - l7 - nalgebra::Vector3::new(0.0, 0.0, 0.145)).norm() < 1e-12);
@@ -106,12 +128,26 @@ fn same_inputs_same_bits() {
     let mut d1 = Data::new(&m);
     let a = run(&mut d1);
     // A dirty workspace (used for another state first) gives the same bits.
-    forward_velocities(&m, &mut d1, &vec![0.5; 23], &vec![-3.0; 23]).unwrap();
+    forward_velocities(&m, &mut d1, &[0.5; 23], &[-3.0; 23]).unwrap();
     let b = run(&mut d1);
     let c = run(&mut Data::new(&m));
     for other in [&b, &c] {
-        assert_eq!(a.0.as_slice().iter().map(|v| v.to_bits()).collect::<Vec<_>>(), other.0.as_slice().iter().map(|v| v.to_bits()).collect::<Vec<_>>());
-        assert_eq!(a.1.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), other.1.iter().map(|v| v.to_bits()).collect::<Vec<_>>());
+        assert_eq!(
+            a.0.as_slice()
+                .iter()
+                .map(|v| v.to_bits())
+                .collect::<Vec<_>>(),
+            other
+                .0
+                .as_slice()
+                .iter()
+                .map(|v| v.to_bits())
+                .collect::<Vec<_>>()
+        );
+        assert_eq!(
+            a.1.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+            other.1.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+        );
         assert_eq!(a.2, other.2);
     }
 }
@@ -122,10 +158,20 @@ fn evaluation_errors_name_the_argument() {
     let mut d = Data::new(&m);
     assert_eq!(
         forward_kinematics(&m, &mut d, &[0.0; 3]),
-        Err(EvalError::Length { what: "q", expected: 23, got: 3 })
+        Err(EvalError::Length {
+            what: "q",
+            expected: 23,
+            got: 3
+        })
     );
     let mut wrong = DMatrix::zeros(3, 23);
     let err = frame_jacobian(&m, &d, FrameId(0), &mut wrong).unwrap_err();
-    assert_eq!(err.to_string(), "jacobian has shape (3, 23), expected (6, 23)");
-    assert_eq!(point_jdot_qdot(&m, &d, FrameId(999)), Err(EvalError::Frame(999)));
+    assert_eq!(
+        err.to_string(),
+        "jacobian has shape (3, 23), expected (6, 23)"
+    );
+    assert_eq!(
+        point_jdot_qdot(&m, &d, FrameId(999)),
+        Err(EvalError::Frame(999))
+    );
 }

@@ -1,7 +1,7 @@
 //! Argument conversion and validation shared by every binding.
 
 use fabric_core::{EvalError, ModelError};
-use numpy::{AllowTypeChange, PyArrayLike1};
+use numpy::{PyArray1, PyArrayMethods, PyReadonlyArray1, PyUntypedArrayMethods};
 use pyo3::create_exception;
 use pyo3::exceptions::{PyFileNotFoundError, PyOSError, PyValueError};
 use pyo3::prelude::*;
@@ -29,16 +29,21 @@ pub fn eval_err(e: EvalError) -> PyErr {
     PyValueError::new_err(e.to_string())
 }
 
-/// A float64 vector of length `n` with finite entries, from any array-like.
+/// A contiguous float64 vector of length `n` with finite entries, from any array-like of
+/// numbers. A float64 numpy array that is already contiguous is used without a copy; anything
+/// else (lists, int arrays, strided views) is converted once. Strings, booleans, complex
+/// numbers and objects are refused rather than silently coerced.
 pub fn vector<'py>(
     obj: &Bound<'py, PyAny>,
     what: &str,
     n: usize,
-) -> PyResult<PyArrayLike1<'py, f64, AllowTypeChange>> {
-    let arr: PyArrayLike1<'py, f64, AllowTypeChange> = obj.extract().map_err(|e| {
-        PyValueError::new_err(format!("{what} must be a 1-D array of {n} floats ({e})"))
-    })?;
-    let s = arr
+) -> PyResult<PyReadonlyArray1<'py, f64>> {
+    let arr: Bound<'py, PyArray1<f64>> = match obj.cast::<PyArray1<f64>>() {
+        Ok(a) if a.is_contiguous() => a.clone(),
+        _ => convert(obj, what, n)?,
+    };
+    let ro = arr.readonly();
+    let s = ro
         .as_slice()
         .map_err(|_| PyValueError::new_err(format!("{what} must be a contiguous 1-D array")))?;
     if s.len() != n {
@@ -53,5 +58,32 @@ pub fn vector<'py>(
             s[i]
         )));
     }
-    Ok(arr)
+    Ok(ro)
+}
+
+fn convert<'py>(
+    obj: &Bound<'py, PyAny>,
+    what: &str,
+    n: usize,
+) -> PyResult<Bound<'py, PyArray1<f64>>> {
+    let np = obj.py().import("numpy")?;
+    let shape_err = |detail: String| {
+        PyValueError::new_err(format!(
+            "{what} must be a 1-D array of {n} floats ({detail})"
+        ))
+    };
+    let arr = np
+        .call_method1("asarray", (obj,))
+        .map_err(|e| shape_err(e.to_string()))?;
+    let kind: String = arr.getattr("dtype")?.getattr("kind")?.extract()?;
+    if !matches!(kind.as_str(), "i" | "u" | "f") {
+        let dtype = arr.getattr("dtype")?.str()?.to_string();
+        return Err(shape_err(format!("got an array of dtype {dtype}")));
+    }
+    let ndim: usize = arr.getattr("ndim")?.extract()?;
+    if ndim != 1 {
+        return Err(shape_err(format!("got {ndim} dimensions")));
+    }
+    let arr = np.call_method1("ascontiguousarray", (arr, "float64"))?;
+    Ok(arr.cast_into::<PyArray1<f64>>()?)
 }
