@@ -1,16 +1,24 @@
 """ngf_rt: neural geometric fabrics, trained in torch and run in Rust.
 
 The runtime (this package's top level) never imports torch: `Robot` gives URDF kinematics and
-gravity torques from the compiled core. Training lives in `ngf_rt.train` (needs torch).
+gravity torques, `Policy` runs a policy file (Algorithms 1 and 2), both from the compiled core. Training lives in `ngf_rt.train` (needs torch).
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from ngf_rt._core import Robot, UrdfError, __version__
+from ngf_rt._core import Policy, PolicyFileError, Robot, UrdfError, __version__
 
-__all__ = ["Robot", "UrdfError", "__version__", "default_urdf", "KUKA_ALLEGRO_FRAMES"]
+__all__ = [
+    "KUKA_ALLEGRO_FRAMES",
+    "Policy",
+    "PolicyFileError",
+    "Robot",
+    "UrdfError",
+    "__version__",
+    "default_urdf",
+]
 
 #: The named frames of the reference robot: palm, then the four fingertips (the order of fk).
 KUKA_ALLEGRO_FRAMES = ("palm", "index_tip", "middle_tip", "ring_tip", "thumb_tip")

@@ -58,7 +58,37 @@ pub enum EvalError {
         /// Given (rows, columns).
         got: (usize, usize),
     },
+    /// A computed value is NaN or infinite (the result must not be used).
+    #[error("{what} is not finite")]
+    NonFinite {
+        /// What was computed.
+        what: &'static str,
+    },
+    /// The combined metric could not be factorised (not positive definite numerically).
+    #[error("the combined metric is not positive definite (Cholesky pivot {0})")]
+    NotPositiveDefinite(usize),
     /// A frame index that the model does not have.
     #[error("frame index {0} is out of range")]
     Frame(usize),
+}
+
+/// Why a policy file was refused.
+#[derive(Debug, Error, Clone, PartialEq)]
+pub enum PolicyError {
+    /// The file could not be read.
+    #[error("cannot read policy file {path:?}: {message}")]
+    Io {
+        /// The path that was asked for.
+        path: String,
+        /// The operating system's reason.
+        message: String,
+        /// Whether the file does not exist.
+        not_found: bool,
+    },
+    /// The file breaks the spec (format, version, kind, tensors, values).
+    #[error("invalid policy file: {0}")]
+    Invalid(String),
+    /// The file is valid but does not fit the robot it is loaded with.
+    #[error("policy does not fit the robot: {0}")]
+    Robot(String),
 }

@@ -105,6 +105,8 @@ pub(crate) struct SupportEntry {
 pub struct Model {
     /// Robot name from the URDF.
     pub name: String,
+    /// SHA-256 (hex) of the URDF text the model was built from; policy files record it.
+    pub urdf_sha256: String,
     /// Links in topological order.
     pub links: Vec<Link>,
     /// Actuated joint names, in joint (= URDF document) order.

@@ -265,6 +265,7 @@ pub(crate) fn model_from_str(text: &str) -> Result<Model, ModelError> {
     let (support, support_range) = Model::build_support(&links);
     Ok(Model {
         name: robot.name,
+        urdf_sha256: sha256_hex(text.as_bytes()),
         links,
         joint_names,
         lower,
@@ -274,4 +275,10 @@ pub(crate) fn model_from_str(text: &str) -> Result<Model, ModelError> {
         support,
         support_range,
     })
+}
+
+/// Lower-case hex SHA-256 of `bytes`.
+pub(crate) fn sha256_hex(bytes: &[u8]) -> String {
+    use sha2::Digest;
+    sha2::Sha256::digest(bytes).iter().map(|b| format!("{b:02x}")).collect()
 }

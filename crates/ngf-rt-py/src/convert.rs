@@ -1,9 +1,9 @@
 //! Argument conversion and validation shared by every binding.
 
-use fabric_core::{EvalError, ModelError};
+use fabric_core::{EvalError, ModelError, PolicyError};
 use numpy::{PyArray1, PyArrayMethods, PyReadonlyArray1, PyUntypedArrayMethods};
 use pyo3::create_exception;
-use pyo3::exceptions::{PyFileNotFoundError, PyOSError, PyValueError};
+use pyo3::exceptions::{PyFileNotFoundError, PyFloatingPointError, PyOSError, PyValueError};
 use pyo3::prelude::*;
 
 create_exception!(
@@ -12,6 +12,22 @@ create_exception!(
     PyValueError,
     "A URDF that cannot be turned into a kinematic tree (the message names the problem)."
 );
+
+create_exception!(
+    ngf_rt,
+    PolicyFileError,
+    PyValueError,
+    "A policy file that breaks the spec or does not fit the robot (the message names the problem)."
+);
+
+/// Maps a policy-file error to a Python exception.
+pub fn policy_err(e: PolicyError) -> PyErr {
+    match &e {
+        PolicyError::Io { not_found: true, .. } => PyFileNotFoundError::new_err(e.to_string()),
+        PolicyError::Io { .. } => PyOSError::new_err(e.to_string()),
+        _ => PolicyFileError::new_err(e.to_string()),
+    }
+}
 
 /// Maps a model-construction error to the Python exception users expect.
 pub fn model_err(e: ModelError) -> PyErr {
@@ -26,7 +42,10 @@ pub fn model_err(e: ModelError) -> PyErr {
 
 /// Evaluation errors are argument errors by the time they reach Python.
 pub fn eval_err(e: EvalError) -> PyErr {
-    PyValueError::new_err(e.to_string())
+    match e {
+        EvalError::NonFinite { .. } | EvalError::NotPositiveDefinite(_) => PyFloatingPointError::new_err(e.to_string()),
+        _ => PyValueError::new_err(e.to_string()),
+    }
 }
 
 /// A contiguous float64 vector of length `n` with finite entries, from any array-like of

@@ -2,6 +2,7 @@
 //! No algorithm lives here.
 
 mod convert;
+mod policy;
 mod robot;
 
 use pyo3::prelude::*;
@@ -10,7 +11,9 @@ use pyo3::prelude::*;
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<robot::Robot>()?;
+    m.add_class::<policy::Policy>()?;
     m.add("UrdfError", m.py().get_type::<convert::UrdfError>())?;
+    m.add("PolicyFileError", m.py().get_type::<convert::PolicyFileError>())?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

@@ -17,7 +17,7 @@ use crate::convert::{eval_err, model_err, vector};
 /// of the URDF root link. Arrays are numpy float64; the GIL is released while computing.
 #[pyclass(module = "ngf_rt", frozen)]
 pub struct Robot {
-    model: Model,
+    pub(crate) model: Model,
     data: Mutex<Data>,
     source: String,
 }
@@ -95,6 +95,12 @@ impl Robot {
     #[getter]
     fn name(&self) -> &str {
         &self.model.name
+    }
+
+    /// SHA-256 (hex) of the URDF text; policy files record the one they were trained with.
+    #[getter]
+    fn urdf_sha256(&self) -> &str {
+        &self.model.urdf_sha256
     }
 
     /// Number of actuated joints.
@@ -298,6 +304,56 @@ impl Robot {
         if qd.is_some() {
             out.set_item("jdot_qdot", accs)?;
         }
+        Ok(out)
+    }
+
+    /// The flat kinematic tree, for tools that rebuild the same kinematics elsewhere (the torch
+    /// trainer does). Links are in topological order (parents first). Keys: `link_names`,
+    /// `joint_names` (the joint from each link's parent, "" for the root), `parent` (L,) int,
+    /// -1 for the root; `kind` (L,) list of "fixed" | "revolute" | "prismatic"; `origin_rot`
+    /// (L, 3, 3) and `origin_pos` (L, 3), the joint frame in the parent link frame; `axis`
+    /// (L, 3), unit, in the joint frame; `coord` (L,) int, the q index driving the joint or -1;
+    /// `multiplier`, `offset` (L,): joint value = multiplier * q[coord] + offset; `mass` (L,),
+    /// `com` (L, 3), `inertia` (L, 3, 3) about the centre of mass in link axes.
+    fn kinematic_tree<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let links = &self.model.links;
+        let l = links.len();
+        let flat3 = |f: &dyn Fn(&fc::Link) -> [f64; 3]| -> Vec<f64> { links.iter().flat_map(f).collect() };
+        let flat9 = |f: &dyn Fn(&fc::Link) -> nalgebra::Matrix3<f64>| -> Vec<f64> {
+            links.iter().flat_map(|k| f(k).transpose().as_slice().to_vec()).collect()
+        };
+        let out = PyDict::new(py);
+        out.set_item("link_names", links.iter().map(|k| k.name.clone()).collect::<Vec<_>>())?;
+        out.set_item("joint_names", links.iter().map(|k| k.joint_name.clone()).collect::<Vec<_>>())?;
+        let parent: Vec<i64> = links.iter().map(|k| k.parent.map_or(-1, |p| p as i64)).collect();
+        out.set_item("parent", PyArray1::from_slice(py, &parent))?;
+        let kind: Vec<&str> = links
+            .iter()
+            .map(|k| match k.kind {
+                fc::JointKind::Fixed => "fixed",
+                fc::JointKind::Revolute => "revolute",
+                fc::JointKind::Prismatic => "prismatic",
+            })
+            .collect();
+        out.set_item("kind", kind)?;
+        let rot = flat9(&|k| k.origin_rot);
+        out.set_item("origin_rot", PyArray1::from_slice(py, &rot).reshape([l, 3, 3])?)?;
+        let pos = flat3(&|k| k.origin_pos.into());
+        out.set_item("origin_pos", PyArray1::from_slice(py, &pos).reshape([l, 3])?)?;
+        let axis = flat3(&|k| k.axis.into());
+        out.set_item("axis", PyArray1::from_slice(py, &axis).reshape([l, 3])?)?;
+        let coord: Vec<i64> = links.iter().map(|k| k.coord.map_or(-1, |c| c as i64)).collect();
+        out.set_item("coord", PyArray1::from_slice(py, &coord))?;
+        let mult: Vec<f64> = links.iter().map(|k| k.multiplier).collect();
+        out.set_item("multiplier", PyArray1::from_slice(py, &mult))?;
+        let off: Vec<f64> = links.iter().map(|k| k.offset).collect();
+        out.set_item("offset", PyArray1::from_slice(py, &off))?;
+        let mass: Vec<f64> = links.iter().map(|k| k.mass).collect();
+        out.set_item("mass", PyArray1::from_slice(py, &mass))?;
+        let com = flat3(&|k| k.com.into());
+        out.set_item("com", PyArray1::from_slice(py, &com).reshape([l, 3])?)?;
+        let inertia = flat9(&|k| k.inertia);
+        out.set_item("inertia", PyArray1::from_slice(py, &inertia).reshape([l, 3, 3])?)?;
         Ok(out)
     }
 

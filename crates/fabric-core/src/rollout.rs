@@ -1,0 +1,56 @@
+//! Algorithm 2: motion generation by explicit Euler (spec "Motion generation").
+
+use crate::error::EvalError;
+use crate::policy::{Policy, PolicyData};
+
+/// One Euler step in place: `q += qd dt`, then `qd += qdd(q_old, qd_old) dt` (the new position
+/// uses the old velocity).
+pub fn euler_step(
+    policy: &Policy,
+    data: &mut PolicyData,
+    q: &mut [f64],
+    qd: &mut [f64],
+    p: &[f64],
+    dt: f64,
+) -> Result<(), EvalError> {
+    policy.acceleration(data, q, qd, p)?;
+    for i in 0..q.len() {
+        q[i] += qd[i] * dt;
+        qd[i] += data.qdd[i] * dt;
+    }
+    Ok(())
+}
+
+/// A `steps`-step rollout from `(q0, qd0)`: rows of `q_out` / `qd_out` (row-major,
+/// `(steps + 1) x n`) are the states, the first the initial one. Allocation-free.
+#[allow(clippy::too_many_arguments)]
+pub fn rollout(
+    policy: &Policy,
+    data: &mut PolicyData,
+    q0: &[f64],
+    qd0: &[f64],
+    p: &[f64],
+    steps: usize,
+    dt: f64,
+    q_out: &mut [f64],
+    qd_out: &mut [f64],
+) -> Result<(), EvalError> {
+    let n = policy.dof();
+    crate::kinematics::check_len("q0", q0, n)?;
+    crate::kinematics::check_len("qd0", qd0, n)?;
+    crate::kinematics::check_len("q_out", q_out, (steps + 1) * n)?;
+    crate::kinematics::check_len("qd_out", qd_out, (steps + 1) * n)?;
+    q_out[..n].copy_from_slice(q0);
+    qd_out[..n].copy_from_slice(qd0);
+    for s in 0..steps {
+        let (done_q, next_q) = q_out.split_at_mut((s + 1) * n);
+        let (done_qd, next_qd) = qd_out.split_at_mut((s + 1) * n);
+        let (q, qd) = (&done_q[s * n..], &done_qd[s * n..]);
+        policy.acceleration(data, q, qd, p)?;
+        for i in 0..n {
+            next_q[i] = q[i] + qd[i] * dt;
+            next_qd[i] = qd[i] + data.qdd[i] * dt;
+        }
+    }
+    Ok(())
+}

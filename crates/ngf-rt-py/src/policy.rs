@@ -1,0 +1,170 @@
+//! `ngf_rt.Policy`: a policy file run by the Rust runtime (Algorithms 1 and 2).
+
+use std::sync::Mutex;
+
+use fabric_core::{self as fc, Model, PolicyData};
+use numpy::{PyArray1, PyArray2, PyArrayMethods};
+use pyo3::exceptions::PyValueError;
+use pyo3::prelude::*;
+
+use crate::convert::{eval_err, model_err, policy_err, vector};
+use crate::robot::Robot;
+
+/// A trained policy loaded from its file, evaluated without torch.
+///
+/// `acceleration` is Algorithm 1 (for `ngf`; the baselines `rmp` and `nn` share the format),
+/// `rollout` is Algorithm 2. Deterministic: the same inputs give the same bits. The GIL is
+/// released while computing.
+#[pyclass(module = "ngf_rt", frozen)]
+pub struct Policy {
+    policy: fc::Policy,
+    data: Mutex<PolicyData>,
+}
+
+#[pymethods]
+impl Policy {
+    /// Loads and validates a policy file for a robot.
+    ///
+    /// `urdf`: a `Robot`, a URDF path, or None for the bundled kuka_allegro. The file's
+    /// `urdf_sha256` (when present) must match the robot's URDF unless `check_urdf=False`.
+    /// Raises FileNotFoundError / OSError, or `ngf_rt.PolicyFileError` (a ValueError) naming
+    /// what is wrong with the file.
+    #[staticmethod]
+    #[pyo3(signature = (path, urdf=None, check_urdf=true))]
+    fn load(py: Python<'_>, path: std::path::PathBuf, urdf: Option<&Bound<'_, PyAny>>, check_urdf: bool) -> PyResult<Self> {
+        let model: Model = match urdf {
+            Some(obj) => match obj.cast::<Robot>() {
+                Ok(r) => r.get().model.clone(),
+                Err(_) => Model::from_urdf_file(obj.extract::<std::path::PathBuf>()?).map_err(model_err)?,
+            },
+            None => {
+                let default = py.import("ngf_rt")?.call_method0("default_urdf")?;
+                Model::from_urdf_file(default.extract::<std::path::PathBuf>()?).map_err(model_err)?
+            }
+        };
+        let sha = check_urdf.then(|| model.urdf_sha256.clone());
+        let policy = fc::Policy::from_file(&path, &model, sha.as_deref()).map_err(policy_err)?;
+        let data = Mutex::new(policy.data());
+        Ok(Policy { policy, data })
+    }
+
+    /// "ngf", "rmp" or "nn".
+    #[getter]
+    fn kind(&self) -> &'static str {
+        self.policy.kind().as_str()
+    }
+
+    /// Number of joints.
+    #[getter]
+    fn dof(&self) -> usize {
+        self.policy.dof()
+    }
+
+    /// Joint names, in joint order.
+    #[getter]
+    fn joint_names(&self) -> Vec<String> {
+        self.policy.file.joint_names.clone()
+    }
+
+    /// Names of the features p.
+    #[getter]
+    fn feature_names(&self) -> Vec<String> {
+        self.policy.file.feature_names.clone()
+    }
+
+    /// Hand joints of the eigenspace (empty for nn).
+    #[getter]
+    fn hand_joints(&self) -> Vec<String> {
+        self.policy.file.hand_joints.clone()
+    }
+
+    /// The palm frame (None for nn).
+    #[getter]
+    fn palm_frame(&self) -> Option<String> {
+        self.policy.file.palm_frame.clone()
+    }
+
+    /// The training step, seconds (the default rollout step).
+    #[getter]
+    fn dt(&self) -> f64 {
+        self.policy.file.dt
+    }
+
+    /// The file's whole metadata object (training information included), as a dict.
+    #[getter]
+    fn metadata<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        py.import("json")?.call_method1("loads", (self.policy.file.metadata_json.as_str(),))
+    }
+
+    /// (n,) acceleration qdd for state (q, qd) and features p.
+    fn acceleration<'py>(
+        &self,
+        py: Python<'py>,
+        q: &Bound<'py, PyAny>,
+        qd: &Bound<'py, PyAny>,
+        p: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        let (n, np) = (self.policy.dof(), self.policy.n_features());
+        let (q, qd, p) = (vector(q, "q", n)?, vector(qd, "qd", n)?, vector(p, "p", np)?);
+        let (q, qd, p) = (q.as_slice()?, qd.as_slice()?, p.as_slice()?);
+        let out = PyArray1::<f64>::zeros(py, n, false);
+        let mut w = out.readwrite();
+        let buf = w.as_slice_mut()?;
+        py.detach(|| {
+            let mut d = self.data.lock().unwrap_or_else(|e| e.into_inner());
+            self.policy.acceleration(&mut d, q, qd, p)?;
+            buf.copy_from_slice(&d.qdd);
+            Ok::<_, fc::EvalError>(())
+        })
+        .map_err(eval_err)?;
+        drop(w);
+        Ok(out)
+    }
+
+    /// Algorithm 2 from (q0, qd0): returns (q, qd), each (steps + 1, n), the first row the
+    /// initial state. `dt` defaults to the policy's training step.
+    #[pyo3(signature = (q0, qd0, p, steps, dt=None))]
+    fn rollout<'py>(
+        &self,
+        py: Python<'py>,
+        q0: &Bound<'py, PyAny>,
+        qd0: &Bound<'py, PyAny>,
+        p: &Bound<'py, PyAny>,
+        steps: i64,
+        dt: Option<f64>,
+    ) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>)> {
+        let (n, np) = (self.policy.dof(), self.policy.n_features());
+        if steps < 0 {
+            return Err(PyValueError::new_err(format!("steps must be >= 0, got {steps}")));
+        }
+        let dt = dt.unwrap_or(self.policy.file.dt);
+        if !(dt.is_finite() && dt > 0.0) {
+            return Err(PyValueError::new_err(format!("dt must be a positive finite number, got {dt}")));
+        }
+        let (q0, qd0, p) = (vector(q0, "q0", n)?, vector(qd0, "qd0", n)?, vector(p, "p", np)?);
+        let (q0, qd0, p) = (q0.as_slice()?, qd0.as_slice()?, p.as_slice()?);
+        let rows = steps as usize + 1;
+        let qs = PyArray2::<f64>::zeros(py, [rows, n], false);
+        let qds = PyArray2::<f64>::zeros(py, [rows, n], false);
+        {
+            let (mut wq, mut wqd) = (qs.readwrite(), qds.readwrite());
+            let (bq, bqd) = (wq.as_slice_mut()?, wqd.as_slice_mut()?);
+            py.detach(|| {
+                let mut d = self.data.lock().unwrap_or_else(|e| e.into_inner());
+                fc::rollout(&self.policy, &mut d, q0, qd0, p, rows - 1, dt, bq, bqd)
+            })
+            .map_err(eval_err)?;
+        }
+        Ok((qs, qds))
+    }
+
+    fn __repr__(&self) -> String {
+        format!(
+            "Policy(kind={:?}, dof={}, features={}, dt={})",
+            self.policy.kind().as_str(),
+            self.policy.dof(),
+            self.policy.n_features(),
+            self.policy.file.dt
+        )
+    }
+}

@@ -1,0 +1,315 @@
+"""Write and read the policy file (spec "The policy file", version 1).
+
+A safetensors file of float64 C-order tensors (`N.in_mean`, `N.in_std`, `N.layers.{i}.weight`,
+`N.layers.{i}.bias` per network `N`; `hand_pca.basis`, `hand_pca.mean` for ngf/rmp) with one
+metadata key, `"ngf_rt"`, holding the JSON description. `load_policy` checks everything the
+spec lists and refuses a bad file with a `ValueError` that names the problem.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any, Union
+
+import numpy as np
+import torch
+from safetensors import SafetensorError, safe_open
+from safetensors.numpy import save_file
+
+import ngf_rt
+from ngf_rt.train.policies import POLICY_KINDS, NNPolicy, Policy, network_shapes
+
+__all__ = ["FORMAT", "VERSION", "load_policy", "save_policy"]
+
+FORMAT = "ngf_rt.policy"
+VERSION = 1
+METADATA_KEY = "ngf_rt"
+
+PathLike = Union[str, Path]
+
+
+def _sha256(path: PathLike) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def _expected_tensors(meta: Mapping[str, Any], n_h: int, k: int) -> dict[str, tuple[int, ...]]:
+    shapes: dict[str, tuple[int, ...]] = {}
+    for name, net in meta["networks"].items():
+        sizes = [net["inputs"], *net["hidden"], net["outputs"]]
+        shapes[f"{name}.in_mean"] = (net["inputs"],)
+        shapes[f"{name}.in_std"] = (net["inputs"],)
+        for i, (fan_in, fan_out) in enumerate(zip(sizes[:-1], sizes[1:])):
+            shapes[f"{name}.layers.{i}.weight"] = (fan_out, fan_in)
+            shapes[f"{name}.layers.{i}.bias"] = (fan_out,)
+    if meta["policy"] != "nn":
+        shapes["hand_pca.basis"] = (n_h, k)
+        shapes["hand_pca.mean"] = (n_h,)
+    return shapes
+
+
+def _check_tensors(
+    tensors: Mapping[str, np.ndarray], expected: Mapping[str, tuple[int, ...]], where: str
+) -> None:
+    missing = sorted(set(expected) - set(tensors))
+    if missing:
+        raise ValueError(f"{where}: missing tensor(s) {missing}")
+    extra = sorted(set(tensors) - set(expected))
+    if extra:
+        raise ValueError(f"{where}: unexpected tensor(s) {extra}")
+    for name, shape in expected.items():
+        t = tensors[name]
+        if t.dtype != np.float64:
+            raise ValueError(f"{where}: tensor {name} has dtype {t.dtype}, expected float64")
+        if tuple(t.shape) != tuple(shape):
+            raise ValueError(f"{where}: tensor {name} has shape {tuple(t.shape)}, expected {shape}")
+        if not np.isfinite(t).all():
+            raise ValueError(f"{where}: tensor {name} has non-finite values")
+        if name.endswith(".in_std") and not (t > 0).all():
+            raise ValueError(f"{where}: tensor {name} has entries <= 0")
+
+
+def save_policy(
+    policy: Policy,
+    path: PathLike,
+    *,
+    dt: float,
+    feature_names: Sequence[str],
+    urdf_path: PathLike | None = None,
+    task: Any = None,
+    training: Mapping[str, Any] | None = None,
+) -> None:
+    """Write `policy` (an `NGFPolicy`, `RMPPolicy` or `NNPolicy`) to a policy file.
+
+    Args:
+        policy: the policy module.
+        path: output file.
+        dt: the training step in seconds (> 0).
+        feature_names: the names of the n_p task features, in `p` order.
+        urdf_path: the URDF trained with; its sha256 is recorded as `urdf_sha256`.
+        task: optional task description (any JSON value).
+        training: optional free-form JSON object (data set, epochs, seed, losses).
+    """
+    kind = getattr(policy, "kind", None)
+    if kind not in POLICY_KINDS or not isinstance(policy, POLICY_KINDS[kind]):
+        raise ValueError(f"save_policy: not a known policy module: {type(policy).__name__}")
+    features = [str(f) for f in feature_names]
+    if len(features) != policy.n_features:
+        raise ValueError(
+            f"save_policy: {len(features)} feature_names for a policy with "
+            f"{policy.n_features} features"
+        )
+    if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
+        raise ValueError(f"save_policy: dt must be a positive finite number, got {dt!r}")
+    meta: dict[str, Any] = {
+        "format": FORMAT,
+        "version": VERSION,
+        "policy": kind,
+        "dof": policy.dof,
+        "joint_names": list(policy.joint_names),
+    }
+    if kind != "nn":
+        meta["palm_frame"] = policy.palm_frame
+    meta["hand_joints"] = [] if kind == "nn" else list(policy.hand_joints)
+    meta["feature_names"] = features
+    meta["dt"] = float(dt)
+    meta["networks"] = {
+        name: {
+            "hidden": list(net.hidden),
+            "activation": "relu",
+            "inputs": net.inputs,
+            "outputs": net.outputs,
+        }
+        for name, net in policy.networks().items()
+    }
+    if urdf_path is not None:
+        meta["urdf_sha256"] = _sha256(urdf_path)
+    if task is not None:
+        meta["task"] = task
+    meta["created_by"] = f"ngf_rt {ngf_rt.__version__}"
+    if training is not None:
+        meta["training"] = dict(training)
+    tensors = {
+        name: np.ascontiguousarray(t.detach().cpu().numpy(), dtype=np.float64)
+        for name, t in policy.state_dict().items()
+    }
+    n_h, k = (0, 0) if kind == "nn" else tuple(policy.hand_pca.basis.shape)
+    _check_tensors(tensors, _expected_tensors(meta, n_h, k), "save_policy")
+    save_file(tensors, str(path), metadata={METADATA_KEY: json.dumps(meta)})
+
+
+def _is_int(v: object) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _check_str_list(meta: Mapping[str, Any], key: str, where: str) -> list[str]:
+    v = meta.get(key)
+    if not isinstance(v, list) or not all(isinstance(s, str) for s in v):
+        raise ValueError(f"{where}: {key!r} must be a list of strings")
+    return v
+
+
+def _check_metadata(meta: Any, robot: ngf_rt.Robot, where: str) -> None:
+    if not isinstance(meta, dict):
+        raise ValueError(f"{where}: the {METADATA_KEY!r} metadata is not a JSON object")
+    if meta.get("format") != FORMAT:
+        raise ValueError(f"{where}: format is {meta.get('format')!r}, expected {FORMAT!r}")
+    if meta.get("version") != VERSION:
+        raise ValueError(f"{where}: version {meta.get('version')!r} is not supported ({VERSION})")
+    kind = meta.get("policy")
+    if kind not in POLICY_KINDS:
+        raise ValueError(f"{where}: unknown policy kind {kind!r}; known: {list(POLICY_KINDS)}")
+    dof = meta.get("dof")
+    if not _is_int(dof) or dof != robot.dof:
+        raise ValueError(f"{where}: dof is {dof!r}, the robot has {robot.dof}")
+    joints = _check_str_list(meta, "joint_names", where)
+    missing = [j for j in joints if j not in robot.joint_names]
+    if missing:
+        raise ValueError(f"{where}: joint_names not in the robot: {missing}")
+    if joints != list(robot.joint_names):
+        raise ValueError(
+            f"{where}: joint_names {joints} are not the robot's joint order "
+            f"{list(robot.joint_names)}"
+        )
+    hand = _check_str_list(meta, "hand_joints", where)
+    if kind == "nn":
+        if hand:
+            raise ValueError(f"{where}: hand_joints must be empty for an nn policy")
+    else:
+        palm = meta.get("palm_frame")
+        if not isinstance(palm, str) or palm not in robot.frame_names:
+            raise ValueError(f"{where}: palm_frame {palm!r} is not a frame of the robot")
+        missing = [j for j in hand if j not in robot.joint_names]
+        if missing:
+            raise ValueError(f"{where}: hand_joints not in the robot: {missing}")
+        if not hand or len(set(hand)) != len(hand):
+            raise ValueError(f"{where}: hand_joints must be non-empty and without repeats")
+    _check_str_list(meta, "feature_names", where)
+    dt = meta.get("dt")
+    if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not math.isfinite(dt) or dt <= 0:
+        raise ValueError(f"{where}: dt must be a positive number, got {dt!r}")
+    nets = meta.get("networks")
+    if not isinstance(nets, dict):
+        raise ValueError(f"{where}: 'networks' must be an object")
+    for name, net in nets.items():
+        if not isinstance(net, dict):
+            raise ValueError(f"{where}: network {name!r} must be an object")
+        hidden = net.get("hidden")
+        if not isinstance(hidden, list) or not all(_is_int(h) and h > 0 for h in hidden):
+            raise ValueError(f"{where}: network {name!r}: 'hidden' must be a list of positive ints")
+        if net.get("activation") != "relu":
+            raise ValueError(
+                f"{where}: network {name!r}: activation {net.get('activation')!r} is not 'relu'"
+            )
+        for key in ("inputs", "outputs"):
+            if not _is_int(net.get(key)) or net[key] <= 0:
+                raise ValueError(f"{where}: network {name!r}: {key!r} must be a positive int")
+
+
+def load_policy(
+    path: PathLike,
+    robot: ngf_rt.Robot,
+    *,
+    urdf_path: PathLike | None = None,
+    ignore_urdf_sha256: bool = False,
+) -> Policy:
+    """Read a policy file into the matching torch policy module (float64, eval mode).
+
+    Args:
+        path: the policy file.
+        robot: the robot it is run with; joint names, palm frame and hand joints must exist
+            in it (and the joint order must be the robot's).
+        urdf_path: the URDF `robot` was loaded from. When the file records `urdf_sha256`, the
+            digest of this file must match it; such a file needs `urdf_path` (the robot object
+            cannot say where it came from) unless `ignore_urdf_sha256` is set.
+        ignore_urdf_sha256: skip the URDF digest check.
+
+    Raises:
+        ValueError: the file is not a valid policy file for this robot (the message says why).
+    """
+    where = f"policy file {str(path)!r}"
+    try:
+        with safe_open(str(path), framework="numpy") as f:
+            raw_meta = (f.metadata() or {}).get(METADATA_KEY)
+            tensors = {name: f.get_tensor(name) for name in f.keys()}
+    except (SafetensorError, OSError) as e:
+        if isinstance(e, FileNotFoundError):
+            raise
+        raise ValueError(f"{where}: not a readable safetensors file ({e})") from e
+    except TypeError as e:  # dtypes numpy cannot hold
+        raise ValueError(f"{where}: unreadable tensor ({e})") from e
+    if raw_meta is None:
+        raise ValueError(f"{where}: no {METADATA_KEY!r} metadata")
+    try:
+        meta = json.loads(raw_meta)
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{where}: the {METADATA_KEY!r} metadata is not JSON ({e})") from e
+    _check_metadata(meta, robot, where)
+    kind = meta["policy"]
+
+    if "urdf_sha256" in meta and not ignore_urdf_sha256:
+        if urdf_path is None:
+            raise ValueError(
+                f"{where}: records urdf_sha256; pass urdf_path= to verify it "
+                "(or ignore_urdf_sha256=True)"
+            )
+        digest = _sha256(urdf_path)
+        if digest != meta["urdf_sha256"]:
+            raise ValueError(
+                f"{where}: urdf_sha256 {meta['urdf_sha256']} does not match {str(urdf_path)!r} "
+                f"({digest})"
+            )
+
+    n_features = len(meta["feature_names"])
+    nets = meta["networks"]
+    if kind == "nn":
+        n_h, k = 0, 0
+    else:
+        basis = tensors.get("hand_pca.basis")
+        if basis is None or basis.ndim != 2:
+            raise ValueError(f"{where}: tensor hand_pca.basis missing or not 2-D")
+        n_h, k = basis.shape
+        if n_h != len(meta["hand_joints"]) or not 1 <= k <= n_h:
+            raise ValueError(
+                f"{where}: hand_pca.basis has shape {basis.shape} for "
+                f"{len(meta['hand_joints'])} hand joints"
+            )
+    expected = network_shapes(kind, robot.dof, k, n_features)
+    if set(nets) != set(expected):
+        raise ValueError(
+            f"{where}: networks {sorted(nets)} do not match a {kind} policy's {sorted(expected)}"
+        )
+    for name, (inputs, outputs) in expected.items():
+        got = (nets[name]["inputs"], nets[name]["outputs"])
+        if got != (inputs, outputs):
+            raise ValueError(
+                f"{where}: network {name!r} has (inputs, outputs) {got}, expected "
+                f"{(inputs, outputs)} for dof {robot.dof}, k {k}, {n_features} features"
+            )
+    _check_tensors(tensors, _expected_tensors(meta, n_h, k), where)
+
+    hidden = {name: nets[name]["hidden"] for name in expected}
+    # seed=0 only keeps torch's global RNG untouched: load_state_dict overwrites every parameter
+    policy: Policy
+    if kind == "nn":
+        policy = NNPolicy(robot, n_features, hidden, joint_names=meta["joint_names"], seed=0)
+    else:
+        policy = POLICY_KINDS[kind](
+            robot,
+            n_features=n_features,
+            hand_joints=meta["hand_joints"],
+            palm_frame=meta["palm_frame"],
+            k=k,
+            hidden=hidden,
+            pca_basis=tensors["hand_pca.basis"],
+            pca_mean=tensors["hand_pca.mean"],
+            joint_names=meta["joint_names"],
+            seed=0,
+        )
+    state = {name: torch.from_numpy(np.array(t, dtype=np.float64)) for name, t in tensors.items()}
+    policy.load_state_dict(state, strict=True)
+    policy.metadata = meta
+    return policy.eval()
