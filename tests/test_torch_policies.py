@@ -7,6 +7,7 @@ properties the spec guarantees (energy orthogonality, HD2 geometries, SPD metric
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 
@@ -170,7 +171,7 @@ def test_metric_from_raw_order():
         [[sp(0.3), 0.0, 0.0], [-1.2, sp(2.0), 0.0], [0.7, 0.4, sp(-0.5)]], dtype=np.float64
     )
     m = metric_from_raw(r, 3)
-    assert np.allclose(m.numpy(), lower @ lower.T, rtol=1e-15, atol=0)
+    assert np.allclose(m.numpy(), lower @ lower.T, rtol=0, atol=1e-15)
     batch = metric_from_raw(torch.stack([r, 2 * r]), 3)
     assert batch.shape == (2, 3, 3) and torch.equal(batch[0], m)
     with pytest.raises(ValueError):
@@ -368,7 +369,8 @@ def test_policy_matches_numpy_reference(robot, kind):
     for b in range(q.shape[0]):
         ref = np_reference(pol, robot, q[b], qd[b], p[b])
         ref_qdd = ref if kind == "nn" else ref[0]
-        assert rel_err(out[b], ref_qdd) <= 1e-7  # the reference potential is a finite difference
+        # the reference potential gradient is a central difference, hence ngf's looser bound
+        assert rel_err(out[b], ref_qdd) <= {"ngf": 1e-8, "rmp": 1e-11, "nn": 1e-13}[kind]
         assert np.all(np.isfinite(out[b]))
 
 
@@ -392,7 +394,8 @@ def test_ngf_geometry_is_hd2(robot):
     """Scaling qd by a scales pi_k, Jd qd, and (metrics held fixed) ft and Mt^-1 ft by a^2."""
     pol = make_policy(robot, "ngf", seed=4)
     q, qd, p = (torch.from_numpy(a) for a in random_states(robot, 16, seed=6))
-    base = pol.terms(q, qd, p)
+    with torch.no_grad():
+        base = pol.terms(q, qd, p)
     m1, m2, j1 = base["M1"], base["M2"], base["J1"]
     mt = base["Mt"]
 
@@ -401,9 +404,12 @@ def test_ngf_geometry_is_hd2(robot):
         f2 = (m2 @ t["pi2"][..., None])[..., 0]
         return f1 + f2
 
-    assert torch.allclose(forces(base), base["ft"], rtol=1e-13, atol=1e-13 * base["ft"].abs().max())
+    assert torch.allclose(
+        forces(base), base["ft"], rtol=1e-13, atol=1e-13 * float(base["ft"].abs().max())
+    )
     for a in (0.5, 2.0, -3.0):
-        sc = pol.terms(q, a * qd, p)
+        with torch.no_grad():
+            sc = pol.terms(q, a * qd, p)
         for key in ("pi1", "pi2", "Jd1_qd", "xd1"):
             power = 1 if key == "xd1" else 2
             assert rel_err(sc[key].detach(), a**power * base[key].detach()) <= 1e-10, key
@@ -421,7 +427,11 @@ def test_ngf_metrics_spd_and_damping_nonnegative(robot):
     for key in ("Mt", "M1", "M2"):
         m = t[key]
         assert rel_err(m, m.mT) <= 1e-12, key
-        assert torch.all(torch.linalg.eigvalsh(0.5 * (m + m.mT)) > 0), key
+        eig = torch.linalg.eigvalsh(0.5 * (m + m.mT))
+        # L L^T with diag(L) >= 1e-5 is SPD; in floating point tiny eigenvalues may round
+        assert torch.all(eig[:, 0] >= -1e-13 * eig[:, -1]), key
+    assert torch.all(torch.linalg.cholesky_ex(t["Mt"]).info == 0)
+    assert torch.all(torch.linalg.eigvalsh(t["Mt"])[:, 0] > 0)
     assert torch.equal(t["Mt"], t["Mt1"] + t["Mt2"] + t["Mt1"])
     assert torch.all(t["b"] >= 0)
     assert t["b"].shape == (32,)
@@ -459,7 +469,9 @@ def test_unbatched_equals_batched(robot, kind):
     for b in range(5):
         single = pol(q[b], qd[b], p[b])
         assert single.shape == (robot.dof,)
-        assert torch.allclose(single, batched[b], rtol=1e-14, atol=1e-14 * batched.abs().max())
+        # equal up to rounding: BLAS/LAPACK kernels differ with the batch size, and Mt^-1
+        # amplifies the last-bit differences by its condition number (about 1e4 here)
+        assert rel_err(single.detach(), batched[b].detach()) <= 1e-11
     shared = pol(q, qd, p[0])
     assert torch.allclose(shared, pol(q, qd, p[:1].expand(5, -1)), rtol=0, atol=0)
     with pytest.raises(ValueError):
@@ -542,7 +554,7 @@ def test_save_load_round_trip(robot, tmp_path, kind):
         meta_all = f.metadata()
         names = set(f.keys())
         dtypes = {f.get_tensor(k).dtype for k in names}
-    assert list(meta_all) == ["ngf_rt"] and dtypes == {np.float64}
+    assert list(meta_all) == ["ngf_rt"] and dtypes == {np.dtype(np.float64)}
     assert names == set(pol.state_dict())
     meta = json.loads(meta_all["ngf_rt"])
     assert meta["format"] == "ngf_rt.policy" and meta["version"] == 1
@@ -561,7 +573,7 @@ def test_save_load_round_trip(robot, tmp_path, kind):
             "outputs": getattr(pol, name).outputs,
         }
 
-    back = load_policy(path, robot, urdf_path=ngf_rt.default_urdf())
+    back = load_policy(path, robot)
     assert type(back) is type(pol)
     q, qd, p = (torch.from_numpy(a) for a in random_states(robot, 7, seed=13))
     with torch.no_grad():
@@ -623,19 +635,21 @@ def test_load_refuses_bad_files(robot, tmp_path, case):
     save(make_policy(robot, "ngf"), good)
     bad = rewrite(good, tmp_path / "bad.safetensors", **edits)
     with pytest.raises(ValueError, match=message):
-        load_policy(bad, robot, urdf_path=ngf_rt.default_urdf())
+        load_policy(bad, robot)
 
 
 def test_load_checks_urdf_and_container(robot, tmp_path):
     good = tmp_path / "good.safetensors"
     save(make_policy(robot, "ngf"), good)
-    other = tmp_path / "other.urdf"
-    other.write_bytes(ngf_rt.default_urdf().read_bytes() + b"\n")
+    other = ngf_rt.Robot.from_string(ngf_rt.default_urdf().read_text() + "\n")
+    assert other.urdf_sha256 != robot.urdf_sha256
     with pytest.raises(ValueError, match="urdf_sha256"):
-        load_policy(good, robot, urdf_path=other)
-    with pytest.raises(ValueError, match="urdf_path"):
-        load_policy(good, robot)
-    load_policy(good, robot, urdf_path=other, ignore_urdf_sha256=True)
+        load_policy(good, other)
+    load_policy(good, other, check_urdf=False)
+    with safe_open(str(good), framework="numpy") as f:
+        recorded = json.loads(f.metadata()["ngf_rt"])["urdf_sha256"]
+    assert recorded == hashlib.sha256(ngf_rt.default_urdf().read_bytes()).hexdigest()
+    assert recorded == robot.urdf_sha256
     junk = tmp_path / "junk.safetensors"
     junk.write_bytes(b"not a safetensors file at all")
     with pytest.raises(ValueError, match="safetensors"):
@@ -652,3 +666,22 @@ def test_save_refuses_bad_arguments(robot, tmp_path):
         save_policy(pol, tmp_path / "x.safetensors", dt=0.1, feature_names=["a"])
     with pytest.raises(ValueError, match="dt"):
         save_policy(pol, tmp_path / "x.safetensors", dt=0.0, feature_names=["a"] * N_FEATURES)
+
+
+@pytest.mark.skipif(not hasattr(ngf_rt, "Policy"), reason="no Rust policy runtime in this build")
+@pytest.mark.parametrize("kind", ["ngf", "rmp", "nn"])
+def test_file_runs_the_same_in_rust(robot, tmp_path, kind):
+    """A file written here gives the torch accelerations and rollouts in the Rust runtime."""
+    pol = make_policy(robot, kind, gain=1.0)
+    path = tmp_path / f"{kind}.safetensors"
+    save(pol, path)
+    rust = ngf_rt.Policy.load(str(path), robot)
+    q, qd, p = random_states(robot, 6, seed=21, speed=0.3)
+    qd[0] = 0.0
+    with torch.no_grad():
+        ours = pol(torch.from_numpy(q), torch.from_numpy(qd), torch.from_numpy(p)).numpy()
+        tq, tqd = pol.rollout(*(torch.from_numpy(a[1]) for a in (q, qd, p)), 30, 0.01)
+    for b in range(q.shape[0]):
+        assert rel_err(rust.acceleration(q[b], qd[b], p[b]), ours[b]) <= 1e-11
+    rq, rqd = rust.rollout(q[1], qd[1], p[1], steps=30, dt=0.01)
+    assert rel_err(rq, tq.numpy()) <= 1e-12 and rel_err(rqd, tqd.numpy()) <= 1e-11

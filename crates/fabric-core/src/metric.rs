@@ -27,10 +27,8 @@ pub fn metric_from_raw(raw: &[f64], d: usize, l: &mut [f64], m: &mut [f64]) {
     for i in 0..d {
         for j in 0..=i {
             // L is lower triangular: (L L^T)_ij = sum_{c <= min(i, j)} L_ic L_jc.
-            let mut acc = 0.0;
-            for c in 0..=j {
-                acc += l[i * d + c] * l[j * d + c];
-            }
+            let (li, lj) = (&l[i * d..i * d + j + 1], &l[j * d..j * d + j + 1]);
+            let acc: f64 = li.iter().zip(lj).map(|(a, b)| a * b).sum();
             m[i * d + j] = acc;
             m[j * d + i] = acc;
         }
@@ -44,7 +42,8 @@ mod tests {
     #[test]
     fn softplus_is_exact_above_twenty() {
         // log1p(exp(-25)) = 1.3887943864771144e-11: the identity cut-off would drop it.
-        assert_eq!(softplus(25.0) - 25.0, (-25.0_f64).exp().ln_1p());
+        assert_eq!(softplus(25.0), 25.0 + (-25.0_f64).exp().ln_1p());
+        assert!(softplus(25.0) > 25.0);
         assert!((softplus(0.0) - std::f64::consts::LN_2).abs() < 1e-16);
         assert!(softplus(-800.0) >= 0.0);
     }

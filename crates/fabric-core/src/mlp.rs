@@ -15,6 +15,8 @@ pub struct Layer {
     /// Output width.
     pub outputs: usize,
     w_t: Vec<f64>,
+    /// Torch layout (outputs x inputs), for the backward pass as an axpy over rows.
+    w: Vec<f64>,
     bias: Vec<f64>,
 }
 
@@ -29,31 +31,36 @@ impl Layer {
                 w_t[j * outputs + o] = weight[o * inputs + j];
             }
         }
-        Layer { inputs, outputs, w_t, bias: bias.to_vec() }
+        Layer { inputs, outputs, w_t, w: weight.to_vec(), bias: bias.to_vec() }
     }
 
+    /// `y = W x + b`. Inputs that are exactly zero (half of them after a ReLU) are skipped:
+    /// they add nothing. The rest go four at a time so that each output is loaded and stored
+    /// once per four inputs while still accumulating its terms in input order.
     #[inline]
-    fn forward(&self, x: &[f64], y: &mut [f64]) {
-        y.copy_from_slice(&self.bias);
-        for (j, &xj) in x.iter().enumerate() {
-            let row = &self.w_t[j * self.outputs..(j + 1) * self.outputs];
-            for (yo, &w) in y.iter_mut().zip(row) {
-                *yo += w * xj;
+    fn forward(&self, x: &[f64], y: &mut [f64], active: &mut [usize]) {
+        let mut m = 0;
+        for (j, &v) in x.iter().enumerate() {
+            if v != 0.0 {
+                active[m] = j;
+                m += 1;
             }
         }
+        kernels::affine(&self.w_t, self.outputs, x, &active[..m], &self.bias, y);
     }
 
-    /// `g_in = W^T g_out`.
+    /// `g_in = W^T g_out`, as a sum of the rows of W weighted by the non-zero entries of
+    /// `g_out` (the same kernel as the forward pass; `zeros` is a zero "bias").
     #[inline]
-    fn backward(&self, g_out: &[f64], g_in: &mut [f64]) {
-        for (j, gi) in g_in.iter_mut().enumerate() {
-            let row = &self.w_t[j * self.outputs..(j + 1) * self.outputs];
-            let mut acc = 0.0;
-            for (&w, &g) in row.iter().zip(g_out) {
-                acc += w * g;
+    fn backward(&self, g_out: &[f64], g_in: &mut [f64], active: &mut [usize], zeros: &[f64]) {
+        let mut m = 0;
+        for (o, &v) in g_out.iter().enumerate() {
+            if v != 0.0 {
+                active[m] = o;
+                m += 1;
             }
-            *gi = acc;
         }
+        kernels::affine(&self.w, self.inputs, g_out, &active[..m], &zeros[..self.inputs], g_in);
     }
 }
 
@@ -74,6 +81,8 @@ pub struct Mlp {
 pub struct MlpScratch {
     acts: Vec<Vec<f64>>,
     grad: Vec<Vec<f64>>,
+    active: Vec<usize>,
+    zeros: Vec<f64>,
 }
 
 impl Mlp {
@@ -94,6 +103,8 @@ impl Mlp {
         MlpScratch {
             acts: widths.iter().map(|&w| vec![0.0; w]).collect(),
             grad: widths.iter().map(|&w| vec![0.0; w]).collect(),
+            active: vec![0; widths.iter().copied().max().unwrap_or(0)],
+            zeros: vec![0.0; widths.iter().copied().max().unwrap_or(0)],
         }
     }
 
@@ -107,7 +118,7 @@ impl Mlp {
         for (i, layer) in self.layers.iter().enumerate() {
             let (done, rest) = s.acts.split_at_mut(i + 1);
             let y = &mut rest[0];
-            layer.forward(&done[i], y);
+            layer.forward(&done[i], y, &mut s.active);
             if i < last {
                 for v in y.iter_mut() {
                     *v = v.max(0.0);
@@ -128,7 +139,7 @@ impl Mlp {
         }
         for i in (0..nl).rev() {
             let (below, above) = s.grad.split_at_mut(i + 1);
-            self.layers[i].backward(&above[0], &mut below[i]);
+            self.layers[i].backward(&above[0], &mut below[i], &mut s.active, &s.zeros);
             if i > 0 {
                 // ReLU of layer i-1: gradient passes where its output was positive.
                 for (g, &a) in below[i].iter_mut().zip(&s.acts[i]) {
@@ -149,6 +160,54 @@ impl MlpScratch {
     /// The output of the last forward pass.
     pub fn output(&self) -> &[f64] {
         self.acts.last().map_or(&[], |v| v.as_slice())
+    }
+}
+
+/// The affine kernel, compiled twice: for the baseline target and, chosen at run time, for
+/// AVX2. No FMA, so both give the same bits (the same multiplications and additions in the
+/// same order); AVX2 only widens the vectors.
+mod kernels {
+    #[inline(always)]
+    fn affine_generic(w_t: &[f64], outputs: usize, x: &[f64], active: &[usize], bias: &[f64], y: &mut [f64]) {
+        y.copy_from_slice(bias);
+        let rows = |j: usize| &w_t[j * outputs..(j + 1) * outputs];
+        let mut blocks = active.chunks_exact(4);
+        for b in &mut blocks {
+            let (r0, r1, r2, r3) = (rows(b[0]), rows(b[1]), rows(b[2]), rows(b[3]));
+            let (x0, x1, x2, x3) = (x[b[0]], x[b[1]], x[b[2]], x[b[3]]);
+            for o in 0..outputs {
+                let mut acc = y[o];
+                acc += r0[o] * x0;
+                acc += r1[o] * x1;
+                acc += r2[o] * x2;
+                acc += r3[o] * x3;
+                y[o] = acc;
+            }
+        }
+        for &j in blocks.remainder() {
+            let (r, xj) = (rows(j), x[j]);
+            for o in 0..outputs {
+                y[o] += r[o] * xj;
+            }
+        }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn affine_avx2(w_t: &[f64], outputs: usize, x: &[f64], active: &[usize], bias: &[f64], y: &mut [f64]) {
+        affine_generic(w_t, outputs, x, active, bias, y)
+    }
+
+    #[inline]
+    pub(super) fn affine(w_t: &[f64], outputs: usize, x: &[f64], active: &[usize], bias: &[f64], y: &mut [f64]) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx2") {
+                // SAFETY: the CPU supports AVX2 (checked just above).
+                return unsafe { affine_avx2(w_t, outputs, x, active, bias, y) };
+            }
+        }
+        affine_generic(w_t, outputs, x, active, bias, y)
     }
 }
 

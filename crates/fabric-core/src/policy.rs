@@ -8,7 +8,7 @@
 
 use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::linalg::cholesky::llt;
-use faer::{Mat, Par};
+use faer::{MatMut, Par};
 use nalgebra::DMatrix;
 
 use crate::data::Data;
@@ -55,8 +55,10 @@ pub struct PolicyData {
     m1j1: Vec<f64>,
     w: Vec<f64>,
     wf: Vec<f64>,
-    mt: Mat<f64>,
-    rhs: Mat<f64>,
+    /// Mt, row-major n x n (symmetric, so also column-major for faer).
+    mt: Vec<f64>,
+    /// The two right-hand sides [ft | ft_f], column-major n x 2.
+    rhs: Vec<f64>,
     stack: MemBuffer,
     /// The last acceleration (also what [`crate::rollout`] integrates).
     pub qdd: Vec<f64>,
@@ -155,8 +157,8 @@ impl Policy {
             m1j1: vec![0.0; d1 * n],
             w: vec![0.0; d1],
             wf: vec![0.0; d1],
-            mt: Mat::zeros(n, n),
-            rhs: Mat::zeros(n, 2),
+            mt: vec![0.0; n * n],
+            rhs: vec![0.0; 2 * n],
             stack: MemBuffer::new(req),
             qdd: vec![0.0; n],
             damping: 0.0,
@@ -265,43 +267,55 @@ impl Policy {
         };
 
         // Pullback: Mt = c * J1^T M1 J1 + M2 (c = 2 for NGF: Mt_f = Mt_1), ft = J1^T w + M2 a2.
+        // J1 is sparse (palm rows touch the arm, eigenspace rows the hand), so Mt is built
+        // from rows of A = M1 J1 weighted by the non-zero entries of J1.
         for r in 0..d1 {
-            for c in 0..n {
-                let mut acc = 0.0;
-                for s in 0..d1 {
-                    acc += d.m1[r * d1 + s] * d.j1[s * n + c];
+            let a = &mut d.m1j1[r * n..(r + 1) * n];
+            a.fill(0.0);
+            for s in 0..d1 {
+                let m = d.m1[r * d1 + s];
+                for (ac, &j) in a.iter_mut().zip(&d.j1[s * n..(s + 1) * n]) {
+                    *ac += m * j;
                 }
-                d.m1j1[r * n + c] = acc;
             }
         }
         let scale = if ngf { 2.0 } else { 1.0 };
-        for i in 0..n {
-            for j in 0..n {
-                let mut acc = 0.0;
-                for r in 0..d1 {
-                    acc += d.j1[r * n + i] * d.m1j1[r * n + j];
+        d.mt.copy_from_slice(&d.m2);
+        for r in 0..d1 {
+            let a = &d.m1j1[r * n..(r + 1) * n];
+            for i in 0..n {
+                let jri = d.j1[r * n + i];
+                if jri != 0.0 {
+                    let c = scale * jri;
+                    for (mt, &av) in d.mt[i * n..(i + 1) * n].iter_mut().zip(a) {
+                        *mt += c * av;
+                    }
                 }
-                d.mt[(i, j)] = scale * acc + d.m2[i * n + j];
             }
+        }
+        for i in 0..n {
             let mut ft = dot(&d.m2[i * n..(i + 1) * n], accel2);
             let mut ftf = 0.0;
             for r in 0..d1 {
                 ft += d.j1[r * n + i] * d.w[r];
                 ftf += d.j1[r * n + i] * d.wf[r];
             }
-            d.rhs[(i, 0)] = ft;
-            d.rhs[(i, 1)] = if ngf { ftf } else { 0.0 };
+            d.rhs[i] = ft;
+            d.rhs[n + i] = if ngf { ftf } else { 0.0 };
         }
 
         // One factorisation, two solves.
+        // Mt is symmetric, so its row-major buffer is also its column-major one.
         let stack = MemStack::new(&mut d.stack);
-        llt::factor::cholesky_in_place(d.mt.as_mut(), Default::default(), Par::Seq, stack, Default::default())
+        let mut mt = MatMut::from_column_major_slice_mut(&mut d.mt, n, n);
+        llt::factor::cholesky_in_place(mt.as_mut(), Default::default(), Par::Seq, stack, Default::default())
             .map_err(|llt::factor::LltError::NonPositivePivot { index }| EvalError::NotPositiveDefinite(index))?;
-        llt::solve::solve_in_place(d.mt.as_ref(), d.rhs.as_mut(), Par::Seq, stack);
+        let rhs = MatMut::from_column_major_slice_mut(&mut d.rhs, n, 2);
+        llt::solve::solve_in_place(mt.as_ref(), rhs, Par::Seq, stack);
 
         if !ngf {
             for i in 0..n {
-                d.qdd[i] = -d.rhs[(i, 0)];
+                d.qdd[i] = -d.rhs[i];
             }
             return Ok(());
         }
@@ -310,10 +324,10 @@ impl Policy {
         let b = softplus(d.scratch[4].output()[0]);
         d.damping = b;
         let qq = dot(qd, qd);
-        let proj = if qq > 1e-12 { (0..n).map(|i| qd[i] * d.rhs[(i, 0)]).sum::<f64>() / qq } else { 0.0 };
+        let proj = if qq > 1e-12 { dot(qd, &d.rhs[..n]) / qq } else { 0.0 };
         for i in 0..n {
-            let a_geo = d.rhs[(i, 0)] - qd[i] * proj;
-            d.qdd[i] = -a_geo - d.rhs[(i, 1)] - b * qd[i];
+            let a_geo = d.rhs[i] - qd[i] * proj;
+            d.qdd[i] = -a_geo - d.rhs[n + i] - b * qd[i];
         }
         Ok(())
     }

@@ -4,7 +4,7 @@
 mod common;
 
 use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::cell::Cell;
 
 use fabric_core::{
     forward_kinematics, forward_velocities, frame_jacobian, gravity_torques, point_jacobian,
@@ -13,18 +13,26 @@ use fabric_core::{
 use nalgebra::DMatrix;
 
 struct Counting;
-static ALLOCS: AtomicUsize = AtomicUsize::new(0);
+
+thread_local! {
+    // Per thread, so tests running in parallel do not count each other's allocations.
+    static ALLOCS: Cell<usize> = const { Cell::new(0) };
+}
+
+fn allocations() -> usize {
+    ALLOCS.with(Cell::get)
+}
 
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        ALLOCS.fetch_add(1, Ordering::SeqCst);
+        ALLOCS.with(|c| c.set(c.get() + 1));
         unsafe { System.alloc(l) }
     }
     unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
         unsafe { System.dealloc(p, l) }
     }
     unsafe fn realloc(&self, p: *mut u8, l: Layout, s: usize) -> *mut u8 {
-        ALLOCS.fetch_add(1, Ordering::SeqCst);
+        ALLOCS.with(|c| c.set(c.get() + 1));
         unsafe { System.realloc(p, l, s) }
     }
 }
@@ -50,7 +58,7 @@ fn evaluations_do_not_allocate() {
     let mut tau = vec![0.0; n];
     let zeros = vec![0.0; n];
 
-    let before = ALLOCS.load(Ordering::SeqCst);
+    let before = allocations();
     let mut sink = 0.0;
     for (q, qd) in &states {
         forward_kinematics(&model, &mut data, q).unwrap();
@@ -67,7 +75,7 @@ fn evaluations_do_not_allocate() {
         assert!(forward_kinematics(&model, &mut data, &q[1..]).is_err());
         assert!(frame_jacobian(&model, &data, frames[0], &mut j3).is_err());
     }
-    let after = ALLOCS.load(Ordering::SeqCst);
+    let after = allocations();
     assert!(sink.is_finite());
     assert_eq!(
         after - before,
@@ -75,4 +83,33 @@ fn evaluations_do_not_allocate() {
         "{} heap allocations during evaluation",
         after - before
     );
+}
+
+#[test]
+fn policy_steps_do_not_allocate() {
+    let model = common::kuka_allegro();
+    let mut rng = common::Rng(2);
+    for kind in ["ngf", "rmp", "nn"] {
+        let bytes = common::random_policy(&model, kind, &[128, 64], 4, 1.0);
+        let policy = fabric_core::Policy::from_bytes(&bytes, &model, None).unwrap();
+        let mut d = policy.data();
+        let (q, qd, p) = (rng.vec(23, -1.0, 1.0), rng.vec(23, -1.0, 1.0), rng.vec(14, -1.0, 1.0));
+        let steps = 50;
+        let (mut qs, mut qds) = (vec![0.0; (steps + 1) * 23], vec![0.0; (steps + 1) * 23]);
+        policy.acceleration(&mut d, &q, &qd, &p).unwrap(); // warm
+        let before = allocations();
+        for _ in 0..20 {
+            policy.acceleration(&mut d, &q, &qd, &p).unwrap();
+        }
+        fabric_core::rollout(&policy, &mut d, &q, &qd, &p, steps, 0.01, &mut qs, &mut qds).unwrap();
+        let after = allocations();
+        assert_eq!(after - before, 0, "{kind}: {} allocations", after - before);
+    }
+}
+
+#[test]
+fn the_counter_sees_allocations() {
+    let before = allocations();
+    let v = std::hint::black_box(vec![1u8; 16]);
+    assert!(allocations() > before && v.len() == 16);
 }

@@ -21,6 +21,7 @@ from ngf_rt.train.policies import (
     NNPolicy,
     Policy,
     RMPPolicy,
+    TaskSpacePolicy,
     network_shapes,
     rollout,
 )
@@ -32,6 +33,7 @@ __all__ = [
     "NNPolicy",
     "Policy",
     "RMPPolicy",
+    "TaskSpacePolicy",
     "TorchKinematics",
     "fit_hand_pca",
     "load_policy",

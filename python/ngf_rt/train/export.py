@@ -21,7 +21,13 @@ from safetensors import SafetensorError, safe_open
 from safetensors.numpy import save_file
 
 import ngf_rt
-from ngf_rt.train.policies import POLICY_KINDS, NNPolicy, Policy, network_shapes
+from ngf_rt.train.policies import (
+    POLICY_KINDS,
+    NNPolicy,
+    Policy,
+    TaskSpacePolicy,
+    network_shapes,
+)
 
 __all__ = ["FORMAT", "VERSION", "load_policy", "save_policy"]
 
@@ -102,7 +108,11 @@ def save_policy(
             f"save_policy: {len(features)} feature_names for a policy with "
             f"{policy.n_features} features"
         )
-    if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
+    if (
+        isinstance(dt, bool)
+        or not isinstance(dt, (int, float))
+        or not (math.isfinite(dt) and dt > 0)
+    ):
         raise ValueError(f"save_policy: dt must be a positive finite number, got {dt!r}")
     meta: dict[str, Any] = {
         "format": FORMAT,
@@ -111,9 +121,11 @@ def save_policy(
         "dof": policy.dof,
         "joint_names": list(policy.joint_names),
     }
-    if kind != "nn":
+    if isinstance(policy, TaskSpacePolicy):
         meta["palm_frame"] = policy.palm_frame
-    meta["hand_joints"] = [] if kind == "nn" else list(policy.hand_joints)
+        meta["hand_joints"] = list(policy.hand_joints)
+    else:
+        meta["hand_joints"] = []
     meta["feature_names"] = features
     meta["dt"] = float(dt)
     meta["networks"] = {
@@ -136,9 +148,13 @@ def save_policy(
         name: np.ascontiguousarray(t.detach().cpu().numpy(), dtype=np.float64)
         for name, t in policy.state_dict().items()
     }
-    n_h, k = (0, 0) if kind == "nn" else tuple(policy.hand_pca.basis.shape)
+    n_h, k = tuple(policy.hand_pca.basis.shape) if isinstance(policy, TaskSpacePolicy) else (0, 0)
     _check_tensors(tensors, _expected_tensors(meta, n_h, k), "save_policy")
-    save_file(tensors, str(path), metadata={METADATA_KEY: json.dumps(meta)})
+    try:
+        text = json.dumps(meta, allow_nan=False)  # strict JSON: the Rust reader refuses NaN
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"save_policy: metadata is not strict JSON (task/training?): {e}") from e
+    save_file(tensors, str(path), metadata={METADATA_KEY: text})
 
 
 def _is_int(v: object) -> bool:
@@ -209,23 +225,18 @@ def _check_metadata(meta: Any, robot: ngf_rt.Robot, where: str) -> None:
                 raise ValueError(f"{where}: network {name!r}: {key!r} must be a positive int")
 
 
-def load_policy(
-    path: PathLike,
-    robot: ngf_rt.Robot,
-    *,
-    urdf_path: PathLike | None = None,
-    ignore_urdf_sha256: bool = False,
-) -> Policy:
+def load_policy(path: PathLike, robot: ngf_rt.Robot, *, check_urdf: bool = True) -> Policy:
     """Read a policy file into the matching torch policy module (float64, eval mode).
 
     Args:
         path: the policy file.
         robot: the robot it is run with; joint names, palm frame and hand joints must exist
             in it (and the joint order must be the robot's).
-        urdf_path: the URDF `robot` was loaded from. When the file records `urdf_sha256`, the
-            digest of this file must match it; such a file needs `urdf_path` (the robot object
-            cannot say where it came from) unless `ignore_urdf_sha256` is set.
-        ignore_urdf_sha256: skip the URDF digest check.
+        check_urdf: when the file records `urdf_sha256`, it must equal `robot.urdf_sha256`
+            (the digest of the robot's URDF text); `False` skips that check.
+
+    Returns:
+        The policy module; the file's JSON metadata is kept as its `metadata` attribute.
 
     Raises:
         ValueError: the file is not a valid policy file for this robot (the message says why).
@@ -250,18 +261,11 @@ def load_policy(
     _check_metadata(meta, robot, where)
     kind = meta["policy"]
 
-    if "urdf_sha256" in meta and not ignore_urdf_sha256:
-        if urdf_path is None:
-            raise ValueError(
-                f"{where}: records urdf_sha256; pass urdf_path= to verify it "
-                "(or ignore_urdf_sha256=True)"
-            )
-        digest = _sha256(urdf_path)
-        if digest != meta["urdf_sha256"]:
-            raise ValueError(
-                f"{where}: urdf_sha256 {meta['urdf_sha256']} does not match {str(urdf_path)!r} "
-                f"({digest})"
-            )
+    if check_urdf and "urdf_sha256" in meta and meta["urdf_sha256"] != robot.urdf_sha256:
+        raise ValueError(
+            f"{where}: urdf_sha256 {meta['urdf_sha256']!r} does not match the robot's URDF "
+            f"({robot.urdf_sha256}); pass check_urdf=False to load it anyway"
+        )
 
     n_features = len(meta["feature_names"])
     nets = meta["networks"]

@@ -37,6 +37,7 @@ from ngf_rt.train.nets import MLP, metric_from_raw, softplus, tril_size
 __all__ = [
     "NGFPolicy",
     "Policy",
+    "TaskSpacePolicy",
     "NNPolicy",
     "RMPPolicy",
     "HandPCA",
@@ -199,7 +200,7 @@ class Policy(nn.Module):
         return rollout(self, q0, qd0, p, steps, dt)
 
 
-class _TaskSpacePolicy(Policy):
+class TaskSpacePolicy(Policy):
     """NGF and RMP: the stacked task space (palm + hand eigenspace) and configuration space."""
 
     def __init__(
@@ -284,7 +285,7 @@ def _dot(a: Tensor, b: Tensor) -> Tensor:
     return (a * b).sum(dim=-1, keepdim=True)
 
 
-class NGFPolicy(_TaskSpacePolicy):
+class NGFPolicy(TaskSpacePolicy):
     """Neural geometric fabric (spec "NGF acceleration", the complete form).
 
     Networks: `h_task`, `h_config`, `metric_task`, `metric_config`, `damping`.
@@ -352,7 +353,7 @@ class NGFPolicy(_TaskSpacePolicy):
         }
 
 
-class RMPPolicy(_TaskSpacePolicy):
+class RMPPolicy(TaskSpacePolicy):
     """Riemannian motion policy baseline (spec "Baselines", `rmp`).
 
     Networks: `a_task`, `a_config`, `metric_task`, `metric_config`.
