@@ -13,15 +13,11 @@ import math
 
 import numpy as np
 import pytest
-
-import ngf_rt
-
-torch = pytest.importorskip("torch")
-pytest.importorskip("safetensors")
-
+import torch  # noqa: E402  (the test extra installs it; a missing torch is a failure)
 from safetensors import safe_open  # noqa: E402
 from safetensors.numpy import save_file  # noqa: E402
 
+import ngf_rt
 from ngf_rt.train import (  # noqa: E402
     MLP,
     NGFPolicy,
@@ -145,7 +141,8 @@ def test_kinematics_refuse_unknown_frame(robot):
 
 
 def test_softplus_exact():
-    mpmath = pytest.importorskip("mpmath")
+    import mpmath
+
     mpmath.mp.dps = 50
     z = np.concatenate([np.linspace(-40, 40, 801), [19.9, 20.0, 20.1, 25.0, 30.0, 0.0, -1e-3]])
     ours = softplus(torch.from_numpy(z)).numpy()
@@ -668,7 +665,6 @@ def test_save_refuses_bad_arguments(robot, tmp_path):
         save_policy(pol, tmp_path / "x.safetensors", dt=0.0, feature_names=["a"] * N_FEATURES)
 
 
-@pytest.mark.skipif(not hasattr(ngf_rt, "Policy"), reason="no Rust policy runtime in this build")
 @pytest.mark.parametrize("kind", ["ngf", "rmp", "nn"])
 def test_file_runs_the_same_in_rust(robot, tmp_path, kind):
     """A file written here gives the torch accelerations and rollouts in the Rust runtime."""

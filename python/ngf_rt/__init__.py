@@ -1,7 +1,8 @@
 """ngf_rt: neural geometric fabrics, trained in torch and run in Rust.
 
 The runtime (this package's top level) never imports torch: `Robot` gives URDF kinematics and
-gravity torques, `Policy` runs a policy file (Algorithms 1 and 2), both from the compiled core. Training lives in `ngf_rt.train` (needs torch).
+gravity torques, `Policy` runs a policy file (Algorithms 1 and 2), both from the compiled core.
+Training lives in `ngf_rt.train` (needs torch).
 """
 
 from __future__ import annotations
