@@ -8,6 +8,9 @@
 //! of the actuated joints (revolute, continuous, prismatic; not fixed, not mimic); every position,
 //! Jacobian and acceleration is expressed in the axes of the root link ("world").
 
+// Index loops mirror the formulas (q[i], M[i][j]); iterator rewrites would obscure them.
+#![allow(clippy::needless_range_loop)]
+
 pub mod data;
 pub mod error;
 pub mod jacobian;
@@ -26,7 +29,7 @@ pub use error::{EvalError, ModelError, PolicyError};
 pub use jacobian::{frame_jacobian, point_jacobian};
 pub use kinematics::{forward_kinematics, forward_velocities, point_jdot_qdot};
 pub use model::{AxisKind, FrameId, JointKind, Link, Model, GRAVITY};
-pub use rnea::{gravity_torques, rnea};
 pub use policy::{Policy, PolicyData};
 pub use policy_file::{PolicyFile, PolicyKind};
+pub use rnea::{gravity_torques, rnea};
 pub use rollout::{euler_step, rollout};

@@ -13,24 +13,36 @@ pub const fn tril_len(d: usize) -> usize {
 
 /// `M = L L^T` (row-major d x d into `m`), `L` filled from `raw` in `torch.tril_indices(d, d)`
 /// order (row-major over the lower triangle), its diagonal `softplus(.) + 1e-5`. `l` is d x d
-/// scratch.
+/// scratch (it receives `L^T`).
 pub fn metric_from_raw(raw: &[f64], d: usize, l: &mut [f64], m: &mut [f64]) {
     debug_assert_eq!(raw.len(), tril_len(d));
+    // `l` holds L^T (row c = column c of L), so each row of M is a sum of contiguous rows.
     l.fill(0.0);
     let mut k = 0;
     for i in 0..d {
         for j in 0..=i {
-            l[i * d + j] = if i == j { softplus(raw[k]) + 1e-5 } else { raw[k] };
+            l[j * d + i] = if i == j {
+                softplus(raw[k]) + 1e-5
+            } else {
+                raw[k]
+            };
             k += 1;
         }
     }
+    // M_ij = sum_{c <= j} L_ic L_jc for j <= i: row i of M gets L_ic * (row c of L^T).
     for i in 0..d {
-        for j in 0..=i {
-            // L is lower triangular: (L L^T)_ij = sum_{c <= min(i, j)} L_ic L_jc.
-            let (li, lj) = (&l[i * d..i * d + j + 1], &l[j * d..j * d + j + 1]);
-            let acc: f64 = li.iter().zip(lj).map(|(a, b)| a * b).sum();
-            m[i * d + j] = acc;
-            m[j * d + i] = acc;
+        let row = &mut m[i * d..i * d + i + 1];
+        row.fill(0.0);
+        for c in 0..=i {
+            let lic = l[c * d + i];
+            for (mj, &lt) in row[c..].iter_mut().zip(&l[c * d + c..c * d + i + 1]) {
+                *mj += lic * lt;
+            }
+        }
+    }
+    for i in 0..d {
+        for j in 0..i {
+            m[j * d + i] = m[i * d + j];
         }
     }
 }
@@ -55,7 +67,7 @@ mod tests {
         let mut m = [0.0; 4];
         metric_from_raw(&[0.0, 3.0, 0.0], 2, &mut l, &mut m);
         let s = softplus(0.0) + 1e-5;
-        assert_eq!(l, [s, 0.0, 3.0, s]);
+        assert_eq!(l, [s, 3.0, 0.0, s]); // L^T
         assert_eq!(m, [s * s, 3.0 * s, 3.0 * s, 9.0 + s * s]);
     }
 }

@@ -7,6 +7,19 @@
 //! forward product is a sequence of contiguous axpy updates that the compiler vectorises
 //! without reordering any sum (each output accumulates its inputs in index order).
 
+/// Writes the indices of the non-zero entries of `x` to the front of `out`; returns how many.
+/// Branch-free: which ReLU units are active is data-dependent, so a branch would mispredict
+/// about half the time.
+#[inline]
+fn nonzero_indices(x: &[f64], out: &mut [usize]) -> usize {
+    let mut m = 0;
+    for (j, &v) in x.iter().enumerate() {
+        out[m] = j;
+        m += (v != 0.0) as usize;
+    }
+    m
+}
+
 /// One affine layer, weights stored transposed: `w_t[j * outputs + o] = W[o][j]`.
 #[derive(Debug, Clone)]
 pub struct Layer {
@@ -31,7 +44,13 @@ impl Layer {
                 w_t[j * outputs + o] = weight[o * inputs + j];
             }
         }
-        Layer { inputs, outputs, w_t, w: weight.to_vec(), bias: bias.to_vec() }
+        Layer {
+            inputs,
+            outputs,
+            w_t,
+            w: weight.to_vec(),
+            bias: bias.to_vec(),
+        }
     }
 
     /// `y = W x + b`. Inputs that are exactly zero (half of them after a ReLU) are skipped:
@@ -39,13 +58,7 @@ impl Layer {
     /// once per four inputs while still accumulating its terms in input order.
     #[inline]
     fn forward(&self, x: &[f64], y: &mut [f64], active: &mut [usize]) {
-        let mut m = 0;
-        for (j, &v) in x.iter().enumerate() {
-            if v != 0.0 {
-                active[m] = j;
-                m += 1;
-            }
-        }
+        let m = nonzero_indices(x, active);
         kernels::affine(&self.w_t, self.outputs, x, &active[..m], &self.bias, y);
     }
 
@@ -53,14 +66,15 @@ impl Layer {
     /// `g_out` (the same kernel as the forward pass; `zeros` is a zero "bias").
     #[inline]
     fn backward(&self, g_out: &[f64], g_in: &mut [f64], active: &mut [usize], zeros: &[f64]) {
-        let mut m = 0;
-        for (o, &v) in g_out.iter().enumerate() {
-            if v != 0.0 {
-                active[m] = o;
-                m += 1;
-            }
-        }
-        kernels::affine(&self.w, self.inputs, g_out, &active[..m], &zeros[..self.inputs], g_in);
+        let m = nonzero_indices(g_out, active);
+        kernels::affine(
+            &self.w,
+            self.inputs,
+            g_out,
+            &active[..m],
+            &zeros[..self.inputs],
+            g_in,
+        );
     }
 }
 
@@ -111,7 +125,11 @@ impl Mlp {
     /// Evaluates the network on `u`; the output stays in the scratch (see [`MlpScratch::output`]).
     pub fn forward(&self, u: &[f64], s: &mut MlpScratch) {
         debug_assert_eq!(u.len(), self.inputs());
-        for ((z, &x), (&m, &sd)) in s.acts[0].iter_mut().zip(u).zip(self.in_mean.iter().zip(&self.in_std)) {
+        for ((z, &x), (&m, &sd)) in s.acts[0]
+            .iter_mut()
+            .zip(u)
+            .zip(self.in_mean.iter().zip(&self.in_std))
+        {
             *z = (x - m) / sd;
         }
         let last = self.layers.len().saturating_sub(1);
@@ -168,7 +186,14 @@ impl MlpScratch {
 /// same order); AVX2 only widens the vectors.
 mod kernels {
     #[inline(always)]
-    fn affine_generic(w_t: &[f64], outputs: usize, x: &[f64], active: &[usize], bias: &[f64], y: &mut [f64]) {
+    fn affine_generic(
+        w_t: &[f64],
+        outputs: usize,
+        x: &[f64],
+        active: &[usize],
+        bias: &[f64],
+        y: &mut [f64],
+    ) {
         y.copy_from_slice(bias);
         let rows = |j: usize| &w_t[j * outputs..(j + 1) * outputs];
         let mut blocks = active.chunks_exact(4);
@@ -194,12 +219,26 @@ mod kernels {
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    unsafe fn affine_avx2(w_t: &[f64], outputs: usize, x: &[f64], active: &[usize], bias: &[f64], y: &mut [f64]) {
+    unsafe fn affine_avx2(
+        w_t: &[f64],
+        outputs: usize,
+        x: &[f64],
+        active: &[usize],
+        bias: &[f64],
+        y: &mut [f64],
+    ) {
         affine_generic(w_t, outputs, x, active, bias, y)
     }
 
     #[inline]
-    pub(super) fn affine(w_t: &[f64], outputs: usize, x: &[f64], active: &[usize], bias: &[f64], y: &mut [f64]) {
+    pub(super) fn affine(
+        w_t: &[f64],
+        outputs: usize,
+        x: &[f64],
+        active: &[usize],
+        bias: &[f64],
+        y: &mut [f64],
+    ) {
         #[cfg(target_arch = "x86_64")]
         {
             if std::arch::is_x86_feature_detected!("avx2") {

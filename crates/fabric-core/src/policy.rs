@@ -67,22 +67,45 @@ pub struct PolicyData {
 }
 
 /// Network slots in [`PolicyData::scratch`], in this order per kind.
-const NGF_NETS: [&str; 5] = ["h_task", "h_config", "metric_task", "metric_config", "damping"];
+const NGF_NETS: [&str; 5] = [
+    "h_task",
+    "h_config",
+    "metric_task",
+    "metric_config",
+    "damping",
+];
 const RMP_NETS: [&str; 4] = ["a_task", "a_config", "metric_task", "metric_config"];
 const NN_NETS: [&str; 1] = ["accel"];
 
 impl Policy {
     /// Validates a policy file's bytes against `model`. `urdf_sha256`: the digest to compare
     /// with the file's `urdf_sha256` (None skips the check).
-    pub fn from_bytes(bytes: &[u8], model: &Model, urdf_sha256: Option<&str>) -> Result<Self, PolicyError> {
+    pub fn from_bytes(
+        bytes: &[u8],
+        model: &Model,
+        urdf_sha256: Option<&str>,
+    ) -> Result<Self, PolicyError> {
         let file = read_policy(bytes, model, urdf_sha256)?;
         let palm = match &file.palm_frame {
             Some(f) => model.frame_id(f).expect("validated"),
             None => FrameId(0),
         };
-        let hand_idx = file.hand_joints.iter().map(|h| model.joint_index(h).expect("validated")).collect();
+        let hand_idx = file
+            .hand_joints
+            .iter()
+            .map(|h| model.joint_index(h).expect("validated"))
+            .collect();
         let (n, np, k) = (model.dof(), file.feature_names.len(), file.k);
-        Ok(Policy { model: model.clone(), palm, hand_idx, n, np, k, d1: 3 + k, file })
+        Ok(Policy {
+            model: model.clone(),
+            palm,
+            hand_idx,
+            n,
+            np,
+            k,
+            d1: 3 + k,
+            file,
+        })
     }
 
     /// Reads and validates a policy file.
@@ -148,7 +171,9 @@ impl Policy {
             u_task_vel: vec![0.0; 2 * d1 + np],
             u_config: vec![0.0; n + np],
             u_config_vel: vec![0.0; 2 * n + np],
-            scratch: (0..self.net_names().len()).map(|s| self.net(s).scratch()).collect(),
+            scratch: (0..self.net_names().len())
+                .map(|s| self.net(s).scratch())
+                .collect(),
             grad: vec![0.0; d1],
             l1: vec![0.0; d1 * d1],
             m1: vec![0.0; d1 * d1],
@@ -166,7 +191,13 @@ impl Policy {
     }
 
     /// `qdd` for state `(q, qd)` and features `p`, into `data.qdd`. Allocation-free.
-    pub fn acceleration(&self, d: &mut PolicyData, q: &[f64], qd: &[f64], p: &[f64]) -> Result<(), EvalError> {
+    pub fn acceleration(
+        &self,
+        d: &mut PolicyData,
+        q: &[f64],
+        qd: &[f64],
+        p: &[f64],
+    ) -> Result<(), EvalError> {
         check_len("q", q, self.n)?;
         check_len("qd", qd, self.n)?;
         check_len("p", p, self.np)?;
@@ -174,11 +205,17 @@ impl Policy {
             PolicyKind::Nn => self.nn(d, q, qd, p),
             PolicyKind::Ngf | PolicyKind::Rmp => self.fabric(d, q, qd, p)?,
         }
-        d.damping = if self.file.kind == PolicyKind::Ngf { d.damping } else { 0.0 };
+        d.damping = if self.file.kind == PolicyKind::Ngf {
+            d.damping
+        } else {
+            0.0
+        };
         if d.qdd.iter().all(|v| v.is_finite()) {
             Ok(())
         } else {
-            Err(EvalError::NonFinite { what: "the policy's acceleration" })
+            Err(EvalError::NonFinite {
+                what: "the policy's acceleration",
+            })
         }
     }
 
@@ -220,7 +257,13 @@ impl Policy {
         Ok(())
     }
 
-    fn fabric(&self, d: &mut PolicyData, q: &[f64], qd: &[f64], p: &[f64]) -> Result<(), EvalError> {
+    fn fabric(
+        &self,
+        d: &mut PolicyData,
+        q: &[f64],
+        qd: &[f64],
+        p: &[f64],
+    ) -> Result<(), EvalError> {
         let (n, d1) = (self.n, self.d1);
         let ngf = self.file.kind == PolicyKind::Ngf;
         self.task_space(d, q, qd)?;
@@ -258,7 +301,10 @@ impl Policy {
             concat2(&mut d.u_config, q, p);
             self.net(1).forward(&d.u_config, &mut d.scratch[1]);
             let speed2 = dot(qd, qd);
-            d.qdd.iter_mut().zip(d.scratch[1].output()).for_each(|(a, h)| *a = h * speed2);
+            d.qdd
+                .iter_mut()
+                .zip(d.scratch[1].output())
+                .for_each(|(a, h)| *a = h * speed2);
             &d.qdd
         } else {
             self.net(1).forward(&d.u_config_vel, &mut d.scratch[1]);
@@ -308,8 +354,16 @@ impl Policy {
         // Mt is symmetric, so its row-major buffer is also its column-major one.
         let stack = MemStack::new(&mut d.stack);
         let mut mt = MatMut::from_column_major_slice_mut(&mut d.mt, n, n);
-        llt::factor::cholesky_in_place(mt.as_mut(), Default::default(), Par::Seq, stack, Default::default())
-            .map_err(|llt::factor::LltError::NonPositivePivot { index }| EvalError::NotPositiveDefinite(index))?;
+        llt::factor::cholesky_in_place(
+            mt.as_mut(),
+            Default::default(),
+            Par::Seq,
+            stack,
+            Default::default(),
+        )
+        .map_err(|llt::factor::LltError::NonPositivePivot { index }| {
+            EvalError::NotPositiveDefinite(index)
+        })?;
         let rhs = MatMut::from_column_major_slice_mut(&mut d.rhs, n, 2);
         llt::solve::solve_in_place(mt.as_ref(), rhs, Par::Seq, stack);
 
@@ -324,7 +378,11 @@ impl Policy {
         let b = softplus(d.scratch[4].output()[0]);
         d.damping = b;
         let qq = dot(qd, qd);
-        let proj = if qq > 1e-12 { dot(qd, &d.rhs[..n]) / qq } else { 0.0 };
+        let proj = if qq > 1e-12 {
+            dot(qd, &d.rhs[..n]) / qq
+        } else {
+            0.0
+        };
         for i in 0..n {
             let a_geo = d.rhs[i] - qd[i] * proj;
             d.qdd[i] = -a_geo - d.rhs[n + i] - b * qd[i];

@@ -72,13 +72,22 @@ fn str_list(meta: &Value, key: &str) -> Result<Vec<String>, PolicyError> {
         .as_array()
         .ok_or_else(|| bad(format!("metadata {key:?} is not a list")))?;
     arr.iter()
-        .map(|v| v.as_str().map(str::to_owned).ok_or_else(|| bad(format!("metadata {key:?} has a non-string entry {v}"))))
+        .map(|v| {
+            v.as_str()
+                .map(str::to_owned)
+                .ok_or_else(|| bad(format!("metadata {key:?} has a non-string entry {v}")))
+        })
         .collect()
 }
 
 /// The networks a kind needs, with their (inputs, outputs), for n joints, task dimension d1
 /// and n_p features.
-fn required_networks(kind: PolicyKind, n: usize, d1: usize, np: usize) -> Vec<(&'static str, usize, usize)> {
+fn required_networks(
+    kind: PolicyKind,
+    n: usize,
+    d1: usize,
+    np: usize,
+) -> Vec<(&'static str, usize, usize)> {
     match kind {
         PolicyKind::Ngf => vec![
             ("h_task", d1 + np, d1),
@@ -98,18 +107,37 @@ fn required_networks(kind: PolicyKind, n: usize, d1: usize, np: usize) -> Vec<(&
 }
 
 /// Reads a float64 tensor of exactly `shape`, with finite values.
-fn tensor(st: &SafeTensors<'_>, name: &str, shape: &[usize], used: &mut BTreeSet<String>) -> Result<Vec<f64>, PolicyError> {
-    let t = st.tensor(name).map_err(|_| bad(format!("tensor {name:?} is missing")))?;
+fn tensor(
+    st: &SafeTensors<'_>,
+    name: &str,
+    shape: &[usize],
+    used: &mut BTreeSet<String>,
+) -> Result<Vec<f64>, PolicyError> {
+    let t = st
+        .tensor(name)
+        .map_err(|_| bad(format!("tensor {name:?} is missing")))?;
     if t.dtype() != Dtype::F64 {
-        return Err(bad(format!("tensor {name:?} has dtype {:?}, expected F64 (float64)", t.dtype())));
+        return Err(bad(format!(
+            "tensor {name:?} has dtype {:?}, expected F64 (float64)",
+            t.dtype()
+        )));
     }
     if t.shape() != shape {
-        return Err(bad(format!("tensor {name:?} has shape {:?}, expected {shape:?}", t.shape())));
+        return Err(bad(format!(
+            "tensor {name:?} has shape {:?}, expected {shape:?}",
+            t.shape()
+        )));
     }
-    let values: Vec<f64> =
-        t.data().chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().expect("8-byte chunk"))).collect();
+    let values: Vec<f64> = t
+        .data()
+        .chunks_exact(8)
+        .map(|c| f64::from_le_bytes(c.try_into().expect("8-byte chunk")))
+        .collect();
     if let Some(i) = values.iter().position(|v| !v.is_finite()) {
-        return Err(bad(format!("tensor {name:?} has a non-finite value ({}) at flat index {i}", values[i])));
+        return Err(bad(format!(
+            "tensor {name:?} has a non-finite value ({}) at flat index {i}",
+            values[i]
+        )));
     }
     used.insert(name.to_owned());
     Ok(values)
@@ -118,46 +146,80 @@ fn tensor(st: &SafeTensors<'_>, name: &str, shape: &[usize], used: &mut BTreeSet
 /// Parses and validates a policy file against `model`. `urdf_sha256`: the digest of the URDF
 /// the model was built from, compared with the file's when both are present; pass `None` to
 /// skip that check.
-pub fn read_policy(bytes: &[u8], model: &Model, urdf_sha256: Option<&str>) -> Result<PolicyFile, PolicyError> {
-    let st = SafeTensors::deserialize(bytes)
-        .map_err(|e| bad(format!("not a safetensors file, or a truncated one ({e:?})")))?;
-    let (_, header) = SafeTensors::read_metadata(bytes).map_err(|e| bad(format!("unreadable safetensors header ({e:?})")))?;
+pub fn read_policy(
+    bytes: &[u8],
+    model: &Model,
+    urdf_sha256: Option<&str>,
+) -> Result<PolicyFile, PolicyError> {
+    let st = SafeTensors::deserialize(bytes).map_err(|e| {
+        bad(format!(
+            "not a safetensors file, or a truncated one ({e:?})"
+        ))
+    })?;
+    let (_, header) = SafeTensors::read_metadata(bytes)
+        .map_err(|e| bad(format!("unreadable safetensors header ({e:?})")))?;
     let text = header
         .metadata()
         .as_ref()
         .and_then(|m| m.get("ngf_rt"))
-        .ok_or_else(|| bad("the safetensors metadata has no \"ngf_rt\" entry: not an ngf_rt policy file"))?;
-    let meta: Value = serde_json::from_str(text).map_err(|e| bad(format!("the \"ngf_rt\" metadata is not JSON ({e})")))?;
+        .ok_or_else(|| {
+            bad("the safetensors metadata has no \"ngf_rt\" entry: not an ngf_rt policy file")
+        })?;
+    let meta: Value = serde_json::from_str(text)
+        .map_err(|e| bad(format!("the \"ngf_rt\" metadata is not JSON ({e})")))?;
     if !meta.is_object() {
         return Err(bad("the \"ngf_rt\" metadata is not a JSON object"));
     }
     match meta.get("format").and_then(Value::as_str) {
         Some("ngf_rt.policy") => {}
-        other => return Err(bad(format!("format is {other:?}, expected \"ngf_rt.policy\""))),
+        other => {
+            return Err(bad(format!(
+                "format is {other:?}, expected \"ngf_rt.policy\""
+            )))
+        }
     }
     match meta.get("version").and_then(Value::as_i64) {
         Some(1) => {}
-        _ => return Err(bad(format!("version is {}, this reader knows version 1", meta.get("version").unwrap_or(&Value::Null)))),
+        _ => {
+            return Err(bad(format!(
+                "version is {}, this reader knows version 1",
+                meta.get("version").unwrap_or(&Value::Null)
+            )))
+        }
     }
     let kind = match meta.get("policy").and_then(Value::as_str) {
         Some("ngf") => PolicyKind::Ngf,
         Some("rmp") => PolicyKind::Rmp,
         Some("nn") => PolicyKind::Nn,
-        other => return Err(bad(format!("unknown policy kind {other:?} (known: \"ngf\", \"rmp\", \"nn\")"))),
+        other => {
+            return Err(bad(format!(
+                "unknown policy kind {other:?} (known: \"ngf\", \"rmp\", \"nn\")"
+            )))
+        }
     };
 
     let n = model.dof();
-    let dof = meta.get("dof").and_then(Value::as_u64).ok_or_else(|| bad("metadata \"dof\" is missing or not an integer"))?;
+    let dof = meta
+        .get("dof")
+        .and_then(Value::as_u64)
+        .ok_or_else(|| bad("metadata \"dof\" is missing or not an integer"))?;
     if dof as usize != n {
-        return Err(PolicyError::Robot(format!("dof mismatch: the policy has {dof} joints, the robot has {n}")));
+        return Err(PolicyError::Robot(format!(
+            "dof mismatch: the policy has {dof} joints, the robot has {n}"
+        )));
     }
     let joint_names = str_list(&meta, "joint_names")?;
     if joint_names.len() != n {
-        return Err(bad(format!("joint_names has {} names, dof is {n}", joint_names.len())));
+        return Err(bad(format!(
+            "joint_names has {} names, dof is {n}",
+            joint_names.len()
+        )));
     }
     for name in &joint_names {
         if model.joint_index(name).is_none() {
-            return Err(PolicyError::Robot(format!("joint {name:?} of the policy is not an actuated joint of the robot")));
+            return Err(PolicyError::Robot(format!(
+                "joint {name:?} of the policy is not an actuated joint of the robot"
+            )));
         }
     }
     if joint_names != model.joint_names {
@@ -168,9 +230,14 @@ pub fn read_policy(bytes: &[u8], model: &Model, urdf_sha256: Option<&str>) -> Re
     }
     let feature_names = str_list(&meta, "feature_names")?;
     let np = feature_names.len();
-    let dt = meta.get("dt").and_then(Value::as_f64).ok_or_else(|| bad("metadata \"dt\" is missing or not a number"))?;
+    let dt = meta
+        .get("dt")
+        .and_then(Value::as_f64)
+        .ok_or_else(|| bad("metadata \"dt\" is missing or not a number"))?;
     if !(dt.is_finite() && dt > 0.0) {
-        return Err(bad(format!("dt must be a positive finite number of seconds, got {dt}")));
+        return Err(bad(format!(
+            "dt must be a positive finite number of seconds, got {dt}"
+        )));
     }
 
     let mut used = BTreeSet::new();
@@ -183,19 +250,29 @@ pub fn read_policy(bytes: &[u8], model: &Model, urdf_sha256: Option<&str>) -> Re
             .ok_or_else(|| bad("metadata \"palm_frame\" is missing or not a string"))?
             .to_owned();
         if model.frame_id(&palm).is_none() {
-            return Err(PolicyError::Robot(format!("palm_frame {palm:?} is not a frame of the robot")));
+            return Err(PolicyError::Robot(format!(
+                "palm_frame {palm:?} is not a frame of the robot"
+            )));
         }
         let hand = str_list(&meta, "hand_joints")?;
         for h in &hand {
             if model.joint_index(h).is_none() {
-                return Err(PolicyError::Robot(format!("hand joint {h:?} is not an actuated joint of the robot")));
+                return Err(PolicyError::Robot(format!(
+                    "hand joint {h:?} is not an actuated joint of the robot"
+                )));
             }
         }
         let nh = hand.len();
-        let info = st.tensor("hand_pca.basis").map_err(|_| bad("tensor \"hand_pca.basis\" is missing"))?;
+        let info = st
+            .tensor("hand_pca.basis")
+            .map_err(|_| bad("tensor \"hand_pca.basis\" is missing"))?;
         let k = match info.shape() {
             [r, k] if *r == nh && *k >= 1 && *k <= nh => *k,
-            s => return Err(bad(format!("tensor \"hand_pca.basis\" has shape {s:?}, expected [{nh}, k] with 1 <= k <= {nh}"))),
+            s => {
+                return Err(bad(format!(
+                "tensor \"hand_pca.basis\" has shape {s:?}, expected [{nh}, k] with 1 <= k <= {nh}"
+            )))
+            }
         };
         let basis = tensor(&st, "hand_pca.basis", &[nh, k], &mut used)?;
         let mean = tensor(&st, "hand_pca.mean", &[nh], &mut used)?;
@@ -219,25 +296,45 @@ pub fn read_policy(bytes: &[u8], model: &Model, urdf_sha256: Option<&str>) -> Re
     let required = required_networks(kind, n, d1, np);
     for name in nets_meta.keys() {
         if !required.iter().any(|(r, _, _)| r == name) {
-            return Err(bad(format!("network {name:?} is not part of a {:?} policy", kind.as_str())));
+            return Err(bad(format!(
+                "network {name:?} is not part of a {:?} policy",
+                kind.as_str()
+            )));
         }
     }
     let mut networks = BTreeMap::new();
     for (name, inputs, outputs) in required {
-        let nm = nets_meta.get(name).ok_or_else(|| bad(format!("network {name:?} is missing from \"networks\"")))?;
+        let nm = nets_meta
+            .get(name)
+            .ok_or_else(|| bad(format!("network {name:?} is missing from \"networks\"")))?;
         let hidden: Vec<usize> = nm
             .get("hidden")
             .and_then(Value::as_array)
-            .ok_or_else(|| bad(format!("network {name:?}: \"hidden\" is missing or not a list")))?
+            .ok_or_else(|| {
+                bad(format!(
+                    "network {name:?}: \"hidden\" is missing or not a list"
+                ))
+            })?
             .iter()
             .map(|v| v.as_u64().filter(|&h| h > 0).map(|h| h as usize))
             .collect::<Option<_>>()
-            .ok_or_else(|| bad(format!("network {name:?}: \"hidden\" must be positive integers")))?;
+            .ok_or_else(|| {
+                bad(format!(
+                    "network {name:?}: \"hidden\" must be positive integers"
+                ))
+            })?;
         match nm.get("activation").and_then(Value::as_str) {
             Some("relu") => {}
-            other => return Err(bad(format!("network {name:?}: activation {other:?} is not supported (\"relu\")"))),
+            other => {
+                return Err(bad(format!(
+                    "network {name:?}: activation {other:?} is not supported (\"relu\")"
+                )))
+            }
         }
-        let (fi, fo) = (nm.get("inputs").and_then(Value::as_u64), nm.get("outputs").and_then(Value::as_u64));
+        let (fi, fo) = (
+            nm.get("inputs").and_then(Value::as_u64),
+            nm.get("outputs").and_then(Value::as_u64),
+        );
         if fi != Some(inputs as u64) || fo != Some(outputs as u64) {
             return Err(bad(format!(
                 "network {name:?}: inputs/outputs are {fi:?}/{fo:?}, expected {inputs}/{outputs} for this robot, k = {k} and {np} features"
@@ -246,7 +343,10 @@ pub fn read_policy(bytes: &[u8], model: &Model, urdf_sha256: Option<&str>) -> Re
         let in_mean = tensor(&st, &format!("{name}.in_mean"), &[inputs], &mut used)?;
         let in_std = tensor(&st, &format!("{name}.in_std"), &[inputs], &mut used)?;
         if let Some(i) = in_std.iter().position(|&s| s <= 0.0) {
-            return Err(bad(format!("tensor \"{name}.in_std\" has a non-positive entry ({}) at index {i}", in_std[i])));
+            return Err(bad(format!(
+                "tensor \"{name}.in_std\" has a non-positive entry ({}) at index {i}",
+                in_std[i]
+            )));
         }
         let mut widths = vec![inputs];
         widths.extend(&hidden);
@@ -254,16 +354,32 @@ pub fn read_policy(bytes: &[u8], model: &Model, urdf_sha256: Option<&str>) -> Re
         let mut layers = Vec::new();
         for i in 0..widths.len() - 1 {
             let (wi, wo) = (widths[i], widths[i + 1]);
-            let w = tensor(&st, &format!("{name}.layers.{i}.weight"), &[wo, wi], &mut used)?;
+            let w = tensor(
+                &st,
+                &format!("{name}.layers.{i}.weight"),
+                &[wo, wi],
+                &mut used,
+            )?;
             let b = tensor(&st, &format!("{name}.layers.{i}.bias"), &[wo], &mut used)?;
             layers.push(Layer::from_torch(&w, &b, wo, wi));
         }
-        networks.insert(name.to_owned(), Mlp { in_mean, in_std, layers });
+        networks.insert(
+            name.to_owned(),
+            Mlp {
+                in_mean,
+                in_std,
+                layers,
+            },
+        );
     }
     if let Some(extra) = st.names().into_iter().find(|t| !used.contains(*t)) {
-        return Err(bad(format!("tensor {extra:?} is not part of a {:?} policy", kind.as_str())));
+        return Err(bad(format!(
+            "tensor {extra:?} is not part of a {:?} policy",
+            kind.as_str()
+        )));
     }
-    if let (Some(want), Some(have)) = (meta.get("urdf_sha256").and_then(Value::as_str), urdf_sha256) {
+    if let (Some(want), Some(have)) = (meta.get("urdf_sha256").and_then(Value::as_str), urdf_sha256)
+    {
         if !want.eq_ignore_ascii_case(have) {
             return Err(PolicyError::Robot(format!(
                 "the policy was trained on a URDF with sha256 {want}, the robot's URDF has {have} (pass the override to load anyway)"

@@ -93,7 +93,11 @@ fn policy_steps_do_not_allocate() {
         let bytes = common::random_policy(&model, kind, &[128, 64], 4, 1.0);
         let policy = fabric_core::Policy::from_bytes(&bytes, &model, None).unwrap();
         let mut d = policy.data();
-        let (q, qd, p) = (rng.vec(23, -1.0, 1.0), rng.vec(23, -1.0, 1.0), rng.vec(14, -1.0, 1.0));
+        let (q, qd, p) = (
+            rng.vec(23, -1.0, 1.0),
+            rng.vec(23, -1.0, 1.0),
+            rng.vec(14, -1.0, 1.0),
+        );
         let steps = 50;
         let (mut qs, mut qds) = (vec![0.0; (steps + 1) * 23], vec![0.0; (steps + 1) * 23]);
         policy.acceleration(&mut d, &q, &qd, &p).unwrap(); // warm

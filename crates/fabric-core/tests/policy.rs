@@ -11,12 +11,23 @@ fn all_kinds_evaluate_finite_and_deterministic() {
     for kind in ["ngf", "rmp", "nn"] {
         let bytes = common::random_policy(&model, kind, &[128, 64], 11, 1.0);
         let policy = Policy::from_bytes(&bytes, &model, None).unwrap();
-        let (q, qd, p) = (rng.vec(23, -1.0, 1.0), rng.vec(23, -1.0, 1.0), rng.vec(14, -1.0, 1.0));
+        let (q, qd, p) = (
+            rng.vec(23, -1.0, 1.0),
+            rng.vec(23, -1.0, 1.0),
+            rng.vec(14, -1.0, 1.0),
+        );
         let mut d1 = policy.data();
         let mut d2 = policy.data();
         policy.acceleration(&mut d1, &q, &qd, &p).unwrap();
         // A dirty workspace gives the same bits.
-        policy.acceleration(&mut d2, &p.iter().chain(&q).take(23).copied().collect::<Vec<_>>(), &q, &p).unwrap();
+        policy
+            .acceleration(
+                &mut d2,
+                &p.iter().chain(&q).take(23).copied().collect::<Vec<_>>(),
+                &q,
+                &p,
+            )
+            .unwrap();
         policy.acceleration(&mut d2, &q, &qd, &p).unwrap();
         assert!(d1.qdd.iter().all(|v| v.is_finite()), "{kind}");
         assert!(d1.qdd.iter().any(|v| *v != 0.0), "{kind}");
@@ -31,7 +42,11 @@ fn rollout_is_explicit_euler() {
     let bytes = common::random_policy(&model, "ngf", &[32, 16], 3, 1.0);
     let policy = Policy::from_bytes(&bytes, &model, None).unwrap();
     let mut rng = common::Rng(8);
-    let (q0, qd0, p) = (rng.vec(23, -0.5, 0.5), rng.vec(23, -0.5, 0.5), rng.vec(14, -1.0, 1.0));
+    let (q0, qd0, p) = (
+        rng.vec(23, -0.5, 0.5),
+        rng.vec(23, -0.5, 0.5),
+        rng.vec(14, -1.0, 1.0),
+    );
     let steps = 20;
     let dt = 0.01;
     let (mut qs, mut qds) = (vec![0.0; (steps + 1) * 23], vec![0.0; (steps + 1) * 23]);

@@ -23,7 +23,9 @@ create_exception!(
 /// Maps a policy-file error to a Python exception.
 pub fn policy_err(e: PolicyError) -> PyErr {
     match &e {
-        PolicyError::Io { not_found: true, .. } => PyFileNotFoundError::new_err(e.to_string()),
+        PolicyError::Io {
+            not_found: true, ..
+        } => PyFileNotFoundError::new_err(e.to_string()),
         PolicyError::Io { .. } => PyOSError::new_err(e.to_string()),
         _ => PolicyFileError::new_err(e.to_string()),
     }
@@ -43,7 +45,9 @@ pub fn model_err(e: ModelError) -> PyErr {
 /// Evaluation errors are argument errors by the time they reach Python.
 pub fn eval_err(e: EvalError) -> PyErr {
     match e {
-        EvalError::NonFinite { .. } | EvalError::NotPositiveDefinite(_) => PyFloatingPointError::new_err(e.to_string()),
+        EvalError::NonFinite { .. } | EvalError::NotPositiveDefinite(_) => {
+            PyFloatingPointError::new_err(e.to_string())
+        }
         _ => PyValueError::new_err(e.to_string()),
     }
 }

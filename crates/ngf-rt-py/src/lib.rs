@@ -13,7 +13,10 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<robot::Robot>()?;
     m.add_class::<policy::Policy>()?;
     m.add("UrdfError", m.py().get_type::<convert::UrdfError>())?;
-    m.add("PolicyFileError", m.py().get_type::<convert::PolicyFileError>())?;
+    m.add(
+        "PolicyFileError",
+        m.py().get_type::<convert::PolicyFileError>(),
+    )?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

@@ -10,6 +10,9 @@ use pyo3::prelude::*;
 use crate::convert::{eval_err, model_err, policy_err, vector};
 use crate::robot::Robot;
 
+/// `(q, qd)`, each (steps + 1, n).
+type Trajectory<'py> = (Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>);
+
 /// A trained policy loaded from its file, evaluated without torch.
 ///
 /// `acceleration` is Algorithm 1 (for `ngf`; the baselines `rmp` and `nn` share the format),
@@ -31,15 +34,22 @@ impl Policy {
     /// what is wrong with the file.
     #[staticmethod]
     #[pyo3(signature = (path, urdf=None, check_urdf=true))]
-    fn load(py: Python<'_>, path: std::path::PathBuf, urdf: Option<&Bound<'_, PyAny>>, check_urdf: bool) -> PyResult<Self> {
+    fn load(
+        py: Python<'_>,
+        path: std::path::PathBuf,
+        urdf: Option<&Bound<'_, PyAny>>,
+        check_urdf: bool,
+    ) -> PyResult<Self> {
         let model: Model = match urdf {
             Some(obj) => match obj.cast::<Robot>() {
                 Ok(r) => r.get().model.clone(),
-                Err(_) => Model::from_urdf_file(obj.extract::<std::path::PathBuf>()?).map_err(model_err)?,
+                Err(_) => Model::from_urdf_file(obj.extract::<std::path::PathBuf>()?)
+                    .map_err(model_err)?,
             },
             None => {
                 let default = py.import("ngf_rt")?.call_method0("default_urdf")?;
-                Model::from_urdf_file(default.extract::<std::path::PathBuf>()?).map_err(model_err)?
+                Model::from_urdf_file(default.extract::<std::path::PathBuf>()?)
+                    .map_err(model_err)?
             }
         };
         let sha = check_urdf.then(|| model.urdf_sha256.clone());
@@ -93,7 +103,8 @@ impl Policy {
     /// The file's whole metadata object (training information included), as a dict.
     #[getter]
     fn metadata<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
-        py.import("json")?.call_method1("loads", (self.policy.file.metadata_json.as_str(),))
+        py.import("json")?
+            .call_method1("loads", (self.policy.file.metadata_json.as_str(),))
     }
 
     /// (n,) acceleration qdd for state (q, qd) and features p.
@@ -105,7 +116,11 @@ impl Policy {
         p: &Bound<'py, PyAny>,
     ) -> PyResult<Bound<'py, PyArray1<f64>>> {
         let (n, np) = (self.policy.dof(), self.policy.n_features());
-        let (q, qd, p) = (vector(q, "q", n)?, vector(qd, "qd", n)?, vector(p, "p", np)?);
+        let (q, qd, p) = (
+            vector(q, "q", n)?,
+            vector(qd, "qd", n)?,
+            vector(p, "p", np)?,
+        );
         let (q, qd, p) = (q.as_slice()?, qd.as_slice()?, p.as_slice()?);
         let out = PyArray1::<f64>::zeros(py, n, false);
         let mut w = out.readwrite();
@@ -132,16 +147,24 @@ impl Policy {
         p: &Bound<'py, PyAny>,
         steps: i64,
         dt: Option<f64>,
-    ) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>)> {
+    ) -> PyResult<Trajectory<'py>> {
         let (n, np) = (self.policy.dof(), self.policy.n_features());
         if steps < 0 {
-            return Err(PyValueError::new_err(format!("steps must be >= 0, got {steps}")));
+            return Err(PyValueError::new_err(format!(
+                "steps must be >= 0, got {steps}"
+            )));
         }
         let dt = dt.unwrap_or(self.policy.file.dt);
         if !(dt.is_finite() && dt > 0.0) {
-            return Err(PyValueError::new_err(format!("dt must be a positive finite number, got {dt}")));
+            return Err(PyValueError::new_err(format!(
+                "dt must be a positive finite number, got {dt}"
+            )));
         }
-        let (q0, qd0, p) = (vector(q0, "q0", n)?, vector(qd0, "qd0", n)?, vector(p, "p", np)?);
+        let (q0, qd0, p) = (
+            vector(q0, "q0", n)?,
+            vector(qd0, "qd0", n)?,
+            vector(p, "p", np)?,
+        );
         let (q0, qd0, p) = (q0.as_slice()?, qd0.as_slice()?, p.as_slice()?);
         let rows = steps as usize + 1;
         let qs = PyArray2::<f64>::zeros(py, [rows, n], false);

@@ -318,14 +318,30 @@ impl Robot {
     fn kinematic_tree<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let links = &self.model.links;
         let l = links.len();
-        let flat3 = |f: &dyn Fn(&fc::Link) -> [f64; 3]| -> Vec<f64> { links.iter().flat_map(f).collect() };
+        let flat3 =
+            |f: &dyn Fn(&fc::Link) -> [f64; 3]| -> Vec<f64> { links.iter().flat_map(f).collect() };
         let flat9 = |f: &dyn Fn(&fc::Link) -> nalgebra::Matrix3<f64>| -> Vec<f64> {
-            links.iter().flat_map(|k| f(k).transpose().as_slice().to_vec()).collect()
+            links
+                .iter()
+                .flat_map(|k| f(k).transpose().as_slice().to_vec())
+                .collect()
         };
         let out = PyDict::new(py);
-        out.set_item("link_names", links.iter().map(|k| k.name.clone()).collect::<Vec<_>>())?;
-        out.set_item("joint_names", links.iter().map(|k| k.joint_name.clone()).collect::<Vec<_>>())?;
-        let parent: Vec<i64> = links.iter().map(|k| k.parent.map_or(-1, |p| p as i64)).collect();
+        out.set_item(
+            "link_names",
+            links.iter().map(|k| k.name.clone()).collect::<Vec<_>>(),
+        )?;
+        out.set_item(
+            "joint_names",
+            links
+                .iter()
+                .map(|k| k.joint_name.clone())
+                .collect::<Vec<_>>(),
+        )?;
+        let parent: Vec<i64> = links
+            .iter()
+            .map(|k| k.parent.map_or(-1, |p| p as i64))
+            .collect();
         out.set_item("parent", PyArray1::from_slice(py, &parent))?;
         let kind: Vec<&str> = links
             .iter()
@@ -337,12 +353,21 @@ impl Robot {
             .collect();
         out.set_item("kind", kind)?;
         let rot = flat9(&|k| k.origin_rot);
-        out.set_item("origin_rot", PyArray1::from_slice(py, &rot).reshape([l, 3, 3])?)?;
+        out.set_item(
+            "origin_rot",
+            PyArray1::from_slice(py, &rot).reshape([l, 3, 3])?,
+        )?;
         let pos = flat3(&|k| k.origin_pos.into());
-        out.set_item("origin_pos", PyArray1::from_slice(py, &pos).reshape([l, 3])?)?;
+        out.set_item(
+            "origin_pos",
+            PyArray1::from_slice(py, &pos).reshape([l, 3])?,
+        )?;
         let axis = flat3(&|k| k.axis.into());
         out.set_item("axis", PyArray1::from_slice(py, &axis).reshape([l, 3])?)?;
-        let coord: Vec<i64> = links.iter().map(|k| k.coord.map_or(-1, |c| c as i64)).collect();
+        let coord: Vec<i64> = links
+            .iter()
+            .map(|k| k.coord.map_or(-1, |c| c as i64))
+            .collect();
         out.set_item("coord", PyArray1::from_slice(py, &coord))?;
         let mult: Vec<f64> = links.iter().map(|k| k.multiplier).collect();
         out.set_item("multiplier", PyArray1::from_slice(py, &mult))?;
@@ -353,7 +378,10 @@ impl Robot {
         let com = flat3(&|k| k.com.into());
         out.set_item("com", PyArray1::from_slice(py, &com).reshape([l, 3])?)?;
         let inertia = flat9(&|k| k.inertia);
-        out.set_item("inertia", PyArray1::from_slice(py, &inertia).reshape([l, 3, 3])?)?;
+        out.set_item(
+            "inertia",
+            PyArray1::from_slice(py, &inertia).reshape([l, 3, 3])?,
+        )?;
         Ok(out)
     }
 

@@ -38,7 +38,13 @@ pub fn hand_joints(model: &Model) -> Vec<String> {
 
 /// A random-weight policy file of `kind` for the bundled robot, built by this test crate (an
 /// independent writer of the spec's format). Weights uniform in +-`scale`/sqrt(fan_in).
-pub fn random_policy(model: &Model, kind: &str, hidden: &[usize], seed: u64, scale: f64) -> Vec<u8> {
+pub fn random_policy(
+    model: &Model,
+    kind: &str,
+    hidden: &[usize],
+    seed: u64,
+    scale: f64,
+) -> Vec<u8> {
     let n = model.dof();
     let np = 14;
     let k = 5;
@@ -64,15 +70,31 @@ pub fn random_policy(model: &Model, kind: &str, hidden: &[usize], seed: u64, sca
     let mut tensors: Vec<(String, Vec<usize>, Vec<f64>)> = Vec::new();
     let mut net_meta = serde_json::Map::new();
     for (name, inputs, outputs) in &nets {
-        tensors.push((format!("{name}.in_mean"), vec![*inputs], rng.vec(*inputs, -0.1, 0.1)));
-        tensors.push((format!("{name}.in_std"), vec![*inputs], rng.vec(*inputs, 0.5, 2.0)));
+        tensors.push((
+            format!("{name}.in_mean"),
+            vec![*inputs],
+            rng.vec(*inputs, -0.1, 0.1),
+        ));
+        tensors.push((
+            format!("{name}.in_std"),
+            vec![*inputs],
+            rng.vec(*inputs, 0.5, 2.0),
+        ));
         let mut widths = vec![*inputs];
         widths.extend(hidden);
         widths.push(*outputs);
         for i in 0..widths.len() - 1 {
             let b = scale / (widths[i] as f64).sqrt();
-            tensors.push((format!("{name}.layers.{i}.weight"), vec![widths[i + 1], widths[i]], rng.vec(widths[i + 1] * widths[i], -b, b)));
-            tensors.push((format!("{name}.layers.{i}.bias"), vec![widths[i + 1]], rng.vec(widths[i + 1], -b, b)));
+            tensors.push((
+                format!("{name}.layers.{i}.weight"),
+                vec![widths[i + 1], widths[i]],
+                rng.vec(widths[i + 1] * widths[i], -b, b),
+            ));
+            tensors.push((
+                format!("{name}.layers.{i}.bias"),
+                vec![widths[i + 1]],
+                rng.vec(widths[i + 1], -b, b),
+            ));
         }
         net_meta.insert(
             name.to_string(),
@@ -93,7 +115,9 @@ pub fn random_policy(model: &Model, kind: &str, hidden: &[usize], seed: u64, sca
             let norm = v.iter().map(|a| a * a).sum::<f64>().sqrt();
             cols.push(v.iter().map(|a| a / norm).collect());
         }
-        let basis: Vec<f64> = (0..nh).flat_map(|i| cols.iter().map(move |c| c[i])).collect::<Vec<_>>();
+        let basis: Vec<f64> = (0..nh)
+            .flat_map(|i| cols.iter().map(move |c| c[i]))
+            .collect::<Vec<_>>();
         tensors.push(("hand_pca.basis".into(), vec![nh, k], basis));
         tensors.push(("hand_pca.mean".into(), vec![nh], rng.vec(nh, -0.2, 0.5)));
     }
@@ -109,10 +133,23 @@ pub fn random_policy(model: &Model, kind: &str, hidden: &[usize], seed: u64, sca
     }
     let bytes: Vec<(String, Vec<usize>, Vec<u8>)> = tensors
         .into_iter()
-        .map(|(name, shape, v)| (name, shape, v.iter().flat_map(|x| x.to_le_bytes()).collect()))
+        .map(|(name, shape, v)| {
+            (
+                name,
+                shape,
+                v.iter().flat_map(|x| x.to_le_bytes()).collect(),
+            )
+        })
         .collect();
-    let views: Vec<(String, TensorView<'_>)> =
-        bytes.iter().map(|(name, shape, b)| (name.clone(), TensorView::new(Dtype::F64, shape.clone(), b).unwrap())).collect();
+    let views: Vec<(String, TensorView<'_>)> = bytes
+        .iter()
+        .map(|(name, shape, b)| {
+            (
+                name.clone(),
+                TensorView::new(Dtype::F64, shape.clone(), b).unwrap(),
+            )
+        })
+        .collect();
     let info = HashMap::from([("ngf_rt".to_string(), meta.to_string())]);
     safetensors::serialize(views, Some(info)).unwrap()
 }

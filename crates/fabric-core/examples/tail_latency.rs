@@ -1,0 +1,72 @@
+//! Tail latency of one NGF step: every call timed individually into an HDR histogram.
+//!
+//! `cargo run --release -p fabric-core --example tail_latency -- [steps] [policy.safetensors]`
+//!
+//! Default: 1 000 000 steps of a random-weight NGF (hidden (128, 64), k = 5, 14 features) on
+//! the bundled 23-DOF robot, along a rollout so the states change like they do in control.
+//! Prints p50, p99, p99.9, max. Target (issue 3): p99.9 <= 25 us.
+
+use std::time::Instant;
+
+use fabric_core::Policy;
+use hdrhistogram::Histogram;
+
+#[path = "../tests/common/mod.rs"]
+mod common;
+
+fn main() {
+    let mut args = std::env::args().skip(1);
+    let steps: usize = args
+        .next()
+        .map(|s| s.parse().expect("steps: an integer"))
+        .unwrap_or(1_000_000);
+    let model = common::kuka_allegro();
+    let policy = match args.next() {
+        Some(path) => Policy::from_file(&path, &model, None).expect("a valid policy file"),
+        None => Policy::from_bytes(
+            &common::random_policy(&model, "ngf", &[128, 64], 7, 1.0),
+            &model,
+            None,
+        )
+        .unwrap(),
+    };
+    let mut data = policy.data();
+    let mut rng = common::Rng(3);
+    let (mut q, mut qd) = (rng.vec(23, -0.5, 0.5), rng.vec(23, -0.2, 0.2));
+    let p = rng.vec(policy.n_features(), -1.0, 1.0);
+    let (q0, qd0) = (q.clone(), qd.clone());
+    let mut hist = Histogram::<u64>::new_with_bounds(1, 10_000_000, 3).unwrap();
+    let dt = 1e-3;
+    for i in 0..steps {
+        if i % 10_000 == 0 {
+            // Restart the rollout now and then so it explores without drifting far.
+            q.copy_from_slice(&q0);
+            qd.copy_from_slice(&qd0);
+        }
+        let t0 = Instant::now();
+        policy
+            .acceleration(&mut data, &q, &qd, &p)
+            .expect("finite step");
+        let ns = t0.elapsed().as_nanos() as u64;
+        hist.saturating_record(ns.max(1));
+        for j in 0..23 {
+            q[j] += qd[j] * dt;
+            qd[j] += data.qdd[j] * dt;
+        }
+    }
+    let us = |v: u64| v as f64 / 1000.0;
+    println!(
+        "NGF step, {} calls ({} policy):",
+        steps,
+        policy.kind().as_str()
+    );
+    println!("| p50 | p99 | p99.9 | max |");
+    println!("|---:|---:|---:|---:|");
+    println!(
+        "| {:.2} us | {:.2} us | {:.2} us | {:.2} us |",
+        us(hist.value_at_quantile(0.5)),
+        us(hist.value_at_quantile(0.99)),
+        us(hist.value_at_quantile(0.999)),
+        us(hist.max())
+    );
+}
