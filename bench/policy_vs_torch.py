@@ -268,11 +268,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         f"{torch.__version__}, ngf_rt {ngf_rt.__version__}; {platform.machine()}, "
         f"{os.cpu_count()} CPUs"
     )
-    how = "torch's default" if args.torch_threads == 0 else "--torch-threads"
-    print(
-        f"torch: float64, eager, batch 1, no_grad, {threads} intra-op thread(s) ({how}; "
-        f"torch's default here: {default_threads})"
-    )
+    how = f"--torch-threads {args.torch_threads}; torch's default here: {default_threads}"
+    if args.torch_threads == 0:
+        how = "torch's default, --torch-threads 0"
+    print(f"torch: float64, eager, batch 1, no_grad, {threads} intra-op thread(s) ({how})")
     print(
         f"{args.calls} timed calls per side after {args.warmup} warm-up, "
         f"interleaved in blocks of {args.block}, seed {args.seed}; "
