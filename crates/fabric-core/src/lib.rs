@@ -11,6 +11,7 @@
 // Index loops mirror the formulas (q[i], M[i][j]); iterator rewrites would obscure them.
 #![allow(clippy::needless_range_loop)]
 
+pub mod controller;
 pub mod data;
 pub mod error;
 pub mod jacobian;
@@ -18,17 +19,22 @@ pub mod kinematics;
 pub mod metric;
 pub mod mlp;
 pub mod model;
+pub mod plant;
 pub mod policy;
 pub mod policy_file;
 pub mod rnea;
 pub mod rollout;
+#[cfg(target_os = "linux")]
+pub mod rt;
 mod urdf;
 
+pub use controller::{Command, Controller, ControllerConfig, Integration};
 pub use data::Data;
 pub use error::{EvalError, ModelError, PolicyError};
 pub use jacobian::{frame_jacobian, point_jacobian};
 pub use kinematics::{forward_kinematics, forward_velocities, point_jdot_qdot};
 pub use model::{AxisKind, FrameId, JointKind, Link, Model, GRAVITY};
+pub use plant::{Plant, SimulatedPlant};
 pub use policy::{Policy, PolicyData};
 pub use policy_file::{PolicyFile, PolicyKind};
 pub use rnea::{gravity_torques, rnea};

@@ -117,3 +117,57 @@ fn the_counter_sees_allocations() {
     let v = std::hint::black_box(vec![1u8; 16]);
     assert!(allocations() > before && v.len() == 16);
 }
+
+#[test]
+fn controller_ticks_do_not_allocate() {
+    use fabric_core::controller::{ControllerConfig, Integration};
+    let model = common::kuka_allegro();
+    let mut rng = common::Rng(3);
+    for integration in [Integration::ControlPeriod, Integration::PolicyDt] {
+        let policy = fabric_core::Policy::from_bytes(
+            &common::random_policy(&model, "ngf", &[64, 32], 5, 1.0),
+            &model,
+            None,
+        )
+        .unwrap();
+        let mut cfg = ControllerConfig::defaults(&model);
+        cfg.integration = integration;
+        let mut c = fabric_core::Controller::new(policy, cfg).unwrap();
+        let (q, qd, p) = (
+            rng.vec(23, -0.5, 0.5),
+            rng.vec(23, -0.5, 0.5),
+            rng.vec(14, -1.0, 1.0),
+        );
+        let p2 = rng.vec(14, -1.0, 1.0);
+        c.reset(&q, &qd, &p).unwrap();
+        let bad = vec![f64::NAN; 23];
+        let before = allocations();
+        for t in 0..200 {
+            let newp = if t % 50 == 0 { Some(&p2[..]) } else { None };
+            let cmd = c.step(&q, &qd, newp);
+            std::hint::black_box(cmd.tau[0]);
+        }
+        std::hint::black_box(c.step(&bad, &qd, None).tau[0]); // the fault path too
+        assert_eq!(allocations() - before, 0, "{integration:?}");
+    }
+}
+
+/// "No locks in the tick": the runtime's source has no synchronisation primitive at all.
+#[test]
+fn runtime_source_has_no_locks() {
+    let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/src");
+    for entry in std::fs::read_dir(dir).unwrap() {
+        let path = entry.unwrap().path();
+        let text = std::fs::read_to_string(&path).unwrap();
+        for word in [
+            "Mutex",
+            "RwLock",
+            "Condvar",
+            "std::sync::",
+            "parking_lot",
+            "Par::rayon",
+        ] {
+            assert!(!text.contains(word), "{} uses {word}", path.display());
+        }
+    }
+}

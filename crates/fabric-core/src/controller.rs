@@ -1,0 +1,454 @@
+//! The 1 kHz controller: the policy's desired state (Algorithm 2), tracked by PD with gravity
+//! compensation, behind an always-on safety layer.
+//!
+//! Each [`Controller::step`]:
+//! 1. advances the desired state (policy step every tick, or at the policy's training dt with
+//!    linear interpolation between policy states);
+//! 2. checks it: a policy error (non-finite value, metric not positive definite) or an
+//!    acceleration beyond `max_acceleration` latches a fault: the desired position is held at
+//!    the last valid one with zero velocity until [`Controller::reset`];
+//! 3. clamps the desired position into the position limits (less a margin) and the desired
+//!    velocity into the velocity limits;
+//! 4. commands `tau = Kp (q_d - q) + Kd (qd_d - qd) + g(q)`, clamped to the effort limits.
+//!
+//! No step allocates, locks or panics, and no step emits a NaN or an infinity: a non-finite
+//! measurement is a fault too (and the torque falls back to gravity at the held position).
+//! Outputs depend only on the inputs (no clocks inside), so runs are bitwise reproducible.
+
+use crate::data::Data;
+use crate::error::EvalError;
+use crate::model::Model;
+use crate::policy::{Policy, PolicyData};
+use crate::rnea::gravity_torques;
+
+/// How the desired state advances.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Integration {
+    /// One policy step (explicit Euler, step = the control period) per tick.
+    ControlPeriod,
+    /// Policy steps at its training dt; ticks interpolate linearly between policy states.
+    PolicyDt,
+}
+
+/// Why the controller is holding (bit flags of [`Command::fault`]).
+pub mod fault {
+    /// The policy returned an error (non-finite acceleration, metric not positive definite).
+    pub const POLICY: u8 = 1;
+    /// An acceleration component exceeded `max_acceleration`.
+    pub const ACCELERATION: u8 = 2;
+    /// A measurement or feature was non-finite or had the wrong length.
+    pub const INPUT: u8 = 4;
+}
+
+/// What was clamped this tick (bit flags of [`Command::limited`]); informative, not a fault.
+pub mod limited {
+    /// A desired position was at a position limit (less the margin).
+    pub const POSITION: u8 = 1;
+    /// A desired velocity was at a velocity limit.
+    pub const VELOCITY: u8 = 2;
+    /// A torque was at an effort limit.
+    pub const EFFORT: u8 = 4;
+}
+
+/// Controller settings. [`ControllerConfig::defaults`] documents every default.
+#[derive(Debug, Clone)]
+pub struct ControllerConfig {
+    /// Control period, s.
+    pub period: f64,
+    /// Proportional gains per joint (N m / rad).
+    pub kp: Vec<f64>,
+    /// Derivative gains per joint (N m s / rad).
+    pub kd: Vec<f64>,
+    /// Lower position limits used by the safety layer (URDF limits plus the margin).
+    pub lower: Vec<f64>,
+    /// Upper position limits used by the safety layer (URDF limits less the margin).
+    pub upper: Vec<f64>,
+    /// Velocity limits (URDF).
+    pub velocity: Vec<f64>,
+    /// Effort limits (URDF).
+    pub effort: Vec<f64>,
+    /// Largest |qdd_d| component accepted from the policy, rad/s^2.
+    pub max_acceleration: f64,
+    /// Integration mode.
+    pub integration: Integration,
+}
+
+/// Default position margin inside the URDF limits, rad (about 1.1 degrees).
+pub const DEFAULT_POSITION_MARGIN: f64 = 0.02;
+/// Default acceleration bound, rad/s^2.
+pub const DEFAULT_MAX_ACCELERATION: f64 = 1000.0;
+
+impl ControllerConfig {
+    /// Defaults for `model`: period 1 ms; Kp 600, 600, 500, 400, 250, 150, 50 N m/rad on the
+    /// seven iiwa joints and 3 N m/rad on hand joints (Kd 40, 40, 30, 25, 15, 10, 5 and 0.05);
+    /// for a robot that is not the 23-DOF reference, Kp 100 / Kd 10 on every joint. Position
+    /// limits shrunk by [`DEFAULT_POSITION_MARGIN`] (never past the middle of the range),
+    /// velocity and effort limits from the URDF, `max_acceleration`
+    /// [`DEFAULT_MAX_ACCELERATION`], policy stepped every tick.
+    pub fn defaults(model: &Model) -> Self {
+        let n = model.dof();
+        let (kp, kd) = if n == 23 && model.joint_names[0] == "iiwa_joint_1" {
+            let mut kp = vec![600.0, 600.0, 500.0, 400.0, 250.0, 150.0, 50.0];
+            let mut kd = vec![40.0, 40.0, 30.0, 25.0, 15.0, 10.0, 5.0];
+            kp.resize(n, 3.0);
+            kd.resize(n, 0.05);
+            (kp, kd)
+        } else {
+            (vec![100.0; n], vec![10.0; n])
+        };
+        let mut cfg = ControllerConfig {
+            period: 1e-3,
+            kp,
+            kd,
+            lower: model.lower.clone(),
+            upper: model.upper.clone(),
+            velocity: model.velocity.clone(),
+            effort: model.effort.clone(),
+            max_acceleration: DEFAULT_MAX_ACCELERATION,
+            integration: Integration::ControlPeriod,
+        };
+        cfg.set_position_margin(model, DEFAULT_POSITION_MARGIN);
+        cfg
+    }
+
+    /// Position limits = URDF limits shrunk by `margin` on each side (never past the middle).
+    pub fn set_position_margin(&mut self, model: &Model, margin: f64) {
+        for i in 0..model.dof() {
+            let (lo, hi) = (model.lower[i], model.upper[i]);
+            let m = margin.min(0.5 * (hi - lo)).max(0.0);
+            self.lower[i] = lo + m;
+            self.upper[i] = hi - m;
+        }
+    }
+
+    /// Checks sizes and signs; `Err` names the offending setting.
+    pub fn validate(&self, n: usize) -> Result<(), String> {
+        if !(self.period.is_finite() && self.period > 0.0) {
+            return Err(format!(
+                "period must be a positive finite number of seconds, got {}",
+                self.period
+            ));
+        }
+        if !(self.max_acceleration.is_finite() && self.max_acceleration > 0.0) {
+            return Err(format!(
+                "max_acceleration must be positive and finite, got {}",
+                self.max_acceleration
+            ));
+        }
+        for (name, v) in [
+            ("kp", &self.kp),
+            ("kd", &self.kd),
+            ("lower", &self.lower),
+            ("upper", &self.upper),
+            ("velocity", &self.velocity),
+            ("effort", &self.effort),
+        ] {
+            if v.len() != n {
+                return Err(format!("{name} has length {}, expected {n}", v.len()));
+            }
+        }
+        for i in 0..n {
+            if !(self.kp[i].is_finite()
+                && self.kp[i] >= 0.0
+                && self.kd[i].is_finite()
+                && self.kd[i] >= 0.0)
+            {
+                return Err(format!(
+                    "gains of joint {i} must be finite and >= 0 (kp {}, kd {})",
+                    self.kp[i], self.kd[i]
+                ));
+            }
+            if !(self.lower[i] <= self.upper[i]) {
+                return Err(format!(
+                    "joint {i}: lower limit {} above upper limit {}",
+                    self.lower[i], self.upper[i]
+                ));
+            }
+            if !(self.velocity[i] > 0.0 && self.effort[i] > 0.0)
+                || self.velocity[i].is_nan()
+                || self.effort[i].is_nan()
+            {
+                return Err(format!(
+                    "joint {i}: velocity and effort limits must be > 0 (got {}, {})",
+                    self.velocity[i], self.effort[i]
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The output of one tick. Every value is finite.
+#[derive(Debug, Clone)]
+pub struct Command {
+    /// Desired position.
+    pub q: Vec<f64>,
+    /// Desired velocity.
+    pub qd: Vec<f64>,
+    /// Desired acceleration (the policy's, or 0 while holding).
+    pub qdd: Vec<f64>,
+    /// Joint torques.
+    pub tau: Vec<f64>,
+    /// Fault bits ([`fault`]); non-zero means the controller is holding.
+    pub fault: u8,
+    /// Clamp bits ([`limited`]) of this tick.
+    pub limited: u8,
+}
+
+/// A controller: immutable configuration and policy, plus the desired state and buffers.
+pub struct Controller {
+    policy: Policy,
+    pdata: PolicyData,
+    kin: Data,
+    cfg: ControllerConfig,
+    p: Vec<f64>,
+    /// Desired state (the integrator's own, before clamping for output).
+    q_d: Vec<f64>,
+    qd_d: Vec<f64>,
+    /// PolicyDt mode: policy states at the start and end of the current segment.
+    seg_q: [Vec<f64>; 2],
+    seg_qd: [Vec<f64>; 2],
+    seg_qdd: Vec<f64>,
+    seg_time: f64,
+    hold_q: Vec<f64>,
+    fault: u8,
+    cmd: Command,
+}
+
+impl Controller {
+    /// Builds a controller; `cfg` must fit the policy's robot ([`ControllerConfig::validate`]).
+    pub fn new(policy: Policy, cfg: ControllerConfig) -> Result<Self, String> {
+        let n = policy.dof();
+        cfg.validate(n)?;
+        if cfg.integration == Integration::PolicyDt && policy.file.dt < cfg.period {
+            return Err(format!(
+                "integration at the policy's dt ({} s) needs dt >= the control period ({} s)",
+                policy.file.dt, cfg.period
+            ));
+        }
+        let z = || vec![0.0; n];
+        Ok(Controller {
+            pdata: policy.data(),
+            kin: Data::new(policy.model()),
+            p: vec![0.0; policy.n_features()],
+            q_d: z(),
+            qd_d: z(),
+            seg_q: [z(), z()],
+            seg_qd: [z(), z()],
+            seg_qdd: z(),
+            seg_time: 0.0,
+            hold_q: z(),
+            fault: 0,
+            cmd: Command {
+                q: z(),
+                qd: z(),
+                qdd: z(),
+                tau: z(),
+                fault: 0,
+                limited: 0,
+            },
+            policy,
+            cfg,
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &ControllerConfig {
+        &self.cfg
+    }
+
+    /// The policy.
+    pub fn policy(&self) -> &Policy {
+        &self.policy
+    }
+
+    /// Current fault bits (latched until [`Controller::reset`]).
+    pub fn fault(&self) -> u8 {
+        self.fault
+    }
+
+    /// Starts from measured `(q, qd)` with features `p`; clears any fault. The desired state
+    /// starts at the measurement, clamped into the limits.
+    pub fn reset(&mut self, q: &[f64], qd: &[f64], p: &[f64]) -> Result<(), EvalError> {
+        let n = self.policy.dof();
+        crate::kinematics::check_len("q", q, n)?;
+        crate::kinematics::check_len("qd", qd, n)?;
+        crate::kinematics::check_len("p", p, self.p.len())?;
+        if !(q.iter().chain(qd).chain(p).all(|v| v.is_finite())) {
+            return Err(EvalError::NonFinite {
+                what: "the reset state",
+            });
+        }
+        self.p.copy_from_slice(p);
+        for i in 0..n {
+            self.q_d[i] = q[i].clamp(self.cfg.lower[i], self.cfg.upper[i]);
+            self.qd_d[i] = qd[i].clamp(-self.cfg.velocity[i], self.cfg.velocity[i]);
+        }
+        self.hold_q.copy_from_slice(&self.q_d);
+        self.fault = 0;
+        self.seg_time = 0.0;
+        if self.cfg.integration == Integration::PolicyDt {
+            self.seg_q[0].copy_from_slice(&self.q_d);
+            self.seg_qd[0].copy_from_slice(&self.qd_d);
+            self.policy_segment();
+        }
+        Ok(())
+    }
+
+    /// One policy step of `dt` from `(q, qd)`; on success the acceleration is in `pdata.qdd`.
+    fn policy_accel(&mut self, which: usize) -> Result<(), u8> {
+        let (q, qd) = if which == 2 {
+            (&self.q_d, &self.qd_d)
+        } else {
+            (&self.seg_q[0], &self.seg_qd[0])
+        };
+        if self
+            .policy
+            .acceleration(&mut self.pdata, q, qd, &self.p)
+            .is_err()
+        {
+            return Err(fault::POLICY);
+        }
+        if self
+            .pdata
+            .qdd
+            .iter()
+            .any(|a| a.abs() > self.cfg.max_acceleration)
+        {
+            return Err(fault::ACCELERATION);
+        }
+        Ok(())
+    }
+
+    /// PolicyDt mode: computes the end of the current segment from its start.
+    fn policy_segment(&mut self) {
+        match self.policy_accel(0) {
+            Ok(()) => {
+                let dt = self.policy.file.dt;
+                for i in 0..self.q_d.len() {
+                    self.seg_q[1][i] = self.seg_q[0][i] + self.seg_qd[0][i] * dt;
+                    self.seg_qd[1][i] = self.seg_qd[0][i] + self.pdata.qdd[i] * dt;
+                    self.seg_qdd[i] = self.pdata.qdd[i];
+                }
+            }
+            Err(f) => self.fault |= f,
+        }
+    }
+
+    fn advance(&mut self, p_changed: bool) {
+        let n = self.q_d.len();
+        match self.cfg.integration {
+            Integration::ControlPeriod => match self.policy_accel(2) {
+                Ok(()) => {
+                    let t = self.cfg.period;
+                    for i in 0..n {
+                        self.q_d[i] += self.qd_d[i] * t;
+                        self.qd_d[i] += self.pdata.qdd[i] * t;
+                        self.cmd.qdd[i] = self.pdata.qdd[i];
+                    }
+                }
+                Err(f) => self.fault |= f,
+            },
+            Integration::PolicyDt => {
+                if p_changed {
+                    self.policy_segment(); // new features: re-plan the current segment now
+                }
+                let dt = self.policy.file.dt;
+                self.seg_time += self.cfg.period;
+                while self.fault == 0 && self.seg_time >= dt {
+                    self.seg_time -= dt;
+                    let [a, b] = &mut self.seg_q;
+                    a.copy_from_slice(b);
+                    let [a, b] = &mut self.seg_qd;
+                    a.copy_from_slice(b);
+                    self.policy_segment();
+                }
+                if self.fault == 0 {
+                    let s = self.seg_time / dt;
+                    for i in 0..n {
+                        self.q_d[i] = self.seg_q[0][i] + (self.seg_q[1][i] - self.seg_q[0][i]) * s;
+                        self.qd_d[i] =
+                            self.seg_qd[0][i] + (self.seg_qd[1][i] - self.seg_qd[0][i]) * s;
+                        self.cmd.qdd[i] = self.seg_qdd[i];
+                    }
+                }
+            }
+        }
+    }
+
+    /// One control tick from the measured state; `p` (if given) replaces the features from
+    /// this tick on. Allocation-free; every output is finite.
+    pub fn step(&mut self, q: &[f64], qd: &[f64], p: Option<&[f64]>) -> &Command {
+        let n = self.q_d.len();
+        let mut input_ok =
+            q.len() == n && qd.len() == n && q.iter().chain(qd).all(|v| v.is_finite());
+        let mut p_changed = false;
+        if let Some(p) = p {
+            if p.len() == self.p.len() && p.iter().all(|v| v.is_finite()) {
+                p_changed = p != self.p.as_slice();
+                self.p.copy_from_slice(p);
+            } else {
+                input_ok = false;
+            }
+        }
+        if !input_ok {
+            self.fault |= fault::INPUT;
+        }
+        if self.fault == 0 {
+            self.advance(p_changed);
+        }
+        let mut lim = 0u8;
+        if self.fault != 0 {
+            // Hold the last valid desired position, at rest.
+            self.q_d.copy_from_slice(&self.hold_q);
+            self.qd_d.fill(0.0);
+            self.cmd.qdd.fill(0.0);
+        }
+        for i in 0..n {
+            let (lo, hi, v) = (self.cfg.lower[i], self.cfg.upper[i], self.cfg.velocity[i]);
+            let qc = self.q_d[i].clamp(lo, hi);
+            let mut vc = self.qd_d[i].clamp(-v, v);
+            if qc != self.q_d[i] {
+                lim |= limited::POSITION;
+                // At a limit, do not keep pushing outwards.
+                if (qc >= hi && vc > 0.0) || (qc <= lo && vc < 0.0) {
+                    vc = 0.0;
+                }
+            }
+            if vc != self.qd_d[i] {
+                lim |= limited::VELOCITY;
+            }
+            self.q_d[i] = qc;
+            self.qd_d[i] = vc;
+            self.cmd.q[i] = qc;
+            self.cmd.qd[i] = vc;
+        }
+        if self.fault == 0 {
+            self.hold_q.copy_from_slice(&self.q_d);
+        }
+        // Gravity at the measurement, or at the held position when the measurement is unusable.
+        let model = self.policy.model();
+        let gq: &[f64] = if input_ok { q } else { &self.q_d };
+        let g_ok = gravity_torques(model, &mut self.kin, gq, &mut self.cmd.tau).is_ok();
+        for i in 0..n {
+            let mut t = if g_ok { self.cmd.tau[i] } else { 0.0 };
+            if input_ok {
+                t += self.cfg.kp[i] * (self.cmd.q[i] - q[i])
+                    + self.cfg.kd[i] * (self.cmd.qd[i] - qd[i]);
+            }
+            if !t.is_finite() {
+                t = 0.0;
+                self.fault |= fault::INPUT;
+            }
+            let e = self.cfg.effort[i];
+            let tc = t.clamp(-e, e);
+            if tc != t {
+                lim |= limited::EFFORT;
+            }
+            self.cmd.tau[i] = tc;
+        }
+        self.cmd.fault = self.fault;
+        self.cmd.limited = lim;
+        &self.cmd
+    }
+}

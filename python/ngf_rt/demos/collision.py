@@ -1,0 +1,328 @@
+"""Simple collision checks: the robot's URDF primitives against table, obstacles and objects.
+
+Why signed distances to a few primitives: the scenes are made of boxes, cylinders, capsules and
+the table plane, whose exact signed distance functions (SDFs) are a few lines of numpy and
+vectorise over thousands of points and hundreds of time steps at once.
+
+The robot side is a set of spheres (centre in a link frame, radius), built from the URDF's
+`<collision>` elements:
+
+* a `sphere` is itself;
+* a `capsule` (axis = collision frame z, `length` = the cylinder part) is spheres of its
+  radius along the axis, at most `spacing` apart. Between two spheres the union is thinner
+  than the capsule by at most `r - sqrt(r^2 - (spacing/2)^2)` (1.6 mm for the arm's 7 cm
+  capsules at 3 cm spacing);
+* a `box` is a grid of points (radius 0) over its surface, at most `spacing` apart. An object
+  edge can poke between grid points without touching one, but a right-angle edge that
+  penetrates by `d` comes within `(spacing/2 - d)/sqrt(2)` of one, so a clearance `margin`
+  of at least `spacing/(2*sqrt(2))` (3.5 mm at 1 cm) also refuses every penetration.
+
+A point-set test is conservative where it matters: it never reports contact that a
+sphere-exact test would not, and the margins above bound what it can miss.
+"""
+
+from __future__ import annotations
+
+import math
+import xml.etree.ElementTree as ET
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+__all__ = [
+    "Box",
+    "Capsule",
+    "Cylinder",
+    "Primitive",
+    "RobotSpheres",
+    "Table",
+    "box_surface_points",
+    "min_clearance",
+    "pose_matrix",
+]
+
+
+def pose_matrix(rotation: np.ndarray | None = None, position: Sequence[float] = (0, 0, 0)) -> np.ndarray:
+    """A (4, 4) homogeneous transform from a rotation matrix and a position."""
+    t = np.eye(4)
+    if rotation is not None:
+        t[:3, :3] = rotation
+    t[:3, 3] = position
+    return t
+
+
+def _rpy_matrix(rpy: Sequence[float]) -> np.ndarray:
+    """URDF roll-pitch-yaw (fixed axes x, y, z): R = Rz(yaw) Ry(pitch) Rx(roll)."""
+    r, p, y = rpy
+    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
+    return np.array(
+        [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ]
+    )
+
+
+def _to_local(pose: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Points (..., 3) in world -> the primitive's frame. `pose` is (4, 4)."""
+    return (points - pose[:3, 3]) @ pose[:3, :3]
+
+
+@dataclass(frozen=True)
+class Table:
+    """The table top: the half-space z <= `height` is solid."""
+
+    height: float = 0.0
+
+    def sdf(self, points: np.ndarray) -> np.ndarray:
+        """Signed distance (positive above the table)."""
+        return points[..., 2] - self.height
+
+
+@dataclass(frozen=True)
+class Box:
+    """A solid box of full `size` (3,), centred at `pose`'s origin, edges along its axes."""
+
+    pose: np.ndarray
+    size: tuple[float, float, float]
+
+    def sdf(self, points: np.ndarray) -> np.ndarray:
+        """Exact signed distance (negative inside)."""
+        d = np.abs(_to_local(self.pose, points)) - 0.5 * np.asarray(self.size)
+        outside = np.linalg.norm(np.maximum(d, 0.0), axis=-1)
+        inside = np.minimum(d.max(axis=-1), 0.0)
+        return outside + inside
+
+    def moved(self, pose: np.ndarray) -> Box:
+        """The same box at another pose (for objects carried by the hand)."""
+        return Box(pose, self.size)
+
+    def local(self, transform: np.ndarray) -> Box:
+        """This box with its pose premultiplied by `transform` (object frame -> world)."""
+        return Box(transform @ self.pose, self.size)
+
+    def surface_points(self, spacing: float) -> np.ndarray:
+        """Surface grid in world, at most `spacing` apart."""
+        return box_surface_points(self.size, spacing) @ self.pose[:3, :3].T + self.pose[:3, 3]
+
+
+@dataclass(frozen=True)
+class Cylinder:
+    """A solid cylinder along `pose`'s z, centred at its origin (`height` is the full height)."""
+
+    pose: np.ndarray
+    radius: float
+    height: float
+
+    def sdf(self, points: np.ndarray) -> np.ndarray:
+        """Exact signed distance (negative inside)."""
+        p = _to_local(self.pose, points)
+        d = np.stack(
+            [np.hypot(p[..., 0], p[..., 1]) - self.radius, np.abs(p[..., 2]) - 0.5 * self.height],
+            axis=-1,
+        )
+        return np.linalg.norm(np.maximum(d, 0.0), axis=-1) + np.minimum(d.max(axis=-1), 0.0)
+
+    def local(self, transform: np.ndarray) -> Cylinder:
+        """This cylinder with its pose premultiplied by `transform`."""
+        return Cylinder(transform @ self.pose, self.radius, self.height)
+
+    def surface_points(self, spacing: float) -> np.ndarray:
+        """Points on the side and both caps, at most about `spacing` apart."""
+        n_a = max(8, math.ceil(2 * math.pi * self.radius / spacing))
+        n_z = max(2, math.ceil(self.height / spacing) + 1)
+        a = np.linspace(0, 2 * math.pi, n_a, endpoint=False)
+        z = np.linspace(-0.5 * self.height, 0.5 * self.height, n_z)
+        side = np.stack(
+            [np.tile(self.radius * np.cos(a), n_z), np.tile(self.radius * np.sin(a), n_z), np.repeat(z, n_a)],
+            axis=1,
+        )
+        rings = []
+        for rr in np.linspace(0, self.radius, max(2, math.ceil(self.radius / spacing) + 1))[:-1]:
+            m = max(1, math.ceil(2 * math.pi * rr / spacing))
+            b = np.linspace(0, 2 * math.pi, m, endpoint=False)
+            for zz in (-0.5 * self.height, 0.5 * self.height):
+                rings.append(np.stack([rr * np.cos(b), rr * np.sin(b), np.full(m, zz)], axis=1))
+        pts = np.concatenate([side, *rings])
+        return pts @ self.pose[:3, :3].T + self.pose[:3, 3]
+
+
+@dataclass(frozen=True)
+class Capsule:
+    """A capsule along `pose`'s z, centred at its origin; `length` is the cylinder part."""
+
+    pose: np.ndarray
+    radius: float
+    length: float
+
+    def sdf(self, points: np.ndarray) -> np.ndarray:
+        """Exact signed distance (distance to the axis segment minus the radius)."""
+        p = _to_local(self.pose, points)
+        z = np.clip(p[..., 2], -0.5 * self.length, 0.5 * self.length)
+        return np.linalg.norm(p - np.stack([0 * z, 0 * z, z], axis=-1), axis=-1) - self.radius
+
+    def local(self, transform: np.ndarray) -> Capsule:
+        """This capsule with its pose premultiplied by `transform`."""
+        return Capsule(transform @ self.pose, self.radius, self.length)
+
+    def surface_points(self, spacing: float) -> np.ndarray:
+        """Points on the cylinder part and the two hemispherical caps' rims (world)."""
+        n_a = max(8, math.ceil(2 * math.pi * self.radius / spacing))
+        n_z = max(2, math.ceil((self.length + 2 * self.radius) / spacing) + 1)
+        a = np.linspace(0, 2 * math.pi, n_a, endpoint=False)
+        z = np.linspace(-0.5 * self.length - self.radius, 0.5 * self.length + self.radius, n_z)
+        rz = np.sqrt(np.clip(self.radius**2 - np.maximum(np.abs(z) - 0.5 * self.length, 0.0) ** 2, 0, None))
+        pts = np.stack(
+            [np.outer(rz, np.cos(a)).ravel(), np.outer(rz, np.sin(a)).ravel(), np.repeat(z, n_a)], axis=1
+        )
+        return pts @ self.pose[:3, :3].T + self.pose[:3, 3]
+
+
+#: The solid shapes a scene is made of (the table is separate: it is a half-space).
+Primitive = "Box | Cylinder | Capsule"
+
+
+def box_surface_points(size: Sequence[float], spacing: float) -> np.ndarray:
+    """A grid over the surface of a box of full `size` centred at the origin, <= `spacing` apart."""
+    half = 0.5 * np.asarray(size, dtype=np.float64)
+    axes = [np.linspace(-h, h, max(2, math.ceil(2 * h / spacing) + 1)) for h in half]
+    out = []
+    for k in range(3):
+        i, j = [a for a in range(3) if a != k]
+        gi, gj = np.meshgrid(axes[i], axes[j], indexing="ij")
+        for sign in (-1.0, 1.0):
+            face = np.empty((gi.size, 3))
+            face[:, i], face[:, j], face[:, k] = gi.ravel(), gj.ravel(), sign * half[k]
+            out.append(face)
+    pts = np.concatenate(out)
+    return np.unique(np.round(pts, 12), axis=0)
+
+
+def min_clearance(points: np.ndarray, radii: np.ndarray, shapes: Sequence[object]) -> np.ndarray:
+    """Clearance of every sphere (`points` (..., P, 3), `radii` (P,)) to the nearest shape.
+
+    Returns (..., P): the signed distance from each sphere's surface to the closest of
+    `shapes` (each with an `sdf`); +inf when there are no shapes. Negative = penetration.
+    """
+    best = np.full(points.shape[:-1], np.inf)
+    for s in shapes:
+        best = np.minimum(best, s.sdf(points))  # type: ignore[attr-defined]
+    return best - radii
+
+
+@dataclass
+class RobotSpheres:
+    """The robot's collision primitives as spheres attached to links (see the module doc).
+
+    `links` are the frame names the spheres ride on; `link_of` (P,) indexes into it,
+    `centers` (P, 3) are in that link's frame, `radii` (P,) metres. `hand` (P,) marks the
+    spheres of the hand (the palm link and everything below it): the only part of the robot
+    that may touch a grasped or pushed object. `base` marks spheres of the root link, which
+    stands on the table and is therefore exempt from the table check.
+    """
+
+    links: list[str]
+    link_of: np.ndarray
+    centers: np.ndarray
+    radii: np.ndarray
+    hand: np.ndarray
+    base: np.ndarray
+    urdf_sha256: str = ""
+    kinds: list[str] = field(default_factory=list)
+
+    @classmethod
+    def from_urdf(
+        cls,
+        path: str | Path,
+        *,
+        spacing: float = 0.01,
+        capsule_spacing: float = 0.03,
+        hand_root: str = "palm_link",
+    ) -> RobotSpheres:
+        """Parse the `<collision>` elements of a URDF (boxes, capsules, spheres, cylinders).
+
+        Cylinders (not in the bundled robot) are treated like capsules without the caps.
+        """
+        import hashlib
+
+        text = Path(path).read_text(encoding="utf-8")
+        root = ET.fromstring(text)
+        children: dict[str, list[str]] = {}
+        for j in root.findall("joint"):
+            parent = j.find("parent")
+            child = j.find("child")
+            if parent is not None and child is not None:
+                children.setdefault(parent.attrib["link"], []).append(child.attrib["link"])
+        hand_links = set()
+        stack = [hand_root]
+        while stack:
+            name = stack.pop()
+            hand_links.add(name)
+            stack.extend(children.get(name, []))
+        all_children = {c for cs in children.values() for c in cs}
+        link_names = [link.attrib["name"] for link in root.findall("link")]
+        roots = [n for n in link_names if n not in all_children]
+
+        links: list[str] = []
+        link_of, centers, radii, kinds = [], [], [], []
+        for link in root.findall("link"):
+            name = link.attrib["name"]
+            for col in link.findall("collision"):
+                org = col.find("origin")
+                xyz = [float(v) for v in (org.attrib.get("xyz", "0 0 0") if org is not None else "0 0 0").split()]
+                rpy = [float(v) for v in (org.attrib.get("rpy", "0 0 0") if org is not None else "0 0 0").split()]
+                rot = _rpy_matrix(rpy)
+                geom = col.find("geometry")
+                if geom is None or len(geom) == 0:
+                    continue
+                g = geom[0]
+                if g.tag == "sphere":
+                    local = np.zeros((1, 3))
+                    rad = np.full(1, float(g.attrib["radius"]))
+                elif g.tag in ("capsule", "cylinder"):
+                    r = float(g.attrib["radius"])
+                    length = float(g.attrib["length"])
+                    n = max(2, math.ceil(length / capsule_spacing) + 1)
+                    local = np.zeros((n, 3))
+                    local[:, 2] = np.linspace(-0.5 * length, 0.5 * length, n)
+                    rad = np.full(n, r)
+                elif g.tag == "box":
+                    size = [float(v) for v in g.attrib["size"].split()]
+                    local = box_surface_points(size, spacing)
+                    rad = np.zeros(len(local))
+                else:
+                    raise ValueError(f"collision geometry <{g.tag}> of link {name!r} is not supported")
+                if name not in links:
+                    links.append(name)
+                link_of.append(np.full(len(local), links.index(name)))
+                centers.append(local @ rot.T + np.asarray(xyz))
+                radii.append(rad)
+                kinds.extend([g.tag] * len(local))
+        link_of_a = np.concatenate(link_of)
+        return cls(
+            links=links,
+            link_of=link_of_a,
+            centers=np.concatenate(centers),
+            radii=np.concatenate(radii),
+            hand=np.array([links[i] in hand_links for i in link_of_a]),
+            base=np.array([links[i] in roots for i in link_of_a]),
+            urdf_sha256=hashlib.sha256(text.encode("utf-8")).hexdigest(),
+            kinds=kinds,
+        )
+
+    def world(self, link_poses: np.ndarray) -> np.ndarray:
+        """Sphere centres in world from link poses (..., L, 4, 4) ordered like `links`."""
+        rot = link_poses[..., self.link_of, :3, :3]
+        pos = link_poses[..., self.link_of, :3, 3]
+        return np.einsum("...pij,pj->...pi", rot, self.centers) + pos
+
+    def link_poses(self, robot: object, q: np.ndarray) -> np.ndarray:
+        """(T, L, 4, 4) poses of `links` along a trajectory q (T, n), from `Robot.frames`."""
+        q = np.asarray(q, dtype=np.float64)
+        out = np.empty((len(q), len(self.links), 4, 4))
+        for t in range(len(q)):
+            out[t] = robot.frames(q[t], self.links)["pose"]  # type: ignore[attr-defined]
+        return out
