@@ -158,7 +158,7 @@ impl ControllerConfig {
                     self.kp[i], self.kd[i]
                 ));
             }
-            if !(self.lower[i] <= self.upper[i]) {
+            if self.lower[i].is_nan() || self.upper[i].is_nan() || self.lower[i] > self.upper[i] {
                 return Err(format!(
                     "joint {i}: lower limit {} above upper limit {}",
                     self.lower[i], self.upper[i]
