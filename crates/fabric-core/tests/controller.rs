@@ -86,7 +86,7 @@ fn gravity_compensation_holds_a_static_posture() {
     let q0 = home(23);
     let mut plant = SimulatedPlant::new(&model, &q0, 1e-3);
     let p = vec![0.0; 14];
-    c.reset(&q0, &vec![0.0; 23], &p).unwrap();
+    c.reset(&q0, &[0.0; 23], &p).unwrap();
     let (mut q, mut qd) = (vec![0.0; 23], vec![0.0; 23]);
     for _ in 0..2000 {
         plant.measure(&mut q, &mut qd);
@@ -157,9 +157,9 @@ fn huge_and_nan_accelerations_fault_and_stay_inside_the_limits() {
     for (bias, flag) in [(1e6, fault::ACCELERATION), (1e308, fault::ACCELERATION)] {
         let mut c = constant_controller(bias);
         let q0 = home(23);
-        c.reset(&q0, &vec![0.0; 23], &[0.0; 14]).unwrap();
+        c.reset(&q0, &[0.0; 23], &[0.0; 14]).unwrap();
         for _ in 0..50 {
-            let cmd = c.step(&q0, &vec![0.0; 23], None).clone();
+            let cmd = c.step(&q0, &[0.0; 23], None).clone();
             assert_ne!(cmd.fault & flag, 0, "bias {bias}: fault {}", cmd.fault);
             assert_within_limits(&c, &cmd);
             assert_eq!(cmd.q, q0, "holds the last valid position");
@@ -176,22 +176,22 @@ fn huge_and_nan_accelerations_fault_and_stay_inside_the_limits() {
     .unwrap();
     let mut c = Controller::new(policy, ControllerConfig::defaults(&model)).unwrap();
     let q0 = home(23);
-    c.reset(&q0, &vec![0.5; 23], &[1.0; 14]).unwrap();
-    let cmd = c.step(&q0, &vec![0.5; 23], None).clone();
+    c.reset(&q0, &[0.5; 23], &[1.0; 14]).unwrap();
+    let cmd = c.step(&q0, &[0.5; 23], None).clone();
     assert_ne!(cmd.fault & (fault::POLICY | fault::ACCELERATION), 0);
     assert_within_limits(&c, &cmd);
     // Non-finite measurements fault too, and still give finite torques.
     let mut c = constant_controller(0.0);
-    c.reset(&q0, &vec![0.0; 23], &[0.0; 14]).unwrap();
+    c.reset(&q0, &[0.0; 23], &[0.0; 14]).unwrap();
     let mut bad = q0.clone();
     bad[3] = f64::NAN;
-    let cmd = c.step(&bad, &vec![0.0; 23], None).clone();
+    let cmd = c.step(&bad, &[0.0; 23], None).clone();
     assert_ne!(cmd.fault & fault::INPUT, 0);
     assert_within_limits(&c, &cmd);
     // The fault latches until reset.
-    assert_ne!(c.step(&q0, &vec![0.0; 23], None).fault, 0);
-    c.reset(&q0, &vec![0.0; 23], &[0.0; 14]).unwrap();
-    assert_eq!(c.step(&q0, &vec![0.0; 23], None).fault, 0);
+    assert_ne!(c.step(&q0, &[0.0; 23], None).fault, 0);
+    c.reset(&q0, &[0.0; 23], &[0.0; 14]).unwrap();
+    assert_eq!(c.step(&q0, &[0.0; 23], None).fault, 0);
 }
 
 #[test]
@@ -199,10 +199,10 @@ fn desired_state_is_clamped_into_position_and_velocity_limits() {
     // A constant acceleration of 500 rad/s^2 (below the fault bound) runs into every limit.
     let mut c = constant_controller(500.0);
     let q0 = home(23);
-    c.reset(&q0, &vec![0.0; 23], &[0.0; 14]).unwrap();
+    c.reset(&q0, &[0.0; 23], &[0.0; 14]).unwrap();
     let mut hit = 0u8;
     for _ in 0..5000 {
-        let cmd = c.step(&q0, &vec![0.0; 23], None).clone();
+        let cmd = c.step(&q0, &[0.0; 23], None).clone();
         assert_eq!(cmd.fault, 0);
         assert_within_limits(&c, &cmd);
         hit |= cmd.limited;
@@ -247,8 +247,7 @@ fn same_measurements_same_bits() {
             let mut c = controller("ngf", &[32, 16], 1.0, integration);
             let mut rng = common::Rng(6);
             let q0 = home(23);
-            c.reset(&q0, &vec![0.0; 23], &rng.vec(14, -1.0, 1.0))
-                .unwrap();
+            c.reset(&q0, &[0.0; 23], &rng.vec(14, -1.0, 1.0)).unwrap();
             let mut out = Vec::new();
             for _ in 0..300 {
                 let (q, qd) = (rng.vec(23, -0.5, 0.5), rng.vec(23, -0.5, 0.5));
@@ -273,7 +272,7 @@ fn soak_600k_ticks_stays_finite() {
     let mut rng = common::Rng(12);
     let q0 = home(23);
     let p = rng.vec(14, -1.0, 1.0);
-    c.reset(&q0, &vec![0.0; 23], &p).unwrap();
+    c.reset(&q0, &[0.0; 23], &p).unwrap();
     let (mut q, mut qd) = (q0.clone(), vec![0.0; 23]);
     let mut faults = 0;
     for t in 0..600_000u32 {

@@ -28,6 +28,7 @@ import xml.etree.ElementTree as ET
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Union
 
 import numpy as np
 
@@ -182,7 +183,7 @@ class Capsule:
 
 
 #: The solid shapes a scene is made of (the table is separate: it is a half-space).
-Primitive = "Box | Cylinder | Capsule"
+Primitive = Union[Box, Cylinder, Capsule]
 
 
 def box_surface_points(size: Sequence[float], spacing: float) -> np.ndarray:
