@@ -1,7 +1,8 @@
 """ngf_rt: neural geometric fabrics, trained in torch and run in Rust.
 
 The runtime (this package's top level) never imports torch: `Robot` gives URDF kinematics and
-gravity torques, `Policy` runs a policy file (Algorithms 1 and 2), both from the compiled core.
+gravity torques, `Policy` runs a policy file (Algorithms 1 and 2), `Controller` tracks it at
+1 kHz (PD + gravity, safety layer), all from the compiled core.
 Training lives in `ngf_rt.train` (needs torch).
 """
 
@@ -9,16 +10,28 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ngf_rt._core import Policy, PolicyFileError, Robot, UrdfError, __version__
+from ngf_rt._core import (
+    Command,
+    Controller,
+    Policy,
+    PolicyFileError,
+    Robot,
+    UrdfError,
+    __version__,
+    run_loop,
+)
 
 __all__ = [
     "KUKA_ALLEGRO_FRAMES",
+    "Command",
+    "Controller",
     "Policy",
     "PolicyFileError",
     "Robot",
     "UrdfError",
     "__version__",
     "default_urdf",
+    "run_loop",
 ]
 
 #: The named frames of the reference robot: palm, then the four fingertips (the order of fk).

@@ -68,5 +68,44 @@ def quickstart(calls: int) -> None:
     click.echo(f"gravity torques: |g|max = {np.abs(g).max():.2f} N m")
 
 
+@main.command("loop")
+@click.argument("policy", type=click.Path(path_type=Path), required=False)
+@click.option("--seconds", default=60.0, show_default=True, help="Robot time to run.")
+@click.option(
+    "--integration",
+    type=click.Choice(["control_period", "policy_dt"]),
+    default="control_period",
+    show_default=True,
+)
+@click.option("--unthrottled", is_flag=True, help="No sleeping: as fast as possible.")
+def loop_cmd(policy: Path | None, seconds: float, integration: str, unthrottled: bool) -> None:
+    """Run the 1 kHz controller against the simulated plant and report its timing.
+
+    POLICY is a policy file; without one, an untrained (random-weight) NGF of the paper's size
+    is exported to a temporary file first (needs torch).
+    """
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = policy if policy is not None else _untrained_ngf(Path(tmp) / "untrained.safetensors")
+        pol = ngf_rt.Policy.load(path)
+        click.echo(f"policy {path} ({pol.kind}), {seconds:g} s at 1 kHz, {integration}")
+        stats = ngf_rt.run_loop(
+            pol, seconds, realtime=not unthrottled, integration=integration
+        )
+    click.echo(stats["report"])
+
+
+def _untrained_ngf(path: Path) -> Path:
+    """An untrained NGF (hidden (128, 64), k = 5, 14 features) written to `path`."""
+    from ngf_rt.train import NGFPolicy, save_policy
+
+    robot = ngf_rt.Robot(ngf_rt.default_urdf())
+    pol = NGFPolicy(robot, n_features=14, hand_joints=robot.joint_names[7:], seed=0)
+    names = [f"p{i}" for i in range(14)]
+    save_policy(pol, path, dt=1 / 60, feature_names=names, urdf_path=ngf_rt.default_urdf())
+    return path
+
+
 if __name__ == "__main__":
     main()

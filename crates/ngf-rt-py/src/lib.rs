@@ -1,6 +1,7 @@
 //! PyO3 bindings of `fabric-core`: convert numpy <-> slices, validate, release the GIL.
 //! No algorithm lives here.
 
+mod controller;
 mod convert;
 mod policy;
 mod robot;
@@ -12,6 +13,9 @@ use pyo3::prelude::*;
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<robot::Robot>()?;
     m.add_class::<policy::Policy>()?;
+    m.add_class::<controller::Controller>()?;
+    m.add_class::<controller::Command>()?;
+    m.add_function(wrap_pyfunction!(controller::run_loop, m)?)?;
     m.add("UrdfError", m.py().get_type::<convert::UrdfError>())?;
     m.add(
         "PolicyFileError",

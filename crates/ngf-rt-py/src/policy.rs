@@ -20,7 +20,7 @@ type Trajectory<'py> = (Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>);
 /// released while computing.
 #[pyclass(module = "ngf_rt", frozen)]
 pub struct Policy {
-    policy: fc::Policy,
+    pub(crate) policy: fc::Policy,
     data: Mutex<PolicyData>,
 }
 

@@ -1,0 +1,319 @@
+//! `ngf_rt.Controller` and `ngf_rt.run_loop`: the 1 kHz controller from Python.
+
+use std::sync::Mutex;
+
+use fabric_core::controller::{fault, limited, ControllerConfig, Integration};
+use fabric_core::{self as fc, SimulatedPlant};
+use numpy::PyArray1;
+use pyo3::exceptions::PyValueError;
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+
+use crate::convert::{eval_err, vector};
+use crate::policy::Policy;
+use crate::robot::Robot;
+
+fn opt_vec(obj: Option<&Bound<'_, PyAny>>, what: &str, n: usize) -> PyResult<Option<Vec<f64>>> {
+    obj.map(|o| Ok(vector(o, what, n)?.as_slice()?.to_vec()))
+        .transpose()
+}
+
+/// One tick's command. Every value is finite.
+#[pyclass(module = "ngf_rt", frozen, get_all)]
+pub struct Command {
+    /// Desired position (n,).
+    q: Py<PyArray1<f64>>,
+    /// Desired velocity (n,).
+    qd: Py<PyArray1<f64>>,
+    /// Desired acceleration (n,).
+    qdd: Py<PyArray1<f64>>,
+    /// Joint torques Kp (q_d - q) + Kd (qd_d - qd) + g(q), clamped to the effort limits (n,).
+    tau: Py<PyArray1<f64>>,
+    /// True while the controller holds after a fault (latched until `reset`).
+    fault: bool,
+    /// Why: any of "policy", "acceleration", "input".
+    fault_reasons: Vec<&'static str>,
+    /// What the safety layer clamped this tick: any of "position", "velocity", "effort".
+    limited: Vec<&'static str>,
+}
+
+#[pymethods]
+impl Command {
+    fn __repr__(&self) -> String {
+        format!(
+            "Command(fault={}, fault_reasons={:?}, limited={:?})",
+            self.fault, self.fault_reasons, self.limited
+        )
+    }
+}
+
+fn names(bits: u8, table: &[(u8, &'static str)]) -> Vec<&'static str> {
+    table
+        .iter()
+        .filter(|(b, _)| bits & b != 0)
+        .map(|(_, n)| *n)
+        .collect()
+}
+
+/// The 1 kHz controller: the policy's desired state (Algorithm 2) tracked by PD with gravity
+/// compensation, behind an always-on safety layer (see `docs/controller.md`).
+///
+/// `Controller(policy, robot=None, period=1e-3, kp=None, kd=None, position_margin=0.02,
+/// max_acceleration=1000.0, integration="control_period")`; `integration="policy_dt"` steps the
+/// policy at its training dt and interpolates. Defaults are documented in `docs/controller.md`.
+#[pyclass(module = "ngf_rt", frozen)]
+pub struct Controller {
+    inner: Mutex<fc::Controller>,
+    n: usize,
+    np: usize,
+    last_tick_ns: std::sync::atomic::AtomicU64,
+}
+
+#[pymethods]
+impl Controller {
+    #[new]
+    #[pyo3(signature = (policy, robot=None, *, period=1e-3, kp=None, kd=None, position_margin=0.02, max_acceleration=1000.0, integration="control_period"))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        policy: &Bound<'_, Policy>,
+        robot: Option<&Bound<'_, Robot>>,
+        period: f64,
+        kp: Option<&Bound<'_, PyAny>>,
+        kd: Option<&Bound<'_, PyAny>>,
+        position_margin: f64,
+        max_acceleration: f64,
+        integration: &str,
+    ) -> PyResult<Self> {
+        let policy = policy.get().policy.clone();
+        let model = policy.model();
+        if let Some(r) = robot {
+            if r.get().model.urdf_sha256 != model.urdf_sha256 {
+                return Err(PyValueError::new_err(
+                    "robot is not the robot the policy was loaded for (different URDF); load the policy with urdf=robot",
+                ));
+            }
+        }
+        let n = model.dof();
+        let mut cfg = ControllerConfig::defaults(model);
+        cfg.period = period;
+        if !(position_margin.is_finite() && position_margin >= 0.0) {
+            return Err(PyValueError::new_err(format!(
+                "position_margin must be >= 0, got {position_margin}"
+            )));
+        }
+        cfg.set_position_margin(model, position_margin);
+        cfg.max_acceleration = max_acceleration;
+        if let Some(v) = opt_vec(kp, "kp", n)? {
+            cfg.kp = v;
+        }
+        if let Some(v) = opt_vec(kd, "kd", n)? {
+            cfg.kd = v;
+        }
+        cfg.integration = match integration {
+            "control_period" => Integration::ControlPeriod,
+            "policy_dt" => Integration::PolicyDt,
+            other => {
+                return Err(PyValueError::new_err(format!(
+                    "integration must be \"control_period\" or \"policy_dt\", got {other:?}"
+                )))
+            }
+        };
+        let np = policy.n_features();
+        let inner = fc::Controller::new(policy, cfg).map_err(PyValueError::new_err)?;
+        Ok(Controller {
+            inner: Mutex::new(inner),
+            n,
+            np,
+            last_tick_ns: 0.into(),
+        })
+    }
+
+    /// Starts from the measured state with features p; clears any fault.
+    fn reset(
+        &self,
+        py: Python<'_>,
+        q: &Bound<'_, PyAny>,
+        qd: &Bound<'_, PyAny>,
+        p: &Bound<'_, PyAny>,
+    ) -> PyResult<()> {
+        let (q, qd, p) = (
+            vector(q, "q", self.n)?,
+            vector(qd, "qd", self.n)?,
+            vector(p, "p", self.np)?,
+        );
+        let (q, qd, p) = (q.as_slice()?, qd.as_slice()?, p.as_slice()?);
+        py.detach(|| {
+            self.inner
+                .lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .reset(q, qd, p)
+        })
+        .map_err(eval_err)
+    }
+
+    /// One tick from the measured state; `p` (if given) takes effect from this tick on.
+    ///
+    /// Measurements are not validated with exceptions here, on purpose: a non-finite or
+    /// wrong-length measurement is a fault (`fault_reasons == ["input"]`) and the command
+    /// holds the robot, as it must on a real robot.
+    #[pyo3(signature = (q, qd, p=None))]
+    fn step<'py>(
+        &self,
+        py: Python<'py>,
+        q: &Bound<'py, PyAny>,
+        qd: &Bound<'py, PyAny>,
+        p: Option<&Bound<'py, PyAny>>,
+    ) -> PyResult<Command> {
+        let to_vec = |o: &Bound<'py, PyAny>, what: &str| -> PyResult<Vec<f64>> {
+            let arr = numpy::PyArrayLike1::<f64, numpy::AllowTypeChange>::extract(o.as_borrowed())
+                .map_err(|e| {
+                    PyValueError::new_err(format!("{what} must be a 1-D array of floats ({e})"))
+                })?;
+            Ok(arr.as_array().to_vec())
+        };
+        let (q, qd) = (to_vec(q, "q")?, to_vec(qd, "qd")?);
+        let p = p.map(|p| to_vec(p, "p")).transpose()?;
+        let (cq, cqd, cqdd, ctau, f, l) = py.detach(|| {
+            let mut c = self.inner.lock().unwrap_or_else(|e| e.into_inner());
+            let t0 = std::time::Instant::now();
+            let cmd = c.step(&q, &qd, p.as_deref());
+            let dt = t0.elapsed().as_nanos() as u64;
+            self.last_tick_ns
+                .store(dt, std::sync::atomic::Ordering::Relaxed);
+            (
+                cmd.q.clone(),
+                cmd.qd.clone(),
+                cmd.qdd.clone(),
+                cmd.tau.clone(),
+                cmd.fault,
+                cmd.limited,
+            )
+        });
+        Ok(Command {
+            q: PyArray1::from_vec(py, cq).unbind(),
+            qd: PyArray1::from_vec(py, cqd).unbind(),
+            qdd: PyArray1::from_vec(py, cqdd).unbind(),
+            tau: PyArray1::from_vec(py, ctau).unbind(),
+            fault: f != 0,
+            fault_reasons: names(
+                f,
+                &[
+                    (fault::POLICY, "policy"),
+                    (fault::ACCELERATION, "acceleration"),
+                    (fault::INPUT, "input"),
+                ],
+            ),
+            limited: names(
+                l,
+                &[
+                    (limited::POSITION, "position"),
+                    (limited::VELOCITY, "velocity"),
+                    (limited::EFFORT, "effort"),
+                ],
+            ),
+        })
+    }
+
+    /// Nanoseconds the Rust tick itself took in the last `step` (the rest of a Python call is
+    /// binding overhead: argument conversion, the GIL, the result arrays).
+    #[getter]
+    fn last_tick_ns(&self) -> u64 {
+        self.last_tick_ns.load(std::sync::atomic::Ordering::Relaxed)
+    }
+
+    /// Control period, s.
+    #[getter]
+    fn period(&self) -> f64 {
+        self.inner
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .config()
+            .period
+    }
+
+    /// The settings in force, as a dict (gains, limits, bounds, integration).
+    fn config<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let c = self.inner.lock().unwrap_or_else(|e| e.into_inner());
+        let cfg = c.config();
+        let d = PyDict::new(py);
+        d.set_item("period", cfg.period)?;
+        d.set_item("kp", PyArray1::from_slice(py, &cfg.kp))?;
+        d.set_item("kd", PyArray1::from_slice(py, &cfg.kd))?;
+        d.set_item("lower", PyArray1::from_slice(py, &cfg.lower))?;
+        d.set_item("upper", PyArray1::from_slice(py, &cfg.upper))?;
+        d.set_item("velocity", PyArray1::from_slice(py, &cfg.velocity))?;
+        d.set_item("effort", PyArray1::from_slice(py, &cfg.effort))?;
+        d.set_item("max_acceleration", cfg.max_acceleration)?;
+        d.set_item(
+            "integration",
+            match cfg.integration {
+                Integration::ControlPeriod => "control_period",
+                Integration::PolicyDt => "policy_dt",
+            },
+        )?;
+        Ok(d)
+    }
+}
+
+/// Runs a controller against the built-in simulated plant for `seconds` of robot time, with
+/// absolute deadlines (`realtime=True`: SCHED_FIFO and mlockall tried) or unthrottled.
+/// Returns the statistics (HDR-histogram percentiles, microseconds) and the printed report.
+#[pyfunction]
+#[pyo3(signature = (policy, seconds=60.0, *, realtime=true, integration="control_period", q0=None, p=None))]
+pub fn run_loop<'py>(
+    py: Python<'py>,
+    policy: &Bound<'py, Policy>,
+    seconds: f64,
+    realtime: bool,
+    integration: &str,
+    q0: Option<&Bound<'py, PyAny>>,
+    p: Option<&Bound<'py, PyAny>>,
+) -> PyResult<Bound<'py, PyDict>> {
+    let pol = policy.get().policy.clone();
+    let model = pol.model().clone();
+    let n = model.dof();
+    if !(seconds.is_finite() && seconds > 0.0) {
+        return Err(PyValueError::new_err(format!(
+            "seconds must be positive, got {seconds}"
+        )));
+    }
+    let mut cfg = ControllerConfig::defaults(&model);
+    cfg.integration = if integration == "policy_dt" {
+        Integration::PolicyDt
+    } else {
+        Integration::ControlPeriod
+    };
+    let q0 = match opt_vec(q0, "q0", n)? {
+        Some(v) => v,
+        None => (0..n)
+            .map(|i| 0.5 * (cfg.lower[i] + cfg.upper[i]))
+            .map(|v: f64| if v.is_finite() { v } else { 0.0 })
+            .collect(),
+    };
+    let p = opt_vec(p, "p", pol.n_features())?.unwrap_or_else(|| vec![0.0; pol.n_features()]);
+    let ticks = (seconds / cfg.period).round() as u64;
+    let mut ctl = fc::Controller::new(pol, cfg).map_err(PyValueError::new_err)?;
+    let stats = py.detach(|| {
+        let mut plant = SimulatedPlant::new(&model, &q0, 1e-3);
+        fc::rt::run_loop(&mut ctl, &mut plant, &p, ticks, realtime)
+    });
+    let d = PyDict::new(py);
+    let pct = |h: &hdrhistogram::Histogram<u64>| -> Vec<f64> {
+        [0.5, 0.99, 0.999]
+            .iter()
+            .map(|q| h.value_at_quantile(*q) as f64 / 1e3)
+            .chain([h.max() as f64 / 1e3])
+            .collect()
+    };
+    d.set_item("ticks", stats.ticks)?;
+    d.set_item("missed_deadlines", stats.missed_deadlines)?;
+    d.set_item("fault_ticks", stats.fault_ticks)?;
+    d.set_item("compute_us_p50_p99_p999_max", pct(&stats.compute_ns))?;
+    d.set_item(
+        "period_error_us_p50_p99_p999_max",
+        pct(&stats.period_error_ns),
+    )?;
+    d.set_item("setup", stats.setup.clone())?;
+    d.set_item("report", stats.report())?;
+    Ok(d)
+}

@@ -1,0 +1,544 @@
+"""The synthetic expert: turns a scene's plan into a commanded joint trajectory, and checks it.
+
+Why a synthetic expert: the paper's teleoperated demonstrations are not public; what the NGF
+needs from them is their *kind*: smooth, at-rest-to-at-rest joint trajectories whose palm path
+depends on the object pose, the same path at different speeds, and a hand that moves in a
+low-dimensional synergy space. So the expert
+
+1. times the plan's palm waypoints with minimum-jerk profiles (zero velocity and acceleration
+   at every waypoint), each segment's duration scaled by a random factor in [0.7, 1.3];
+2. perturbs the free-space waypoints and bends each segment's path by a smooth bump that
+   vanishes at both ends (so waypoints fixed by the object stay exact);
+3. tracks the palm pose by damped-least-squares inverse kinematics on the 7 arm joints,
+   warm-started along the path, with a null-space pull toward the demonstration's own start
+   posture that is scaled by the path speed (so it never moves the arm while the palm rests);
+4. drives the 16 hand joints along two synergies (open -> pre-shape -> close) with the same
+   minimum-jerk timing, with small per-demonstration amplitude noise;
+5. rejects the demonstration (and the generator resamples it) if it leaves the joint position
+   limits (less a margin), exceeds 90 % of a velocity limit, tracks the palm badly, or if
+   the robot's collision primitives touch the table, an obstacle, or the object other than
+   by the intended contact (the hand, during the plan's contact segments).
+
+All demonstrations of a batch are tracked together (numpy over the batch, one Rust
+kinematics call per demonstration per iteration), which is what makes 100 of them take
+seconds.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+import ngf_rt
+from ngf_rt.demos.collision import RobotSpheres, Table
+from ngf_rt.demos.dataset import Demo, DemoSet
+from ngf_rt.demos.scenes import FEATURE_NAMES, HAND_JOINTS, Scene, make_scene, pose7
+
+__all__ = [
+    "DT",
+    "HOME_ARM",
+    "ExpertConfig",
+    "Outcome",
+    "demo_seed",
+    "demonstrate",
+    "generate",
+    "minimum_jerk",
+]
+
+#: Control step of the demonstrations (s): 60 Hz, like the paper's.
+DT = 1.0 / 60.0
+
+#: Home posture of the arm (rad): elbow up and bent, the palm 0.35 m above the table in front
+#: of the robot, fingers pointing forward and down, palm facing down; the hand is open
+#: (`scenes.HAND_OPEN`). Every demonstration starts at rest near it.
+HOME_ARM = np.array([0.0, 0.25, 0.0, -1.85, 0.0, 0.35, 0.0])
+
+ARM_DOF = 7
+
+
+@dataclass(frozen=True)
+class ExpertConfig:
+    """Knobs of the expert; the defaults are what `ngf demos generate` uses.
+
+    Tolerances, and why: `limit_margin` 0.05 rad (3 deg) keeps commanded positions away from
+    the hardware stops; `velocity_fraction` 0.9 leaves 10 % velocity headroom for the
+    tracking controller; `track_pos`/`track_rot` (3 mm, 0.03 rad) bound how far the IK may
+    lag the planned palm path; `final_pos`/`final_rot` (1 mm, 0.01 rad) make the last state
+    the task's target; `clearance` 5 mm is the free-space distance to table, obstacles and
+    object (above the 3.5 mm that the 1 cm box sampling needs, see `collision`);
+    `max_penetration` 1.5 cm is how far commanded fingers may go into the grasped object
+    (commanding past the surface is how a position-controlled hand squeezes).
+    """
+
+    dt: float = DT
+    duration_jitter: float = 0.30
+    hold_end: float = 0.25
+    start_noise_arm: float = 0.03
+    start_noise_hand: float = 0.02
+    orientation_noise: float = math.radians(3.0)
+    pre_amplitude_noise: float = 0.06
+    close_amplitude_noise: float = 0.04
+    ik_iterations: int = 2
+    ik_damping: float = 0.01
+    rotation_weight: float = 0.3
+    null_gain: float = 0.03
+    limit_margin: float = 0.05
+    velocity_fraction: float = 0.9
+    track_pos: float = 0.003
+    track_rot: float = 0.03
+    final_pos: float = 0.001
+    final_rot: float = 0.01
+    clearance: float = 0.005
+    max_penetration: float = 0.015
+    max_attempts: int = 40
+
+
+@dataclass
+class Outcome:
+    """One demonstration attempt: the trajectory and, if rejected, why."""
+
+    scene: Scene
+    q: np.ndarray
+    seed: int
+    reason: str | None = None
+    metrics: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        """True when the demonstration passed every check."""
+        return self.reason is None
+
+
+# --------------------------------------------------------------------------------------
+# Timing and rotations
+
+
+def minimum_jerk(tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Minimum-jerk phase s(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5 and ds/dtau, tau in [0, 1]."""
+    t = np.asarray(tau, dtype=np.float64)
+    return t**3 * (10 - 15 * t + 6 * t * t), 30 * t * t * (1 - t) ** 2
+
+
+def _so3_log(r: np.ndarray) -> np.ndarray:
+    """Rotation vectors of rotation matrices (..., 3, 3)."""
+    c = np.clip((np.trace(r, axis1=-2, axis2=-1) - 1) / 2, -1.0, 1.0)
+    th = np.arccos(c)
+    v = 0.5 * np.stack([r[..., 2, 1] - r[..., 1, 2], r[..., 0, 2] - r[..., 2, 0], r[..., 1, 0] - r[..., 0, 1]], -1)
+    s = np.sin(th)
+    scale = np.where(s > 1e-9, th / np.where(s > 1e-9, s, 1.0), 1.0)
+    out = v * scale[..., None]
+    near_pi = th > math.pi - 1e-6
+    if np.any(near_pi):  # axis from the symmetric part (the antisymmetric one vanishes)
+        for idx in zip(*np.nonzero(near_pi)):
+            m = r[idx]
+            k = int(np.argmax(np.diag(m)))
+            axis = (m[:, k] + np.eye(3)[k]) / math.sqrt(2 * (1 + m[k, k]))
+            out[idx] = axis * th[idx]
+    return out
+
+
+def _so3_exp(w: np.ndarray) -> np.ndarray:
+    """Rotation matrices of rotation vectors (..., 3) (Rodrigues)."""
+    th = np.linalg.norm(w, axis=-1)[..., None, None]
+    k = np.zeros(w.shape[:-1] + (3, 3))
+    k[..., 0, 1], k[..., 0, 2], k[..., 1, 2] = -w[..., 2], w[..., 1], -w[..., 0]
+    k[..., 1, 0], k[..., 2, 0], k[..., 2, 1] = w[..., 2], -w[..., 1], w[..., 0]
+    small = th < 1e-9
+    a = np.where(small, 1.0, np.sin(th) / np.where(small, 1.0, th))
+    b = np.where(small, 0.5, (1 - np.cos(th)) / np.where(small, 1.0, th * th))
+    return np.eye(3) + a * k + b * (k @ k)
+
+
+# --------------------------------------------------------------------------------------
+# The reference: palm path, synergy activations, null-space weight
+
+
+@dataclass
+class _Reference:
+    pos: np.ndarray  # (T, 3) palm position targets for rows 1..T
+    rot: np.ndarray  # (T, 3, 3)
+    hand: np.ndarray  # (T + 1, 16) hand joints, rows 0..T
+    null_weight: np.ndarray  # (T,)
+    segment: np.ndarray  # (T + 1,) segment index of each row
+
+
+def _reference(
+    scene: Scene, start: np.ndarray, hand0: np.ndarray, rng: np.random.Generator, cfg: ExpertConfig
+) -> _Reference:
+    """Timed palm targets and hand joints for one demonstration (see the module doc)."""
+    syn = scene.synergies
+    d_pre = (syn.pre - syn.open) * (1 + cfg.pre_amplitude_noise * rng.standard_normal())
+    finger_amp = 1 + cfg.close_amplitude_noise * rng.standard_normal(4)
+    d_close = (syn.close - syn.pre) * np.repeat(finger_amp, 4)
+    pos, rot, pre_a, close_a, w, seg_idx = [], [], [], [], [], []
+    pa, ra = start[:3, 3], start[:3, :3]
+    a_pre, a_close = 0.0, 0.0
+    for k, seg in enumerate(scene.segments):
+        pb, rb = seg.palm[:3, 3].copy(), seg.palm[:3, :3]
+        if seg.waypoint_noise > 0:
+            pb = pb + seg.waypoint_noise * rng.standard_normal(3)
+            rb = _so3_exp(cfg.orientation_noise * rng.standard_normal(3)) @ rb
+        dur = seg.duration * rng.uniform(1 - cfg.duration_jitter, 1 + cfg.duration_jitter)
+        n = max(2, round(dur / cfg.dt))
+        s, ds = minimum_jerk(np.arange(1, n + 1) / n)
+        bump = seg.path_noise * rng.standard_normal(3)
+        pos.append(pa + s[:, None] * (pb - pa) + np.sin(np.pi * s)[:, None] * bump)
+        rot.append(ra @ _so3_exp(s[:, None] * _so3_log(ra.T @ rb)))
+        pre_a.append(a_pre + s * (seg.pre - a_pre))
+        close_a.append(a_close + s * (seg.close - a_close))
+        w.append(ds / 1.875)
+        seg_idx.append(np.full(n, k))
+        pa, ra, a_pre, a_close = pb, rb, seg.pre, seg.close
+    n_hold = max(1, round(cfg.hold_end / cfg.dt))
+    pos.append(np.repeat(pa[None], n_hold, 0))
+    rot.append(np.repeat(ra[None], n_hold, 0))
+    pre_a.append(np.full(n_hold, a_pre))
+    close_a.append(np.full(n_hold, a_close))
+    w.append(np.zeros(n_hold))
+    seg_idx.append(np.full(n_hold, len(scene.segments) - 1))
+    a1 = np.concatenate([[0.0], *pre_a])
+    a2 = np.concatenate([[0.0], *close_a])
+    hand = hand0 + a1[:, None] * d_pre + a2[:, None] * d_close
+    return _Reference(
+        pos=np.concatenate(pos),
+        rot=np.concatenate(rot),
+        hand=hand,
+        null_weight=np.concatenate(w),
+        segment=np.concatenate([[0], *seg_idx]),
+    )
+
+
+# --------------------------------------------------------------------------------------
+# Inverse kinematics, batched over demonstrations
+
+
+def _palm_batch(robot: ngf_rt.Robot, q: np.ndarray, frame: str) -> tuple[np.ndarray, np.ndarray]:
+    """Palm poses (B, 4, 4) and arm Jacobians (B, 6, 7) for arm postures q (B, n)."""
+    b = len(q)
+    pose = np.empty((b, 4, 4))
+    jac = np.empty((b, 6, ARM_DOF))
+    names = [frame]
+    for i in range(b):
+        out = robot.frames(q[i], names)
+        pose[i] = out["pose"][0]
+        jac[i] = out["jacobian"][0, :, :ARM_DOF]
+    return pose, jac
+
+
+def _track(
+    robot: ngf_rt.Robot,
+    refs: Sequence[_Reference],
+    q0: np.ndarray,
+    cfg: ExpertConfig,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    frame: str = "palm",
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Damped least squares on the palm pose for every demonstration at once.
+
+    Returns the arm joints (B, Tmax + 1, 7) and the palm position / rotation errors
+    (B, Tmax + 1) of each row against its target (row 0: against the start pose, i.e. 0).
+    """
+    bsz = len(refs)
+    tmax = max(len(r.pos) for r in refs)
+    pos = np.empty((bsz, tmax, 3))
+    rot = np.empty((bsz, tmax, 3, 3))
+    wn = np.zeros((bsz, tmax))
+    for i, r in enumerate(refs):
+        n = len(r.pos)
+        pos[i, :n], rot[i, :n], wn[i, :n] = r.pos, r.rot, r.null_weight
+        pos[i, n:], rot[i, n:] = r.pos[-1], r.rot[-1]
+    q_full = q0.copy()
+    attractor = q0[:, :ARM_DOF].copy()
+    out = np.empty((bsz, tmax + 1, ARM_DOF))
+    out[:, 0] = q0[:, :ARM_DOF]
+    err_p = np.zeros((bsz, tmax + 1))
+    err_r = np.zeros((bsz, tmax + 1))
+    wvec = np.array([1.0, 1.0, 1.0, cfg.rotation_weight, cfg.rotation_weight, cfg.rotation_weight])
+    damp = cfg.ik_damping**2 * np.eye(6)
+    for t in range(tmax):
+        for it in range(cfg.ik_iterations):
+            pose, jac = _palm_batch(robot, q_full, frame)
+            if it == 0 and t > 0:
+                err_p[:, t] = np.linalg.norm(pos[:, t - 1] - pose[:, :3, 3], axis=-1)
+                err_r[:, t] = np.linalg.norm(_so3_log(rot[:, t - 1] @ np.swapaxes(pose[:, :3, :3], 1, 2)), axis=-1)
+            e = np.concatenate(
+                [pos[:, t] - pose[:, :3, 3], _so3_log(rot[:, t] @ np.swapaxes(pose[:, :3, :3], 1, 2))], axis=1
+            )
+            jw = jac * wvec[None, :, None]
+            ew = e * wvec
+            a = jw @ np.swapaxes(jw, 1, 2) + damp
+            dq = np.einsum("bji,bj->bi", jw, np.linalg.solve(a, ew[..., None])[..., 0])
+            if it == 0:
+                z = cfg.null_gain * wn[:, t, None] * (attractor - q_full[:, :ARM_DOF])
+                jz = np.einsum("bij,bj->bi", jw, z)
+                proj = np.einsum("bji,bj->bi", jw, np.linalg.solve(a, jz[..., None])[..., 0])
+                dq += z - proj
+            q_full[:, :ARM_DOF] = np.clip(q_full[:, :ARM_DOF] + dq, lower, upper)
+        out[:, t + 1] = q_full[:, :ARM_DOF]
+    pose, _ = _palm_batch(robot, q_full, frame)
+    err_p[:, tmax] = np.linalg.norm(pos[:, -1] - pose[:, :3, 3], axis=-1)
+    err_r[:, tmax] = np.linalg.norm(_so3_log(rot[:, -1] @ np.swapaxes(pose[:, :3, :3], 1, 2)), axis=-1)
+    return out, err_p, err_r
+
+
+# --------------------------------------------------------------------------------------
+# Checks
+
+
+def _object_poses(scene: Scene, palm: np.ndarray, segment: np.ndarray) -> np.ndarray:
+    """(T + 1, 4, 4) object pose per row: fixed, or rigidly carried by the palm in the plan's
+    attached segments (a grasped box or tray; the pushed can slides with the palm)."""
+    out = np.empty((len(palm), 4, 4))
+    t_obj = scene.object_pose
+    anchor = None
+    for t in range(len(palm)):
+        if scene.segments[segment[t]].attached and t > 0:
+            if anchor is None:
+                anchor = np.linalg.inv(palm[t - 1]) @ t_obj
+            t_obj = palm[t] @ anchor
+        else:
+            anchor = None
+        out[t] = t_obj
+    return out
+
+
+def _collision_metrics(
+    robot: ngf_rt.Robot, spheres: RobotSpheres, scene: Scene, q: np.ndarray, segment: np.ndarray, palm_frame: str
+) -> dict[str, float]:
+    """Worst clearances (m) of the trajectory: table, obstacles, object (free / contact)."""
+    frames = [*spheres.links, palm_frame]
+    poses = np.empty((len(q), len(frames), 4, 4))
+    for t in range(len(q)):
+        poses[t] = robot.frames(q[t], frames)["pose"]
+    pts = spheres.world(poses[:, :-1])  # (T+1, P, 3)
+    palm = poses[:, -1]
+    rad = spheres.radii
+    table = Table()
+    m: dict[str, float] = {}
+    m["table"] = float((table.sdf(pts[:, ~spheres.base]) - rad[~spheres.base]).min())
+    if scene.obstacles:
+        d = np.min([s.sdf(pts) for s in scene.obstacles], axis=0) - rad
+        m["obstacles"] = float(d.min())
+    obj = _object_poses(scene, palm, segment)
+    local = np.einsum("tji,tpj->tpi", obj[:, :3, :3], pts - obj[:, None, :3, 3])
+    d_obj = np.min([s.sdf(local) for s in scene.object_shapes], axis=0) - rad
+    contact = np.array([scene.segments[k].contact for k in segment])
+    free = d_obj[~contact]
+    m["object_free"] = float(free.min()) if free.size else math.inf
+    if contact.any():
+        dc = d_obj[contact]
+        m["object_arm"] = float(dc[:, ~spheres.hand].min())
+        m["object_hand"] = float(dc[:, spheres.hand].min())
+    attached = np.array([scene.segments[k].attached for k in segment])
+    if attached.any():
+        surf = np.concatenate([s.surface_points(0.01) for s in scene.object_shapes])
+        wp = np.einsum("tij,pj->tpi", obj[attached, :3, :3], surf) + obj[attached, None, :3, 3]
+        d = table.sdf(wp)
+        if scene.obstacles:
+            d = np.minimum(d, np.min([s.sdf(wp) for s in scene.obstacles], axis=0))
+        m["carried_object"] = float(d.min())
+    return m
+
+
+def _check(
+    q: np.ndarray,
+    err_p: np.ndarray,
+    err_r: np.ndarray,
+    lim: np.ndarray,
+    vel: np.ndarray,
+    coll: dict[str, float],
+    cfg: ExpertConfig,
+) -> str | None:
+    """The first failed check, by name, or None."""
+    tol = 1e-9
+    if (q < lim[:, 0] + cfg.limit_margin - tol).any() or (q > lim[:, 1] - cfg.limit_margin + tol).any():
+        return "position limits"
+    qd = np.abs(np.diff(q, axis=0)) / cfg.dt
+    if (qd > cfg.velocity_fraction * vel).any():
+        return "velocity limits"
+    if err_p.max() > cfg.track_pos or err_r.max() > cfg.track_rot:
+        return "palm tracking"
+    if err_p[-1] > cfg.final_pos or err_r[-1] > cfg.final_rot:
+        return "final palm pose"
+    if coll["table"] < cfg.clearance:
+        return "table collision"
+    if coll.get("obstacles", math.inf) < cfg.clearance:
+        return "obstacle collision"
+    if coll["object_free"] < cfg.clearance:
+        return "object collision"
+    if coll.get("object_arm", math.inf) < cfg.clearance:
+        return "arm-object collision"
+    if coll.get("object_hand", math.inf) < -cfg.max_penetration:
+        return "hand penetrates object"
+    if coll.get("carried_object", math.inf) < -0.001:
+        return "carried object collision"
+    return None
+
+
+# --------------------------------------------------------------------------------------
+# Demonstrations
+
+
+def demo_seed(seed: int, split: str, index: int, attempt: int) -> int:
+    """The seed of one demonstration attempt (a 63-bit integer), from the set's seed.
+
+    Each (split, index, attempt) has its own stream, so a demonstration does not depend on
+    the batch it was computed in, nor on how many others were rejected.
+    """
+    code = {"train": 0, "test": 1}[split]
+    state = np.random.SeedSequence([int(seed), code, int(index), int(attempt)]).generate_state(1, np.uint64)
+    return int(state[0] >> np.uint64(1))
+
+
+class _Context:
+    """Robot facts the expert needs, computed once."""
+
+    def __init__(self, robot: ngf_rt.Robot, palm_frame: str = "palm") -> None:
+        self.robot = robot
+        self.palm_frame = palm_frame
+        names = list(robot.joint_names)
+        if names[ARM_DOF:] != list(HAND_JOINTS) or robot.dof != ARM_DOF + len(HAND_JOINTS):
+            raise ValueError("the expert needs the bundled kuka_allegro joint layout (7 arm + 16 hand joints)")
+        self.lim = np.asarray(robot.position_limits)
+        self.vel = np.asarray(robot.velocity_limits)
+        self.spheres = RobotSpheres.from_urdf(ngf_rt.default_urdf())
+        if self.spheres.urdf_sha256 != robot.urdf_sha256:
+            raise ValueError("the expert's collision model is the bundled URDF; the robot is a different one")
+
+
+def _demonstrate_batch(
+    ctx: _Context,
+    task: str,
+    slots: Sequence[tuple[str, int, int, int]],
+    cfg: ExpertConfig,
+) -> list[Outcome]:
+    """Attempt one demonstration per (split, index, count, seed) slot."""
+    scenes, refs, q0s = [], [], []
+    from ngf_rt.demos.scenes import HAND_OPEN
+
+    for split, index, count, seed in slots:
+        rng = np.random.default_rng(seed)
+        scene = make_scene(task, rng, split, index, count)
+        arm0 = HOME_ARM + np.clip(cfg.start_noise_arm * rng.standard_normal(ARM_DOF), -0.06, 0.06)
+        hand0 = HAND_OPEN + np.clip(cfg.start_noise_hand * rng.standard_normal(16), -0.04, 0.04)
+        q0 = np.concatenate([arm0, hand0])
+        start = ctx.robot.frame_pose(q0, ctx.palm_frame)
+        refs.append(_reference(scene, start, hand0, rng, cfg))
+        scenes.append(scene)
+        q0s.append(q0)
+    lower = ctx.lim[:ARM_DOF, 0] + cfg.limit_margin
+    upper = ctx.lim[:ARM_DOF, 1] - cfg.limit_margin
+    arm, err_p, err_r = _track(ctx.robot, refs, np.array(q0s), cfg, lower, upper, ctx.palm_frame)
+    outcomes = []
+    for i, (scene, ref) in enumerate(zip(scenes, refs)):
+        n = len(ref.pos) + 1
+        q = np.concatenate([arm[i, :n], ref.hand], axis=1)
+        coll = _collision_metrics(ctx.robot, ctx.spheres, scene, q, ref.segment, ctx.palm_frame)
+        reason = _check(q, err_p[i, :n], err_r[i, :n], ctx.lim, ctx.vel, coll, cfg)
+        metrics = dict(coll, track_pos=float(err_p[i, :n].max()), final_pos=float(err_p[i, n - 1]))
+        outcomes.append(Outcome(scene, q, slots[i][3], reason, metrics))
+    return outcomes
+
+
+def demonstrate(
+    task: str,
+    seed: int,
+    *,
+    split: str = "train",
+    index: int = 0,
+    count: int = 1,
+    robot: ngf_rt.Robot | None = None,
+    config: ExpertConfig | None = None,
+) -> Outcome:
+    """One demonstration attempt of `task` from `seed` (accepted or not: see `Outcome.ok`).
+
+    A stored demonstration is reproduced by passing its `seed` attribute, its split, and
+    (for the tray only) its index in the split and the split's size.
+    """
+    ctx = _Context(robot or ngf_rt.Robot(ngf_rt.default_urdf()))
+    return _demonstrate_batch(ctx, task, [(split, index, count, int(seed))], config or ExpertConfig())[0]
+
+
+def generate(
+    task: str,
+    n_train: int,
+    n_test: int,
+    seed: int = 0,
+    *,
+    robot: ngf_rt.Robot | None = None,
+    config: ExpertConfig | None = None,
+    batch_size: int = 32,
+    progress: Callable[[int], None] | None = None,
+) -> DemoSet:
+    """Generate a demonstration set: `n_train` + `n_test` accepted demonstrations.
+
+    Rejected attempts are resampled with the next attempt seed of the same slot (see
+    `demo_seed`); the counts of rejections by reason are kept in `DemoSet.source`.
+    `progress(k)` is called with the number of newly accepted demonstrations.
+    """
+    if n_train < 0 or n_test < 0 or n_train + n_test == 0:
+        raise ValueError("need at least one demonstration (n_train + n_test > 0)")
+    if seed < 0:
+        raise ValueError("seed must be >= 0")
+    cfg = config or ExpertConfig()
+    robot = robot or ngf_rt.Robot(ngf_rt.default_urdf())
+    ctx = _Context(robot)
+    slots = [("train", i, n_train) for i in range(n_train)] + [("test", i, n_test) for i in range(n_test)]
+    attempts = [0] * len(slots)
+    accepted: dict[int, Outcome] = {}
+    rejected: dict[str, int] = {}
+    pending = list(range(len(slots)))
+    while pending:
+        batch, pending = pending[:batch_size], pending[batch_size:]
+        args = [(*slots[j], demo_seed(seed, slots[j][0], slots[j][1], attempts[j])) for j in batch]
+        retry = []
+        new = 0
+        for j, out in zip(batch, _demonstrate_batch(ctx, task, args, cfg)):
+            if out.ok:
+                accepted[j] = out
+                new += 1
+            else:
+                rejected[out.reason or "?"] = rejected.get(out.reason or "?", 0) + 1
+                attempts[j] += 1
+                if attempts[j] >= cfg.max_attempts:
+                    raise RuntimeError(
+                        f"{task}: {slots[j][0]} demonstration {slots[j][1]} rejected {attempts[j]} times "
+                        f"(last: {out.reason}); the task's plan does not fit this robot"
+                    )
+                retry.append(j)
+        pending = retry + pending
+        if progress is not None and new:
+            progress(new)
+    demos = []
+    for j, (split, index, _) in enumerate(slots):
+        out = accepted[j]
+        demos.append(
+            Demo(
+                name=f"{split}_{index:03d}",
+                q=out.q,
+                features=out.scene.features(),
+                object_pose=pose7(out.scene.object_pose),
+                split=split,
+                seed=out.seed,
+            )
+        )
+    source = {
+        "generator": "ngf_rt.demos.expert",
+        "seed": int(seed),
+        "n_train": int(n_train),
+        "n_test": int(n_test),
+        "rejected": dict(sorted(rejected.items())),
+    }
+    return DemoSet(
+        task=task,
+        dt=cfg.dt,
+        joint_names=list(robot.joint_names),
+        feature_names=list(FEATURE_NAMES),
+        urdf_sha256=robot.urdf_sha256,
+        demos=demos,
+        source=source,
+    )
