@@ -58,9 +58,8 @@ def main() -> None:
     print("| policy | Python step median | Rust tick median | overhead median | overhead p99 |")
     print("|---|---:|---:|---:|---:|")
     for kind, c, t, o, o99 in rows:
-        print(
-            f"| {kind} | {c / 1e3:.2f} us | {t / 1e3:.2f} us | {o / 1e3:.2f} us | {o99 / 1e3:.2f} us |"
-        )
+        cells = " | ".join(f"{v / 1e3:.2f} us" for v in (c, t, o, o99))
+        print(f"| {kind} | {cells} |")
 
 
 if __name__ == "__main__":
