@@ -1,10 +1,12 @@
 //! Tail latency of one NGF step: every call timed individually into an HDR histogram.
 //!
-//! `cargo run --release -p fabric-core --example tail_latency -- [steps] [policy.safetensors]`
+//! `cargo run --release -p fabric-core --example tail_latency -- [steps] [policy.safetensors|-] [controller]`
 //!
 //! Default: 1 000 000 steps of a random-weight NGF (hidden (128, 64), k = 5, 14 features) on
 //! the bundled 23-DOF robot, along a rollout so the states change like they do in control.
-//! Prints p50, p99, p99.9, max. Target (issue 3): p99.9 <= 25 us.
+//! Prints p50, p99, p99.9, max. Target (issue 3): p99.9 <= 25 us. With `controller`, times
+//! whole controller ticks (policy step + gravity + PD + safety) instead; target (issue 6):
+//! p99.9 <= 30 us.
 
 use std::time::Instant;
 
@@ -21,7 +23,7 @@ fn main() {
         .map(|s| s.parse().expect("steps: an integer"))
         .unwrap_or(1_000_000);
     let model = common::kuka_allegro();
-    let policy = match args.next() {
+    let policy = match args.next().filter(|a| a != "-") {
         Some(path) => Policy::from_file(&path, &model, None).expect("a valid policy file"),
         None => Policy::from_bytes(
             &common::random_policy(&model, "ngf", &[128, 64], 7, 1.0),
@@ -30,7 +32,13 @@ fn main() {
         )
         .unwrap(),
     };
+    let controller_mode = args.next().as_deref() == Some("controller");
     let mut data = policy.data();
+    let mut ctl = fabric_core::Controller::new(
+        policy.clone(),
+        fabric_core::ControllerConfig::defaults(&model),
+    )
+    .unwrap();
     let mut rng = common::Rng(3);
     let (mut q, mut qd) = (rng.vec(23, -0.5, 0.5), rng.vec(23, -0.2, 0.2));
     let p = rng.vec(policy.n_features(), -1.0, 1.0);
@@ -42,6 +50,18 @@ fn main() {
             // Restart the rollout now and then so it explores without drifting far.
             q.copy_from_slice(&q0);
             qd.copy_from_slice(&qd0);
+        }
+        if controller_mode {
+            if i % 10_000 == 0 {
+                ctl.reset(&q, &qd, &p).unwrap();
+            }
+            let t0 = Instant::now();
+            let cmd = ctl.step(&q, &qd, None);
+            let ns = t0.elapsed().as_nanos() as u64;
+            hist.saturating_record(ns.max(1));
+            q.copy_from_slice(&cmd.q);
+            qd.copy_from_slice(&cmd.qd);
+            continue;
         }
         let t0 = Instant::now();
         policy
@@ -55,11 +75,12 @@ fn main() {
         }
     }
     let us = |v: u64| v as f64 / 1000.0;
-    println!(
-        "NGF step, {} calls ({} policy):",
-        steps,
-        policy.kind().as_str()
-    );
+    let what = if controller_mode {
+        "controller tick"
+    } else {
+        "policy step"
+    };
+    println!("{what}, {steps} calls ({} policy):", policy.kind().as_str());
     println!("| p50 | p99 | p99.9 | max |");
     println!("|---:|---:|---:|---:|");
     println!(

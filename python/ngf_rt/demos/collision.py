@@ -23,6 +23,7 @@ sphere-exact test would not, and the margins above bound what it can miss.
 
 from __future__ import annotations
 
+import hashlib
 import math
 import xml.etree.ElementTree as ET
 from collections.abc import Sequence
@@ -40,7 +41,6 @@ __all__ = [
     "RobotSpheres",
     "Table",
     "box_surface_points",
-    "min_clearance",
     "pose_matrix",
 ]
 
@@ -97,9 +97,9 @@ class Box:
         inside = np.minimum(d.max(axis=-1), 0.0)
         return outside + inside
 
-    def moved(self, pose: np.ndarray) -> Box:
-        """The same box at another pose (for objects carried by the hand)."""
-        return Box(pose, self.size)
+    def bound(self) -> tuple[np.ndarray, float]:
+        """A bounding sphere (centre, radius)."""
+        return self.pose[:3, 3], 0.5 * float(np.linalg.norm(self.size))
 
     def local(self, transform: np.ndarray) -> Box:
         """This box with its pose premultiplied by `transform` (object frame -> world)."""
@@ -126,6 +126,10 @@ class Cylinder:
             axis=-1,
         )
         return np.linalg.norm(np.maximum(d, 0.0), axis=-1) + np.minimum(d.max(axis=-1), 0.0)
+
+    def bound(self) -> tuple[np.ndarray, float]:
+        """A bounding sphere (centre, radius)."""
+        return self.pose[:3, 3], math.hypot(self.radius, 0.5 * self.height)
 
     def local(self, transform: np.ndarray) -> Cylinder:
         """This cylinder with its pose premultiplied by `transform`."""
@@ -165,6 +169,10 @@ class Capsule:
         z = np.clip(p[..., 2], -0.5 * self.length, 0.5 * self.length)
         return np.linalg.norm(p - np.stack([0 * z, 0 * z, z], axis=-1), axis=-1) - self.radius
 
+    def bound(self) -> tuple[np.ndarray, float]:
+        """A bounding sphere (centre, radius)."""
+        return self.pose[:3, 3], self.radius + 0.5 * self.length
+
     def local(self, transform: np.ndarray) -> Capsule:
         """This capsule with its pose premultiplied by `transform`."""
         return Capsule(transform @ self.pose, self.radius, self.length)
@@ -202,37 +210,26 @@ def box_surface_points(size: Sequence[float], spacing: float) -> np.ndarray:
     return np.unique(np.round(pts, 12), axis=0)
 
 
-def min_clearance(points: np.ndarray, radii: np.ndarray, shapes: Sequence[object]) -> np.ndarray:
-    """Clearance of every sphere (`points` (..., P, 3), `radii` (P,)) to the nearest shape.
-
-    Returns (..., P): the signed distance from each sphere's surface to the closest of
-    `shapes` (each with an `sdf`); +inf when there are no shapes. Negative = penetration.
-    """
-    best = np.full(points.shape[:-1], np.inf)
-    for s in shapes:
-        best = np.minimum(best, s.sdf(points))  # type: ignore[attr-defined]
-    return best - radii
-
-
 @dataclass
 class RobotSpheres:
     """The robot's collision primitives as spheres attached to links (see the module doc).
 
-    `links` are the frame names the spheres ride on; `link_of` (P,) indexes into it,
-    `centers` (P, 3) are in that link's frame, `radii` (P,) metres. `hand` (P,) marks the
-    spheres of the hand (the palm link and everything below it): the only part of the robot
-    that may touch a grasped or pushed object. `base` marks spheres of the root link, which
-    stands on the table and is therefore exempt from the table check.
+    `links` are the frame names the spheres ride on; per link `i`, `centers[i]` (P_i, 3) are
+    in that link's frame and `radii[i]` (P_i,) in metres. `hand[i]` marks the links of the
+    hand (the palm link and everything below it): the only part of the robot that may
+    touch a grasped or pushed object. `base[i]` marks the root link, which stands on the
+    table and is therefore exempt from the table check. `bound_center[i]`, `bound_radius[i]`
+    are a sphere (in the link frame) that contains all of the link's spheres.
     """
 
     links: list[str]
-    link_of: np.ndarray
-    centers: np.ndarray
-    radii: np.ndarray
+    centers: list[np.ndarray]
+    radii: list[np.ndarray]
     hand: np.ndarray
     base: np.ndarray
+    bound_center: np.ndarray
+    bound_radius: np.ndarray
     urdf_sha256: str = ""
-    kinds: list[str] = field(default_factory=list)
 
     @classmethod
     def from_urdf(
@@ -245,16 +242,13 @@ class RobotSpheres:
     ) -> RobotSpheres:
         """Parse the `<collision>` elements of a URDF (boxes, capsules, spheres, cylinders).
 
-        Cylinders (not in the bundled robot) are treated like capsules without the caps.
+        Cylinders (not in the bundled robot) are treated like capsules.
         """
-        import hashlib
-
         text = Path(path).read_text(encoding="utf-8")
         root = ET.fromstring(text)
         children: dict[str, list[str]] = {}
         for j in root.findall("joint"):
-            parent = j.find("parent")
-            child = j.find("child")
+            parent, child = j.find("parent"), j.find("child")
             if parent is not None and child is not None:
                 children.setdefault(parent.attrib["link"], []).append(child.attrib["link"])
         hand_links = set()
@@ -264,18 +258,15 @@ class RobotSpheres:
             hand_links.add(name)
             stack.extend(children.get(name, []))
         all_children = {c for cs in children.values() for c in cs}
-        link_names = [link.attrib["name"] for link in root.findall("link")]
-        roots = [n for n in link_names if n not in all_children]
 
-        links: list[str] = []
-        link_of, centers, radii, kinds = [], [], [], []
+        per_link: dict[str, tuple[list[np.ndarray], list[np.ndarray]]] = {}
         for link in root.findall("link"):
             name = link.attrib["name"]
             for col in link.findall("collision"):
                 org = col.find("origin")
-                xyz = [float(v) for v in (org.attrib.get("xyz", "0 0 0") if org is not None else "0 0 0").split()]
-                rpy = [float(v) for v in (org.attrib.get("rpy", "0 0 0") if org is not None else "0 0 0").split()]
-                rot = _rpy_matrix(rpy)
+                attrs = org.attrib if org is not None else {}
+                xyz = [float(v) for v in attrs.get("xyz", "0 0 0").split()]
+                rot = _rpy_matrix([float(v) for v in attrs.get("rpy", "0 0 0").split()])
                 geom = col.find("geometry")
                 if geom is None or len(geom) == 0:
                     continue
@@ -284,46 +275,83 @@ class RobotSpheres:
                     local = np.zeros((1, 3))
                     rad = np.full(1, float(g.attrib["radius"]))
                 elif g.tag in ("capsule", "cylinder"):
-                    r = float(g.attrib["radius"])
                     length = float(g.attrib["length"])
                     n = max(2, math.ceil(length / capsule_spacing) + 1)
                     local = np.zeros((n, 3))
                     local[:, 2] = np.linspace(-0.5 * length, 0.5 * length, n)
-                    rad = np.full(n, r)
+                    rad = np.full(n, float(g.attrib["radius"]))
                 elif g.tag == "box":
-                    size = [float(v) for v in g.attrib["size"].split()]
-                    local = box_surface_points(size, spacing)
+                    local = box_surface_points([float(v) for v in g.attrib["size"].split()], spacing)
                     rad = np.zeros(len(local))
                 else:
                     raise ValueError(f"collision geometry <{g.tag}> of link {name!r} is not supported")
-                if name not in links:
-                    links.append(name)
-                link_of.append(np.full(len(local), links.index(name)))
-                centers.append(local @ rot.T + np.asarray(xyz))
-                radii.append(rad)
-                kinds.extend([g.tag] * len(local))
-        link_of_a = np.concatenate(link_of)
+                pts, rads = per_link.setdefault(name, ([], []))
+                pts.append(local @ rot.T + np.asarray(xyz))
+                rads.append(rad)
+        links = list(per_link)
+        centers = [np.concatenate(per_link[n][0]) for n in links]
+        radii = [np.concatenate(per_link[n][1]) for n in links]
+        bc = np.array([c.mean(axis=0) for c in centers])
+        br = np.array([(np.linalg.norm(c - m, axis=1) + r).max() for c, r, m in zip(centers, radii, bc)])
         return cls(
             links=links,
-            link_of=link_of_a,
-            centers=np.concatenate(centers),
-            radii=np.concatenate(radii),
-            hand=np.array([links[i] in hand_links for i in link_of_a]),
-            base=np.array([links[i] in roots for i in link_of_a]),
+            centers=centers,
+            radii=radii,
+            hand=np.array([n in hand_links for n in links]),
+            base=np.array([n not in all_children for n in links]),
+            bound_center=bc,
+            bound_radius=br,
             urdf_sha256=hashlib.sha256(text.encode("utf-8")).hexdigest(),
-            kinds=kinds,
         )
 
-    def world(self, link_poses: np.ndarray) -> np.ndarray:
-        """Sphere centres in world from link poses (..., L, 4, 4) ordered like `links`."""
-        rot = link_poses[..., self.link_of, :3, :3]
-        pos = link_poses[..., self.link_of, :3, 3]
-        return np.einsum("...pij,pj->...pi", rot, self.centers) + pos
+    def world_points(self, link_poses: np.ndarray) -> list[np.ndarray]:
+        """Sphere centres in world per link, each (T, P_i, 3), from poses (T, L, 4, 4)."""
+        return [
+            np.matmul(c, np.swapaxes(link_poses[:, i, :3, :3], 1, 2)) + link_poses[:, i, None, :3, 3]
+            for i, c in enumerate(self.centers)
+        ]
 
-    def link_poses(self, robot: object, q: np.ndarray) -> np.ndarray:
-        """(T, L, 4, 4) poses of `links` along a trajectory q (T, n), from `Robot.frames`."""
-        q = np.asarray(q, dtype=np.float64)
-        out = np.empty((len(q), len(self.links), 4, 4))
-        for t in range(len(q)):
-            out[t] = robot.frames(q[t], self.links)["pose"]  # type: ignore[attr-defined]
+    def clearance(
+        self,
+        link_poses: np.ndarray,
+        shapes: Sequence[Primitive | Table],
+        frame: np.ndarray | None = None,
+        far: float = 0.02,
+        only: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """Per time step and link, the smallest clearance (m) of its spheres to `shapes`.
+
+        `link_poses` (T, L, 4, 4) in world. `shapes` are in world, or, when `frame`
+        (T, 4, 4) is given, in that moving frame (an object carried by the hand). Returns
+        (T, L); a link whose bounding sphere is more than `far` from every shape's bounding
+        sphere is not evaluated and gets that bound instead (a lower bound, > `far`).
+        """
+        t_n, l_n = link_poses.shape[:2]
+        if frame is not None:
+            inv_r = np.swapaxes(frame[:, :3, :3], 1, 2)
+            poses = link_poses.copy()
+            poses[..., :3, :3] = np.matmul(inv_r[:, None], link_poses[..., :3, :3])
+            poses[..., :3, 3] = np.einsum("tij,tlj->tli", inv_r, link_poses[..., :3, 3] - frame[:, None, :3, 3])
+        else:
+            poses = link_poses
+        centres = np.einsum("tlij,lj->tli", poses[..., :3, :3], self.bound_center) + poses[..., :3, 3]
+        lower = np.full((t_n, l_n), np.inf)
+        for s in shapes:
+            if isinstance(s, Table):
+                lb = centres[..., 2] - s.height - self.bound_radius
+            else:
+                c, r = s.bound()
+                lb = np.linalg.norm(centres - c, axis=-1) - r - self.bound_radius
+            lower = np.minimum(lower, lb)
+        if only is not None:
+            lower[:, ~np.asarray(only, dtype=bool)] = np.inf
+        out = lower.copy()
+        need = lower <= far
+        for i in range(l_n):
+            rows = np.nonzero(need[:, i])[0]
+            if rows.size == 0:
+                continue
+            p = np.matmul(self.centers[i], np.swapaxes(poses[rows, i, :3, :3], 1, 2)) + poses[rows, i, None, :3, 3]
+            d = np.min([s.sdf(p) for s in shapes], axis=0) - self.radii[i]
+            out[rows, i] = d.min(axis=1)
         return out

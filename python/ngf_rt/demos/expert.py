@@ -309,37 +309,37 @@ def _object_poses(scene: Scene, palm: np.ndarray, segment: np.ndarray) -> np.nda
 def _collision_metrics(
     robot: ngf_rt.Robot, spheres: RobotSpheres, scene: Scene, q: np.ndarray, segment: np.ndarray, palm_frame: str
 ) -> dict[str, float]:
-    """Worst clearances (m) of the trajectory: table, obstacles, object (free / contact)."""
+    """Worst clearances (m) of the trajectory: table, obstacles, object (free / contact).
+
+    `object_free`: every link, in the plan's free segments; `object_arm` / `object_hand`:
+    the arm's and the hand's links in the contact segments (the hand's may be negative: the
+    commanded fingers press into what they hold). `carried_object`: the object's surface
+    against table and obstacles while it moves with the palm.
+    """
     frames = [*spheres.links, palm_frame]
     poses = np.empty((len(q), len(frames), 4, 4))
     for t in range(len(q)):
         poses[t] = robot.frames(q[t], frames)["pose"]
-    pts = spheres.world(poses[:, :-1])  # (T+1, P, 3)
-    palm = poses[:, -1]
-    rad = spheres.radii
+    links, palm = poses[:, :-1], poses[:, -1]
     table = Table()
     m: dict[str, float] = {}
-    m["table"] = float((table.sdf(pts[:, ~spheres.base]) - rad[~spheres.base]).min())
+    m["table"] = float(spheres.clearance(links, [table], only=~spheres.base).min())
     if scene.obstacles:
-        d = np.min([s.sdf(pts) for s in scene.obstacles], axis=0) - rad
-        m["obstacles"] = float(d.min())
+        m["obstacles"] = float(spheres.clearance(links, scene.obstacles).min())
     obj = _object_poses(scene, palm, segment)
-    local = np.einsum("tji,tpj->tpi", obj[:, :3, :3], pts - obj[:, None, :3, 3])
-    d_obj = np.min([s.sdf(local) for s in scene.object_shapes], axis=0) - rad
+    d_obj = spheres.clearance(links, scene.object_shapes, frame=obj)
     contact = np.array([scene.segments[k].contact for k in segment])
-    free = d_obj[~contact]
-    m["object_free"] = float(free.min()) if free.size else math.inf
+    m["object_free"] = float(d_obj[~contact].min()) if (~contact).any() else math.inf
     if contact.any():
-        dc = d_obj[contact]
-        m["object_arm"] = float(dc[:, ~spheres.hand].min())
-        m["object_hand"] = float(dc[:, spheres.hand].min())
+        m["object_arm"] = float(d_obj[contact][:, ~spheres.hand].min())
+        m["object_hand"] = float(d_obj[contact][:, spheres.hand].min())
     attached = np.array([scene.segments[k].attached for k in segment])
     if attached.any():
         surf = np.concatenate([s.surface_points(0.01) for s in scene.object_shapes])
-        wp = np.einsum("tij,pj->tpi", obj[attached, :3, :3], surf) + obj[attached, None, :3, 3]
+        wp = np.matmul(surf, np.swapaxes(obj[attached, :3, :3], 1, 2)) + obj[attached, None, :3, 3]
         d = table.sdf(wp)
-        if scene.obstacles:
-            d = np.minimum(d, np.min([s.sdf(wp) for s in scene.obstacles], axis=0))
+        for s in scene.obstacles:
+            d = np.minimum(d, s.sdf(wp))
         m["carried_object"] = float(d.min())
     return m
 

@@ -222,27 +222,32 @@ PICK_GAP = 0.007
 
 
 def _pick(rng: np.random.Generator, split: str, index: int, count: int) -> Scene:
-    """Side power grasp: the palm faces the box's wide face (the hand on the box's -y side),
-    fingers along the box's x pointing away from the robot, thumb up; the fingers wrap the
-    box's far narrow face and the thumb comes over its top edge. Then lift 0.20 m.
+    """Whole-hand grasp from the robot's side: the palm against the box's near narrow face,
+    thumb up, the fingers bent 90 deg at their bases along one wide face and the thumb on the
+    other; then lift 0.20 m.
+
+    Why this grasp: the palm frame is 0.27 m in front of the wrist centre, and the iiwa's
+    elbow cannot fold enough to put a forward-pointing hand at x = 0.5 m; with the fingers
+    pointing sideways the wrist sits beside the palm, well inside the reach, for every pose
+    of the sampled range.
     """
     x, y = rng.uniform(0.50, 0.70), rng.uniform(-0.20, 0.20)
     yaw = math.radians(rng.uniform(-45.0, 45.0))
     r_box = rot_z(yaw)
     t_obj = pose_matrix(r_box, (x, y, 0.5 * PICK_BOX[2]))
     box_x, box_y = r_box[:, 0], r_box[:, 1]
-    r_palm = frame_from_axes(box_y, box_x)  # palm normal +box_y, fingers along +box_x, thumb up
-    # The box centre in the palm frame: 1.9 cm deep (half its thickness) past the palm
-    # surface plus the gap; the far narrow face 6 cm along the fingers (just short of the
-    # middle joints, at 7 cm, so the distal links wrap it); the palm 1.25 cm above the centre.
-    c = np.array([0.011 + 0.5 * PICK_BOX[1] + PICK_GAP, -0.0125, 0.060 - 0.5 * PICK_BOX[0]])
+    r_palm = frame_from_axes(box_x, -box_y)  # palm normal +box_x, fingers along -box_y, thumb up
+    # The box centre in the palm frame: half the box's depth (x) past the palm surface plus
+    # the gap; its -y wide face 6 mm along the fingers, where the bent fingers' inner faces
+    # are; the palm 1.25 cm above the box's centre.
+    c = np.array([0.011 + PICK_GAP + 0.5 * PICK_BOX[0], -0.0125, 0.006 - 0.5 * PICK_BOX[1]])
     grasp = pose_matrix(r_palm, t_obj[:3, 3] - r_palm @ c)
-    pre = _translate(grasp, -0.08 * box_y + np.array([0.0, 0.0, 0.06]))
+    pre = _translate(grasp, -0.08 * box_x + np.array([0.0, 0.0, 0.05]))
     lift = _translate(grasp, (0.0, 0.0, PICK_LIFT))
     syn = HandSynergies(
         open=HAND_OPEN,
-        pre=_hand([0.0, 0.05, 0.15, 0.15], [0.35, 0.3, 0.2, 0.2]),
-        close=_hand([0.0, 0.25, 1.35, 1.0], [1.05, 0.55, 0.45, 0.45]),
+        pre=_hand([0.0, 0.1, 0.1, 0.1], [0.4, 0.2, 0.15, 0.15]),
+        close=_hand([0.0, 1.5, 0.2, 0.2], [0.6, 1.08, 1.1, 1.1]),
     )
     segs = (
         Segment("reach", pre, 1.8, pre=1.0, close=0.0, waypoint_noise=0.01, path_noise=0.02),
