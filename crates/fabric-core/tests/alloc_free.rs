@@ -155,9 +155,20 @@ fn controller_ticks_do_not_allocate() {
 /// "No locks in the tick": the runtime's source has no synchronisation primitive at all.
 #[test]
 fn runtime_source_has_no_locks() {
-    let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/src");
-    for entry in std::fs::read_dir(dir).unwrap() {
-        let path = entry.unwrap().path();
+    let mut dirs = vec![std::path::PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/src"))];
+    let mut files = Vec::new();
+    while let Some(dir) = dirs.pop() {
+        for entry in std::fs::read_dir(dir).unwrap() {
+            let path = entry.unwrap().path();
+            if path.is_dir() {
+                dirs.push(path);
+            } else {
+                files.push(path);
+            }
+        }
+    }
+    assert!(files.len() > 10);
+    for path in files {
         let text = std::fs::read_to_string(&path).unwrap();
         for word in [
             "Mutex",
