@@ -90,9 +90,7 @@ def loop_cmd(policy: Path | None, seconds: float, integration: str, unthrottled:
         path = policy if policy is not None else _untrained_ngf(Path(tmp) / "untrained.safetensors")
         pol = ngf_rt.Policy.load(path)
         click.echo(f"policy {path} ({pol.kind}), {seconds:g} s at 1 kHz, {integration}")
-        stats = ngf_rt.run_loop(
-            pol, seconds, realtime=not unthrottled, integration=integration
-        )
+        stats = ngf_rt.run_loop(pol, seconds, realtime=not unthrottled, integration=integration)
     click.echo(stats["report"])
 
 
@@ -105,6 +103,139 @@ def _untrained_ngf(path: Path) -> Path:
     names = [f"p{i}" for i in range(14)]
     save_policy(pol, path, dt=1 / 60, feature_names=names, urdf_path=ngf_rt.default_urdf())
     return path
+
+
+# --------------------------------------------------------------------------------------
+# ngf demos: generate, info, plot, import (ngf_rt.demos; no torch)
+
+#: Default sizes per task: the paper's largest pick/push training sets (80) with 20 test
+#: scenes, and the tray's 6 training demonstrations with its 9 test yaws.
+_DEMO_SIZES = {"pick": (80, 20), "push": (80, 20), "tray": (6, 9)}
+
+
+@main.group()
+def demos() -> None:
+    """Demonstrations: generate with the synthetic expert, inspect, plot, import."""
+
+
+@demos.command("generate")
+@click.option("--task", type=click.Choice(["pick", "push", "tray"]), required=True)
+@click.option(
+    "--n", "n_train", type=click.IntRange(min=0), default=None, help="Training demos [80; tray 6]."
+)
+@click.option(
+    "--test", "n_test", type=click.IntRange(min=0), default=None, help="Test demos [20; tray 9]."
+)
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
+@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), required=True)
+def demos_generate(
+    task: str, n_train: int | None, n_test: int | None, seed: int, output: Path
+) -> None:
+    """Generate a demonstration set with the synthetic expert and write it (HDF5).
+
+    The same options give a byte-identical file.
+    """
+    from tqdm import tqdm
+
+    from ngf_rt.demos import generate, save_demos
+
+    d_train, d_test = _DEMO_SIZES[task]
+    n_train = d_train if n_train is None else n_train
+    n_test = d_test if n_test is None else n_test
+    if n_train + n_test == 0:
+        raise click.BadParameter("need at least one demonstration", param_hint="--n/--test")
+    t0 = time.perf_counter()
+    with tqdm(total=n_train + n_test, desc=f"{task} demonstrations", unit="demo") as bar:
+        s = generate(task, n_train, n_test, seed, progress=bar.update)
+    elapsed = time.perf_counter() - t0
+    save_demos(output, s)
+    rejected = s.source.get("rejected", {})
+    extra = ", ".join(f"{k} {v}" for k, v in rejected.items())
+    click.echo(
+        f"wrote {len(s)} {task} demonstrations ({n_train} train, {n_test} test) to {output}; "
+        f"generated in {elapsed:.2f} s"
+        + (f" ({sum(rejected.values())} rejected and resampled: {extra})" if rejected else "")
+    )
+
+
+@demos.command("info")
+@click.argument("file", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+def demos_info(file: Path) -> None:
+    """Summarise a demonstration file (it is validated first)."""
+    import json
+
+    from ngf_rt.demos import load_demos
+
+    s = load_demos(file)
+    robot = ngf_rt.Robot(ngf_rt.default_urdf())
+    steps = np.array([d.steps for d in s.demos])
+    same = s.urdf_sha256 == robot.urdf_sha256 and s.joint_names == list(robot.joint_names)
+    click.echo(f"{file}: ngf_rt.demos v1, task {s.task!r}, dt {s.dt:.6g} s")
+    click.echo(f"demonstrations: {len(s)} ({len(s.train)} train, {len(s.test)} test)")
+    click.echo(
+        f"steps T: min {steps.min()}, median {int(np.median(steps))}, max {steps.max()} "
+        f"({steps.min() * s.dt:.2f}-{steps.max() * s.dt:.2f} s)"
+    )
+    click.echo(
+        f"joints: {len(s.joint_names)}; robot: "
+        + (
+            "the bundled kuka_allegro"
+            if same
+            else f"not the bundled one (urdf_sha256 {s.urdf_sha256[:12]}...)"
+        )
+    )
+    feats = np.stack([d.features for d in s.demos])
+    click.echo(f"features ({len(s.feature_names)}): min .. max over the set")
+    for i, name in enumerate(s.feature_names):
+        click.echo(f"  {name:<16}{feats[:, i].min():>10.4f} .. {feats[:, i].max():<10.4f}")
+    if s.source:
+        click.echo(f"source: {json.dumps(s.source, sort_keys=True)}")
+
+
+@demos.command("plot")
+@click.argument("file", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), required=True)
+@click.option("--demo", "names", multiple=True, help="Demonstration(s) to plot (repeatable).")
+@click.option("--max", "max_demos", type=click.IntRange(min=1), default=6, show_default=True)
+def demos_plot(file: Path, output: Path, names: tuple[str, ...], max_demos: int) -> None:
+    """Plot joint trajectories and palm/fingertip paths (PNG)."""
+    from ngf_rt.demos import load_demos
+    from ngf_rt.demos.plot import plot_demos
+
+    s = load_demos(file)
+    missing = [n for n in names if n not in {d.name for d in s.demos}]
+    if missing:
+        raise click.BadParameter(
+            f"no demonstration named {', '.join(missing)}", param_hint="--demo"
+        )
+    plot_demos(s, output, names=list(names) or None, max_demos=max_demos)
+    click.echo(f"wrote {output}")
+
+
+@demos.command("import")
+@click.argument("source", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), required=True)
+@click.option("--task", default=None, help="Task name (required unless the .npz stores one).")
+@click.option("--dt", type=click.FloatRange(min=0, min_open=True), default=None, help="Step (s).")
+def demos_import(source: Path, output: Path, task: str | None, dt: float | None) -> None:
+    """Import recordings (.npz, or a CSV index file) into the HDF5 format (docs/demos.md)."""
+    from ngf_rt.demos import import_csv, import_npz, save_demos
+
+    try:
+        if source.suffix.lower() == ".npz":
+            s = import_npz(source, task=task, dt=dt)
+        elif source.suffix.lower() == ".csv":
+            if task is None or dt is None:
+                raise click.UsageError("CSV import needs --task and --dt")
+            s = import_csv(source, task=task, dt=dt)
+        else:
+            raise click.UsageError(f"{source}: expected a .npz file or a .csv index file")
+    except ValueError as e:
+        raise click.ClickException(str(e)) from None
+    save_demos(output, s)
+    click.echo(
+        f"imported {len(s)} demonstrations ({len(s.train)} train, {len(s.test)} test) into {output}"
+    )
 
 
 if __name__ == "__main__":

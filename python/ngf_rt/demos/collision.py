@@ -9,16 +9,16 @@ The robot side is a set of spheres (centre in a link frame, radius), built from 
 
 * a `sphere` is itself;
 * a `capsule` (axis = collision frame z, `length` = the cylinder part) is spheres of its
-  radius along the axis, at most `spacing` apart. Between two spheres the union is thinner
-  than the capsule by at most `r - sqrt(r^2 - (spacing/2)^2)` (1.6 mm for the arm's 7 cm
-  capsules at 3 cm spacing);
-* a `box` is a grid of points (radius 0) over its surface, at most `spacing` apart. An object
-  edge can poke between grid points without touching one, but a right-angle edge that
-  penetrates by `d` comes within `(spacing/2 - d)/sqrt(2)` of one, so a clearance `margin`
-  of at least `spacing/(2*sqrt(2))` (3.5 mm at 1 cm) also refuses every penetration.
+  radius along the axis, at most `capsule_spacing` (s) apart. Between two spheres the union
+  is thinner than the capsule by at most `r - sqrt(r^2 - (s/2)^2)` (1.6 mm for the arm's
+  7 cm capsules at 3 cm);
+* a `box` is a grid of points (radius 0) over its surface, at most `spacing` (s) apart. An
+  object edge can poke between grid points without touching one, but a right-angle edge
+  that penetrates by `d` comes within `(s/2 - d)/sqrt(2)` of one, so a clearance margin of
+  at least `s/(2*sqrt(2))` (3.5 mm at 1 cm) also refuses every penetration.
 
-A point-set test is conservative where it matters: it never reports contact that a
-sphere-exact test would not, and the margins above bound what it can miss.
+Every sphere lies inside the primitive it stands for, so the test never reports a contact
+that is not there; the margins above bound what it can miss.
 """
 
 from __future__ import annotations
@@ -27,11 +27,12 @@ import hashlib
 import math
 import xml.etree.ElementTree as ET
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Union
 
 import numpy as np
+import numpy.typing as npt
 
 __all__ = [
     "Box",
@@ -45,7 +46,9 @@ __all__ = [
 ]
 
 
-def pose_matrix(rotation: np.ndarray | None = None, position: Sequence[float] = (0, 0, 0)) -> np.ndarray:
+def pose_matrix(
+    rotation: np.ndarray | None = None, position: npt.ArrayLike = (0, 0, 0)
+) -> np.ndarray:
     """A (4, 4) homogeneous transform from a rotation matrix and a position."""
     t = np.eye(4)
     if rotation is not None:
@@ -57,7 +60,14 @@ def pose_matrix(rotation: np.ndarray | None = None, position: Sequence[float] = 
 def _rpy_matrix(rpy: Sequence[float]) -> np.ndarray:
     """URDF roll-pitch-yaw (fixed axes x, y, z): R = Rz(yaw) Ry(pitch) Rx(roll)."""
     r, p, y = rpy
-    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
+    cr, sr, cp, sp, cy, sy = (
+        math.cos(r),
+        math.sin(r),
+        math.cos(p),
+        math.sin(p),
+        math.cos(y),
+        math.sin(y),
+    )
     return np.array(
         [
             [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
@@ -93,8 +103,9 @@ class Box:
     def sdf(self, points: np.ndarray) -> np.ndarray:
         """Exact signed distance (negative inside)."""
         d = np.abs(_to_local(self.pose, points)) - 0.5 * np.asarray(self.size)
-        outside = np.linalg.norm(np.maximum(d, 0.0), axis=-1)
-        inside = np.minimum(d.max(axis=-1), 0.0)
+        pos = np.maximum(d, 0.0)
+        outside = np.sqrt(np.einsum("...i,...i->...", pos, pos))
+        inside = np.minimum(np.maximum(np.maximum(d[..., 0], d[..., 1]), d[..., 2]), 0.0)
         return outside + inside
 
     def bound(self) -> tuple[np.ndarray, float]:
@@ -142,7 +153,11 @@ class Cylinder:
         a = np.linspace(0, 2 * math.pi, n_a, endpoint=False)
         z = np.linspace(-0.5 * self.height, 0.5 * self.height, n_z)
         side = np.stack(
-            [np.tile(self.radius * np.cos(a), n_z), np.tile(self.radius * np.sin(a), n_z), np.repeat(z, n_a)],
+            [
+                np.tile(self.radius * np.cos(a), n_z),
+                np.tile(self.radius * np.sin(a), n_z),
+                np.repeat(z, n_a),
+            ],
             axis=1,
         )
         rings = []
@@ -183,9 +198,12 @@ class Capsule:
         n_z = max(2, math.ceil((self.length + 2 * self.radius) / spacing) + 1)
         a = np.linspace(0, 2 * math.pi, n_a, endpoint=False)
         z = np.linspace(-0.5 * self.length - self.radius, 0.5 * self.length + self.radius, n_z)
-        rz = np.sqrt(np.clip(self.radius**2 - np.maximum(np.abs(z) - 0.5 * self.length, 0.0) ** 2, 0, None))
+        rz = np.sqrt(
+            np.clip(self.radius**2 - np.maximum(np.abs(z) - 0.5 * self.length, 0.0) ** 2, 0, None)
+        )
         pts = np.stack(
-            [np.outer(rz, np.cos(a)).ravel(), np.outer(rz, np.sin(a)).ravel(), np.repeat(z, n_a)], axis=1
+            [np.outer(rz, np.cos(a)).ravel(), np.outer(rz, np.sin(a)).ravel(), np.repeat(z, n_a)],
+            axis=1,
         )
         return pts @ self.pose[:3, :3].T + self.pose[:3, 3]
 
@@ -281,10 +299,14 @@ class RobotSpheres:
                     local[:, 2] = np.linspace(-0.5 * length, 0.5 * length, n)
                     rad = np.full(n, float(g.attrib["radius"]))
                 elif g.tag == "box":
-                    local = box_surface_points([float(v) for v in g.attrib["size"].split()], spacing)
+                    local = box_surface_points(
+                        [float(v) for v in g.attrib["size"].split()], spacing
+                    )
                     rad = np.zeros(len(local))
                 else:
-                    raise ValueError(f"collision geometry <{g.tag}> of link {name!r} is not supported")
+                    raise ValueError(
+                        f"collision geometry <{g.tag}> of link {name!r} is not supported"
+                    )
                 pts, rads = per_link.setdefault(name, ([], []))
                 pts.append(local @ rot.T + np.asarray(xyz))
                 rads.append(rad)
@@ -292,7 +314,9 @@ class RobotSpheres:
         centers = [np.concatenate(per_link[n][0]) for n in links]
         radii = [np.concatenate(per_link[n][1]) for n in links]
         bc = np.array([c.mean(axis=0) for c in centers])
-        br = np.array([(np.linalg.norm(c - m, axis=1) + r).max() for c, r, m in zip(centers, radii, bc)])
+        br = np.array(
+            [(np.linalg.norm(c - m, axis=1) + r).max() for c, r, m in zip(centers, radii, bc)]
+        )
         return cls(
             links=links,
             centers=centers,
@@ -304,54 +328,47 @@ class RobotSpheres:
             urdf_sha256=hashlib.sha256(text.encode("utf-8")).hexdigest(),
         )
 
-    def world_points(self, link_poses: np.ndarray) -> list[np.ndarray]:
-        """Sphere centres in world per link, each (T, P_i, 3), from poses (T, L, 4, 4)."""
-        return [
-            np.matmul(c, np.swapaxes(link_poses[:, i, :3, :3], 1, 2)) + link_poses[:, i, None, :3, 3]
-            for i, c in enumerate(self.centers)
-        ]
-
     def clearance(
         self,
         link_poses: np.ndarray,
         shapes: Sequence[Primitive | Table],
         frame: np.ndarray | None = None,
-        far: float = 0.02,
+        far: float = 0.01,
         only: np.ndarray | None = None,
     ) -> np.ndarray:
         """Per time step and link, the smallest clearance (m) of its spheres to `shapes`.
 
         `link_poses` (T, L, 4, 4) in world. `shapes` are in world, or, when `frame`
         (T, 4, 4) is given, in that moving frame (an object carried by the hand). Returns
-        (T, L); a link whose bounding sphere is more than `far` from every shape's bounding
-        sphere is not evaluated and gets that bound instead (a lower bound, > `far`).
+        (T, L); where a link's bounding sphere is more than `far` from a shape, its spheres
+        are not evaluated and the link gets that distance instead (a lower bound, > `far`).
+        `only` (L,) bool restricts the check to some links (the others get +inf).
         """
         t_n, l_n = link_poses.shape[:2]
         if frame is not None:
             inv_r = np.swapaxes(frame[:, :3, :3], 1, 2)
             poses = link_poses.copy()
             poses[..., :3, :3] = np.matmul(inv_r[:, None], link_poses[..., :3, :3])
-            poses[..., :3, 3] = np.einsum("tij,tlj->tli", inv_r, link_poses[..., :3, 3] - frame[:, None, :3, 3])
+            poses[..., :3, 3] = np.einsum(
+                "tij,tlj->tli", inv_r, link_poses[..., :3, 3] - frame[:, None, :3, 3]
+            )
         else:
             poses = link_poses
-        centres = np.einsum("tlij,lj->tli", poses[..., :3, :3], self.bound_center) + poses[..., :3, 3]
-        lower = np.full((t_n, l_n), np.inf)
+        centres = (
+            np.einsum("tlij,lj->tli", poses[..., :3, :3], self.bound_center) + poses[..., :3, 3]
+        )
+        mask = np.ones(l_n, dtype=bool) if only is None else np.asarray(only, dtype=bool)
+        out = np.full((t_n, l_n), np.inf)
         for s in shapes:
-            if isinstance(s, Table):
-                lb = centres[..., 2] - s.height - self.bound_radius
-            else:
-                c, r = s.bound()
-                lb = np.linalg.norm(centres - c, axis=-1) - r - self.bound_radius
-            lower = np.minimum(lower, lb)
-        if only is not None:
-            lower[:, ~np.asarray(only, dtype=bool)] = np.inf
-        out = lower.copy()
-        need = lower <= far
-        for i in range(l_n):
-            rows = np.nonzero(need[:, i])[0]
-            if rows.size == 0:
-                continue
-            p = np.matmul(self.centers[i], np.swapaxes(poses[rows, i, :3, :3], 1, 2)) + poses[rows, i, None, :3, 3]
-            d = np.min([s.sdf(p) for s in shapes], axis=0) - self.radii[i]
-            out[rows, i] = d.min(axis=1)
+            # the shape's distance to a link's bounding-sphere centre, less that sphere's
+            # radius, bounds the link's clearance from below
+            vals = s.sdf(centres) - self.bound_radius
+            vals[:, ~mask] = np.inf
+            need = vals <= far
+            for i in np.nonzero(need.any(axis=0))[0]:
+                rows = np.nonzero(need[:, i])[0]
+                rot_t = np.swapaxes(poses[rows, i, :3, :3], 1, 2)
+                p = np.matmul(self.centers[i], rot_t) + poses[rows, i, None, :3, 3]
+                vals[rows, i] = (s.sdf(p) - self.radii[i]).min(axis=1)
+            out = np.minimum(out, vals)
         return out

@@ -47,7 +47,7 @@ __all__ = [
 FORMAT = "ngf_rt.demos"
 VERSION = 1
 _SPLITS = ("train", "test")
-_NAME = re.compile(r"^[A-Za-z0-9_.\-]+$")
+_NAME = re.compile(r"^(?!\.+$)[A-Za-z0-9_.\-]+$")  # an HDF5 group name; not "." or ".."
 _QUAT_TOL = 1e-6  # |norm - 1| allowed in a stored quaternion
 _IMPORT_QUAT_TOL = 1e-3  # importers normalise quaternions this close to unit norm
 _LIMIT_TOL = 1e-6  # rad (or m) a stored q may pass a position limit by
@@ -135,7 +135,9 @@ def _validate_header(
     if not joint_names:
         raise ValueError("attribute 'joint_names' is empty")
     if not isinstance(urdf_sha256, str) or not re.fullmatch(r"[0-9a-f]{64}", urdf_sha256):
-        raise ValueError(f"attribute 'urdf_sha256' must be 64 lowercase hex digits, got {urdf_sha256!r}")
+        raise ValueError(
+            f"attribute 'urdf_sha256' must be 64 lowercase hex digits, got {urdf_sha256!r}"
+        )
 
 
 def _quaternion_groups(names: Sequence[str]) -> list[int]:
@@ -152,9 +154,15 @@ def _quaternion_groups(names: Sequence[str]) -> list[int]:
 def _check_quaternion(q: np.ndarray, what: str) -> None:
     n = float(np.linalg.norm(q))
     if abs(n - 1.0) > _QUAT_TOL:
-        raise ValueError(f"{what}: quaternion (qw, qx, qy, qz) must have unit norm, got norm {n:.9g}")
+        raise ValueError(
+            f"{what}: quaternion (qw, qx, qy, qz) must have unit norm, got norm {n:.9g}"
+        )
     if q[0] < 0:
         raise ValueError(f"{what}: quaternion must have qw >= 0, got qw = {q[0]:.9g}")
+    if q[0] == 0 and q[1 + int(np.argmax(np.abs(q[1:])))] < 0:
+        raise ValueError(
+            f"{what}: a half-turn quaternion (qw = 0) must have its largest component positive"
+        )
 
 
 def _validate_demo(d: Demo, n: int, feature_names: Sequence[str]) -> None:
@@ -167,7 +175,9 @@ def _validate_demo(d: Demo, n: int, feature_names: Sequence[str]) -> None:
         ("object_pose", d.object_pose, (7,)),
     ):
         if not isinstance(arr, np.ndarray) or arr.dtype != np.float64:
-            raise ValueError(f"{where}: {key!r} must be a float64 array, got {getattr(arr, 'dtype', type(arr))}")
+            raise ValueError(
+                f"{where}: {key!r} must be a float64 array, got {getattr(arr, 'dtype', type(arr))}"
+            )
         if shape is not None and arr.shape != shape:
             raise ValueError(f"{where}: {key!r} must have shape {shape}, got {arr.shape}")
         if not np.isfinite(arr).all():
@@ -188,12 +198,16 @@ def _validate_robot(s: DemoSet, robot: Any, check_urdf: bool) -> None:
     if s.joint_names != names:
         missing = [j for j in names if j not in s.joint_names]
         extra = [j for j in s.joint_names if j not in names]
-        detail = f"missing {missing}, unknown {extra}" if missing or extra else "same names, different order"
+        detail = (
+            f"missing {missing}, unknown {extra}"
+            if missing or extra
+            else "same names, different order"
+        )
         raise ValueError(f"joint_names do not match the robot {robot.name!r} ({detail})")
     if check_urdf and s.urdf_sha256 != robot.urdf_sha256:
         raise ValueError(
-            f"urdf_sha256 {s.urdf_sha256[:12]}... is not the robot's URDF ({robot.urdf_sha256[:12]}...); "
-            "pass check_urdf=False to load it anyway"
+            f"urdf_sha256 {s.urdf_sha256[:12]}... is not the robot's URDF "
+            f"({robot.urdf_sha256[:12]}...); pass check_urdf=False to load it anyway"
         )
     lim = np.asarray(robot.position_limits)
     for d in s.demos:
@@ -234,7 +248,9 @@ def _json_list(text: Any, key: str) -> list[Any]:
     return v
 
 
-def load_demos(path: str | Path, robot: object | None = None, *, check_urdf: bool = True) -> DemoSet:
+def load_demos(
+    path: str | Path, robot: object | None = None, *, check_urdf: bool = True
+) -> DemoSet:
     """Read and validate a demonstration file.
 
     Checked, each refusal a ValueError naming the problem: HDF5 file; `format` and `version`;
@@ -263,7 +279,9 @@ def load_demos(path: str | Path, robot: object | None = None, *, check_urdf: boo
             raise ValueError(f"{where}: attribute 'format' is {fmt!r}, expected {FORMAT!r}")
         version = _attr(f, "version", where)
         if isinstance(version, bool) or not isinstance(version, int) or version != VERSION:
-            raise ValueError(f"{where}: unsupported version {version!r} (this reader knows version {VERSION})")
+            raise ValueError(
+                f"{where}: unsupported version {version!r} (this reader knows version {VERSION})"
+            )
         task = _attr(f, "task", where)
         dt = _attr(f, "dt", where)
         joint_names = _json_list(_attr(f, "joint_names", where), "joint_names")
@@ -297,7 +315,14 @@ def load_demos(path: str | Path, robot: object | None = None, *, check_urdf: boo
                 arrays[key] = np.asarray(ds[()], dtype=np.float64)
             seed = _attr(g, "seed", w)
             demos.append(
-                Demo(name, arrays["q"], arrays["features"], arrays["object_pose"], _attr(g, "split", w), seed)
+                Demo(
+                    name,
+                    arrays["q"],
+                    arrays["features"],
+                    arrays["object_pose"],
+                    _attr(g, "split", w),
+                    seed,
+                )
             )
     s = DemoSet(task, float(dt), joint_names, feature_names, sha, demos, source)
     try:
@@ -331,7 +356,11 @@ def save_demos(path: str | Path, demos: DemoSet, robot: object | None = None) ->
         for d in sorted(demos.demos, key=lambda d: d.name):
             g = _group(root, d.name)
             for key in ("q", "features", "object_pose"):
-                g.create_dataset(key, data=np.ascontiguousarray(getattr(d, key), dtype=np.float64), track_times=False)
+                g.create_dataset(
+                    key,
+                    data=np.ascontiguousarray(getattr(d, key), dtype=np.float64),
+                    track_times=False,
+                )
             g.attrs["split"] = d.split
             g.attrs["seed"] = np.int64(d.seed)
     return p
@@ -352,15 +381,18 @@ def _group(parent: Any, name: str) -> Any:
 
 
 def _canonical_quaternions(v: np.ndarray, starts: Sequence[int], what: str) -> np.ndarray:
-    """Normalise quaternions close to unit norm and flip them to qw >= 0."""
+    """Normalise quaternions close to unit norm and give them the stored sign (qw >= 0)."""
+    from ngf_rt.demos.scenes import canonical_quat
+
     out = np.array(v, dtype=np.float64)
     for i in starts:
         q = out[i : i + 4]
         n = float(np.linalg.norm(q))
         if not math.isfinite(n) or abs(n - 1.0) > _IMPORT_QUAT_TOL:
-            raise ValueError(f"{what}: quaternion {q.tolist()} is not a unit quaternion (norm {n:.6g})")
-        q = q / n
-        out[i : i + 4] = -q if q[0] < 0 else q
+            raise ValueError(
+                f"{what}: quaternion {q.tolist()} is not a unit quaternion (norm {n:.6g})"
+            )
+        out[i : i + 4] = canonical_quat(q)
     return out
 
 
@@ -372,7 +404,9 @@ def _robot_or_default(robot: object | None) -> Any:
     return ngf_rt.Robot(ngf_rt.default_urdf())
 
 
-def _reorder(q: np.ndarray, names: Sequence[str], robot_names: Sequence[str], what: str) -> np.ndarray:
+def _reorder(
+    q: np.ndarray, names: Sequence[str], robot_names: Sequence[str], what: str
+) -> np.ndarray:
     """Columns of q (named `names`) in the robot's joint order (mapped by name, never index)."""
     missing = [j for j in robot_names if j not in names]
     if missing:
@@ -404,14 +438,21 @@ def _assemble(
             raise ValueError(f"{what}: q must be 2-D (T + 1, n), got shape {q.shape}")
         names = list(joint_names) if joint_names is not None else robot_names
         if q.shape[1] != len(names):
-            raise ValueError(f"{what}: q has {q.shape[1]} columns, expected {len(names)} (one per joint)")
+            raise ValueError(
+                f"{what}: q has {q.shape[1]} columns, expected {len(names)} (one per joint)"
+            )
         q = _reorder(q, names, robot_names, what)
         feats = np.asarray(r["features"], dtype=np.float64).reshape(-1)
         if feats.shape != (len(feature_names),):
-            raise ValueError(f"{what}: {feats.size} features, expected {len(feature_names)} ({list(feature_names)})")
+            raise ValueError(
+                f"{what}: {feats.size} features, expected {len(feature_names)} "
+                f"({list(feature_names)})"
+            )
         obj = np.asarray(r["object_pose"], dtype=np.float64).reshape(-1)
         if obj.shape != (7,):
-            raise ValueError(f"{what}: object_pose must have 7 values (x, y, z, qw, qx, qy, qz), got {obj.size}")
+            raise ValueError(
+                f"{what}: object_pose must have 7 values (x, y, z, qw, qx, qy, qz), got {obj.size}"
+            )
         seed = r.get("seed")
         demos.append(
             Demo(
@@ -457,20 +498,30 @@ def import_npz(
     from ngf_rt.demos.scenes import FEATURE_NAMES
 
     p = Path(path)
-    robot = _robot_or_default(robot)
+    rob = _robot_or_default(robot)
     with np.load(p, allow_pickle=False) as z:
         data = {k: z[k] for k in z.files}
-    meta_task = task if task is not None else (str(_scalar(data["task"])) if "task" in data else None)
+    meta_task = (
+        task if task is not None else (str(_scalar(data["task"])) if "task" in data else None)
+    )
     meta_dt = dt if dt is not None else (float(_scalar(data["dt"])) if "dt" in data else None)
     if meta_task is None:
         raise ValueError(f"{p}: no task (give task=... or store a 'task' key)")
     if meta_dt is None:
         raise ValueError(f"{p}: no dt (give dt=... or store a 'dt' key)")
-    jn = joint_names if joint_names is not None else ([str(s) for s in data["joint_names"]] if "joint_names" in data else None)
+    jn = (
+        joint_names
+        if joint_names is not None
+        else ([str(s) for s in data["joint_names"]] if "joint_names" in data else None)
+    )
     fn = (
         list(feature_names)
         if feature_names is not None
-        else ([str(s) for s in data["feature_names"]] if "feature_names" in data else list(FEATURE_NAMES))
+        else (
+            [str(s) for s in data["feature_names"]]
+            if "feature_names" in data
+            else list(FEATURE_NAMES)
+        )
     )
     rows: list[dict[str, Any]] = []
     if "q" in data:
@@ -482,7 +533,9 @@ def import_npz(
             if key not in data:
                 raise ValueError(f"{p}: missing array {key!r}")
             if len(data[key]) != n_demo:
-                raise ValueError(f"{p}: {key!r} has {len(data[key])} rows, 'q' has {n_demo} demonstrations")
+                raise ValueError(
+                    f"{p}: {key!r} has {len(data[key])} rows, 'q' has {n_demo} demonstrations"
+                )
         for i in range(n_demo):
             rows.append(
                 {
@@ -508,13 +561,20 @@ def import_npz(
                     "q": data[f"{name}/q"],
                     "features": data[f"{name}/features"],
                     "object_pose": data[f"{name}/object_pose"],
-                    "split": str(_scalar(data[f"{name}/split"])) if f"{name}/split" in data else None,
+                    "split": str(_scalar(data[f"{name}/split"]))
+                    if f"{name}/split" in data
+                    else None,
                     "seed": int(_scalar(data[f"{name}/seed"])) if f"{name}/seed" in data else None,
                 }
             )
     try:
         return _assemble(
-            rows, task=meta_task, dt=meta_dt, joint_names=jn, feature_names=fn, robot=robot,
+            rows,
+            task=meta_task,
+            dt=meta_dt,
+            joint_names=jn,
+            feature_names=fn,
+            robot=rob,
             source={"imported_from": p.name, "importer": "npz"},
         )
     except ValueError as e:
@@ -541,7 +601,7 @@ def import_csv(
     from ngf_rt.demos.scenes import FEATURE_NAMES
 
     mp = Path(meta)
-    robot = _robot_or_default(robot)
+    rob = _robot_or_default(robot)
     fn = list(feature_names) if feature_names is not None else list(FEATURE_NAMES)
     obj_cols = [f"object_{c}" for c in ("x", "y", "z", "qw", "qx", "qy", "qz")]
     with mp.open(newline="", encoding="utf-8") as fh:
@@ -553,7 +613,7 @@ def import_csv(
     missing = [c for c in dict.fromkeys(need) if c not in header]
     if missing:
         raise ValueError(f"{mp}: missing column(s) {missing}")
-    rows = []
+    rows: list[dict[str, Any]] = []
     for k, r in enumerate(table, start=2):
         try:
             obj = [float(r[c]) for c in obj_cols]
@@ -567,7 +627,9 @@ def import_csv(
             if cols is None:
                 raise ValueError(f"{traj}: empty file")
             try:
-                values = np.array([[float(x) for x in line] for line in reader if line], dtype=np.float64)
+                values = np.array(
+                    [[float(x) for x in line] for line in reader if line], dtype=np.float64
+                )
             except ValueError:
                 raise ValueError(f"{traj}: a value is not a number") from None
         cols = [c.strip() for c in cols]
@@ -591,12 +653,19 @@ def import_csv(
             }
         )
     # map each file's columns to the robot's order here (files may differ from each other)
-    robot_names = list(robot.joint_names)
+    robot_names = list(rob.joint_names)
     for r in rows:
-        r["q"] = _reorder(r["q"], r.pop("columns"), robot_names, f"{mp}: demonstration {r['name']!r}")
+        r["q"] = _reorder(
+            r["q"], r.pop("columns"), robot_names, f"{mp}: demonstration {r['name']!r}"
+        )
     try:
         return _assemble(
-            rows, task=task, dt=dt, joint_names=robot_names, feature_names=fn, robot=robot,
+            rows,
+            task=task,
+            dt=dt,
+            joint_names=robot_names,
+            feature_names=fn,
+            robot=rob,
             source={"imported_from": mp.name, "importer": "csv"},
         )
     except ValueError as e:

@@ -35,7 +35,14 @@ import numpy as np
 import ngf_rt
 from ngf_rt.demos.collision import RobotSpheres, Table
 from ngf_rt.demos.dataset import Demo, DemoSet
-from ngf_rt.demos.scenes import FEATURE_NAMES, HAND_JOINTS, Scene, make_scene, pose7
+from ngf_rt.demos.scenes import (
+    FEATURE_NAMES,
+    HAND_JOINTS,
+    HAND_OPEN,
+    Scene,
+    make_scene,
+    pose7,
+)
 
 __all__ = [
     "DT",
@@ -48,13 +55,18 @@ __all__ = [
     "minimum_jerk",
 ]
 
-#: Control step of the demonstrations (s): 60 Hz, like the paper's.
+#: Control step of the demonstrations (s): 60 Hz.
 DT = 1.0 / 60.0
 
-#: Home posture of the arm (rad): elbow up and bent, the palm 0.35 m above the table in front
-#: of the robot, fingers pointing forward and down, palm facing down; the hand is open
-#: (`scenes.HAND_OPEN`). Every demonstration starts at rest near it.
-HOME_ARM = np.array([0.0, 0.25, 0.0, -1.85, 0.0, 0.35, 0.0])
+#: Home posture of the arm (rad): elbow up and bent (joint 4 at -1.33), the palm 0.42 m above
+#: the table at (0.55, 0), fingers pointing down, the palm facing back and 45 deg to the left;
+#: the hand open (`scenes.HAND_OPEN`). Every demonstration starts at rest near it.
+#: Why this one: all three tasks work with the fingers down (the wrist then sits above the
+#: palm, where the arm has room), and that palm direction lies between the tasks' palm
+#: directions (pick: +y +-45 deg, push: -x +-90 deg, tray: 80..220 deg), so no demonstration
+#: turns the wrist by more than about 105 deg; no joint is near a limit or a singularity
+#: (joints 2, 4 and 6 are far from 0).
+HOME_ARM = np.array([0.0, 0.40, 0.0, -1.33, 0.0, 1.41, 0.785])
 
 ARM_DOF = 7
 
@@ -62,6 +74,10 @@ ARM_DOF = 7
 @dataclass(frozen=True)
 class ExpertConfig:
     """Knobs of the expert; the defaults are what `ngf demos generate` uses.
+
+    Pace: a segment lasts at least its palm travel at `mean_speed` (m/s) and its turn at
+    `mean_turn_rate` (rad/s), a human pace (minimum jerk peaks at 1.875 times the mean), and
+    `duration_jitter` scales it by a random factor in [1 - j, 1 + j].
 
     Tolerances, and why: `limit_margin` 0.05 rad (3 deg) keeps commanded positions away from
     the hardware stops; `velocity_fraction` 0.9 leaves 10 % velocity headroom for the
@@ -74,10 +90,12 @@ class ExpertConfig:
     """
 
     dt: float = DT
+    mean_speed: float = 0.25
+    mean_turn_rate: float = 1.2
     duration_jitter: float = 0.30
     hold_end: float = 0.25
     start_noise_arm: float = 0.03
-    start_noise_hand: float = 0.02
+    start_noise_hand: float = 0.003
     orientation_noise: float = math.radians(3.0)
     pre_amplitude_noise: float = 0.06
     close_amplitude_noise: float = 0.04
@@ -98,11 +116,17 @@ class ExpertConfig:
 
 @dataclass
 class Outcome:
-    """One demonstration attempt: the trajectory and, if rejected, why."""
+    """One demonstration attempt: the trajectory and, if rejected, why.
+
+    `segment` (T + 1,) is the index into `scene.segments` of each row of `q` (the final
+    rest rows count to the last segment); `metrics` are the worst clearances (m) and palm
+    tracking errors (m) the checks saw.
+    """
 
     scene: Scene
     q: np.ndarray
     seed: int
+    segment: np.ndarray
     reason: str | None = None
     metrics: dict[str, float] = field(default_factory=dict)
 
@@ -126,7 +150,9 @@ def _so3_log(r: np.ndarray) -> np.ndarray:
     """Rotation vectors of rotation matrices (..., 3, 3)."""
     c = np.clip((np.trace(r, axis1=-2, axis2=-1) - 1) / 2, -1.0, 1.0)
     th = np.arccos(c)
-    v = 0.5 * np.stack([r[..., 2, 1] - r[..., 1, 2], r[..., 0, 2] - r[..., 2, 0], r[..., 1, 0] - r[..., 0, 1]], -1)
+    v = 0.5 * np.stack(
+        [r[..., 2, 1] - r[..., 1, 2], r[..., 0, 2] - r[..., 2, 0], r[..., 1, 0] - r[..., 0, 1]], -1
+    )
     s = np.sin(th)
     scale = np.where(s > 1e-9, th / np.where(s > 1e-9, s, 1.0), 1.0)
     out = v * scale[..., None]
@@ -181,7 +207,12 @@ def _reference(
         if seg.waypoint_noise > 0:
             pb = pb + seg.waypoint_noise * rng.standard_normal(3)
             rb = _so3_exp(cfg.orientation_noise * rng.standard_normal(3)) @ rb
-        dur = seg.duration * rng.uniform(1 - cfg.duration_jitter, 1 + cfg.duration_jitter)
+        nominal = max(
+            seg.duration,
+            float(np.linalg.norm(pb - pa)) / cfg.mean_speed,
+            float(np.linalg.norm(_so3_log(ra.T @ rb))) / cfg.mean_turn_rate,
+        )
+        dur = nominal * rng.uniform(1 - cfg.duration_jitter, 1 + cfg.duration_jitter)
         n = max(2, round(dur / cfg.dt))
         s, ds = minimum_jerk(np.arange(1, n + 1) / n)
         bump = seg.path_noise * rng.standard_normal(3)
@@ -264,9 +295,15 @@ def _track(
             pose, jac = _palm_batch(robot, q_full, frame)
             if it == 0 and t > 0:
                 err_p[:, t] = np.linalg.norm(pos[:, t - 1] - pose[:, :3, 3], axis=-1)
-                err_r[:, t] = np.linalg.norm(_so3_log(rot[:, t - 1] @ np.swapaxes(pose[:, :3, :3], 1, 2)), axis=-1)
+                err_r[:, t] = np.linalg.norm(
+                    _so3_log(rot[:, t - 1] @ np.swapaxes(pose[:, :3, :3], 1, 2)), axis=-1
+                )
             e = np.concatenate(
-                [pos[:, t] - pose[:, :3, 3], _so3_log(rot[:, t] @ np.swapaxes(pose[:, :3, :3], 1, 2))], axis=1
+                [
+                    pos[:, t] - pose[:, :3, 3],
+                    _so3_log(rot[:, t] @ np.swapaxes(pose[:, :3, :3], 1, 2)),
+                ],
+                axis=1,
             )
             jw = jac * wvec[None, :, None]
             ew = e * wvec
@@ -281,7 +318,9 @@ def _track(
         out[:, t + 1] = q_full[:, :ARM_DOF]
     pose, _ = _palm_batch(robot, q_full, frame)
     err_p[:, tmax] = np.linalg.norm(pos[:, -1] - pose[:, :3, 3], axis=-1)
-    err_r[:, tmax] = np.linalg.norm(_so3_log(rot[:, -1] @ np.swapaxes(pose[:, :3, :3], 1, 2)), axis=-1)
+    err_r[:, tmax] = np.linalg.norm(
+        _so3_log(rot[:, -1] @ np.swapaxes(pose[:, :3, :3], 1, 2)), axis=-1
+    )
     return out, err_p, err_r
 
 
@@ -307,7 +346,12 @@ def _object_poses(scene: Scene, palm: np.ndarray, segment: np.ndarray) -> np.nda
 
 
 def _collision_metrics(
-    robot: ngf_rt.Robot, spheres: RobotSpheres, scene: Scene, q: np.ndarray, segment: np.ndarray, palm_frame: str
+    robot: ngf_rt.Robot,
+    spheres: RobotSpheres,
+    scene: Scene,
+    q: np.ndarray,
+    segment: np.ndarray,
+    palm_frame: str,
 ) -> dict[str, float]:
     """Worst clearances (m) of the trajectory: table, obstacles, object (free / contact).
 
@@ -327,12 +371,24 @@ def _collision_metrics(
     if scene.obstacles:
         m["obstacles"] = float(spheres.clearance(links, scene.obstacles).min())
     obj = _object_poses(scene, palm, segment)
-    d_obj = spheres.clearance(links, scene.object_shapes, frame=obj)
     contact = np.array([scene.segments[k].contact for k in segment])
-    m["object_free"] = float(d_obj[~contact].min()) if (~contact).any() else math.inf
+    free = ~contact
+    m["object_free"] = math.inf
+    if free.any():
+        m["object_free"] = float(
+            spheres.clearance(links[free], scene.object_shapes, frame=obj[free]).min()
+        )
     if contact.any():
-        m["object_arm"] = float(d_obj[contact][:, ~spheres.hand].min())
-        m["object_hand"] = float(d_obj[contact][:, spheres.hand].min())
+        arm = spheres.clearance(
+            links[contact], scene.object_shapes, frame=obj[contact], only=~spheres.hand
+        )
+        m["object_arm"] = float(arm.min())
+        # the hand holds the object here: only penetration matters (positive values are
+        # lower bounds)
+        hand = spheres.clearance(
+            links[contact], scene.object_shapes, frame=obj[contact], far=0.0, only=spheres.hand
+        )
+        m["object_hand"] = float(hand.min())
     attached = np.array([scene.segments[k].attached for k in segment])
     if attached.any():
         surf = np.concatenate([s.surface_points(0.01) for s in scene.object_shapes])
@@ -355,7 +411,9 @@ def _check(
 ) -> str | None:
     """The first failed check, by name, or None."""
     tol = 1e-9
-    if (q < lim[:, 0] + cfg.limit_margin - tol).any() or (q > lim[:, 1] - cfg.limit_margin + tol).any():
+    if (q < lim[:, 0] + cfg.limit_margin - tol).any() or (
+        q > lim[:, 1] - cfg.limit_margin + tol
+    ).any():
         return "position limits"
     qd = np.abs(np.diff(q, axis=0)) / cfg.dt
     if (qd > cfg.velocity_fraction * vel).any():
@@ -390,7 +448,9 @@ def demo_seed(seed: int, split: str, index: int, attempt: int) -> int:
     the batch it was computed in, nor on how many others were rejected.
     """
     code = {"train": 0, "test": 1}[split]
-    state = np.random.SeedSequence([int(seed), code, int(index), int(attempt)]).generate_state(1, np.uint64)
+    state = np.random.SeedSequence([int(seed), code, int(index), int(attempt)]).generate_state(
+        1, np.uint64
+    )
     return int(state[0] >> np.uint64(1))
 
 
@@ -402,12 +462,16 @@ class _Context:
         self.palm_frame = palm_frame
         names = list(robot.joint_names)
         if names[ARM_DOF:] != list(HAND_JOINTS) or robot.dof != ARM_DOF + len(HAND_JOINTS):
-            raise ValueError("the expert needs the bundled kuka_allegro joint layout (7 arm + 16 hand joints)")
+            raise ValueError(
+                "the expert needs the bundled kuka_allegro joint layout (7 arm + 16 hand joints)"
+            )
         self.lim = np.asarray(robot.position_limits)
         self.vel = np.asarray(robot.velocity_limits)
         self.spheres = RobotSpheres.from_urdf(ngf_rt.default_urdf())
         if self.spheres.urdf_sha256 != robot.urdf_sha256:
-            raise ValueError("the expert's collision model is the bundled URDF; the robot is a different one")
+            raise ValueError(
+                "the expert's collision model is the bundled URDF; the robot is a different one"
+            )
 
 
 def _demonstrate_batch(
@@ -418,13 +482,15 @@ def _demonstrate_batch(
 ) -> list[Outcome]:
     """Attempt one demonstration per (split, index, count, seed) slot."""
     scenes, refs, q0s = [], [], []
-    from ngf_rt.demos.scenes import HAND_OPEN
-
     for split, index, count, seed in slots:
         rng = np.random.default_rng(seed)
         scene = make_scene(task, rng, split, index, count)
         arm0 = HOME_ARM + np.clip(cfg.start_noise_arm * rng.standard_normal(ARM_DOF), -0.06, 0.06)
-        hand0 = HAND_OPEN + np.clip(cfg.start_noise_hand * rng.standard_normal(16), -0.04, 0.04)
+        hand0 = HAND_OPEN + np.clip(
+            cfg.start_noise_hand * rng.standard_normal(16),
+            -2 * cfg.start_noise_hand,
+            2 * cfg.start_noise_hand,
+        )
         q0 = np.concatenate([arm0, hand0])
         start = ctx.robot.frame_pose(q0, ctx.palm_frame)
         refs.append(_reference(scene, start, hand0, rng, cfg))
@@ -440,7 +506,7 @@ def _demonstrate_batch(
         coll = _collision_metrics(ctx.robot, ctx.spheres, scene, q, ref.segment, ctx.palm_frame)
         reason = _check(q, err_p[i, :n], err_r[i, :n], ctx.lim, ctx.vel, coll, cfg)
         metrics = dict(coll, track_pos=float(err_p[i, :n].max()), final_pos=float(err_p[i, n - 1]))
-        outcomes.append(Outcome(scene, q, slots[i][3], reason, metrics))
+        outcomes.append(Outcome(scene, q, slots[i][3], ref.segment, reason, metrics))
     return outcomes
 
 
@@ -460,7 +526,9 @@ def demonstrate(
     (for the tray only) its index in the split and the split's size.
     """
     ctx = _Context(robot or ngf_rt.Robot(ngf_rt.default_urdf()))
-    return _demonstrate_batch(ctx, task, [(split, index, count, int(seed))], config or ExpertConfig())[0]
+    return _demonstrate_batch(
+        ctx, task, [(split, index, count, int(seed))], config or ExpertConfig()
+    )[0]
 
 
 def generate(
@@ -487,7 +555,9 @@ def generate(
     cfg = config or ExpertConfig()
     robot = robot or ngf_rt.Robot(ngf_rt.default_urdf())
     ctx = _Context(robot)
-    slots = [("train", i, n_train) for i in range(n_train)] + [("test", i, n_test) for i in range(n_test)]
+    slots = [("train", i, n_train) for i in range(n_train)] + [
+        ("test", i, n_test) for i in range(n_test)
+    ]
     attempts = [0] * len(slots)
     accepted: dict[int, Outcome] = {}
     rejected: dict[str, int] = {}
@@ -506,8 +576,9 @@ def generate(
                 attempts[j] += 1
                 if attempts[j] >= cfg.max_attempts:
                     raise RuntimeError(
-                        f"{task}: {slots[j][0]} demonstration {slots[j][1]} rejected {attempts[j]} times "
-                        f"(last: {out.reason}); the task's plan does not fit this robot"
+                        f"{task}: {slots[j][0]} demonstration {slots[j][1]} rejected "
+                        f"{attempts[j]} times (last: {out.reason}); the task's plan does not fit "
+                        "this robot"
                     )
                 retry.append(j)
         pending = retry + pending

@@ -1,13 +1,14 @@
 """The three task scenes: geometry, random object poses and targets, and the expert's plan.
 
-Why plans live with the scenes: every waypoint is a palm pose *relative to the object* (grasp
-the box from its side, touch the can's far side, hook the tray's handle), so the scene that
-knows the object is the one that can say where the palm goes. `expert.py` then decides how
-the robot moves between these waypoints (timing, noise, inverse kinematics, fingers).
+Why plans live with the scenes: every waypoint is a palm pose *relative to the object* (the
+palm against the box's face, the fingers against the can's far side, hooked round the tray's
+handle), so the scene that knows the object is the one that can say where the palm goes.
+`expert.py` then decides how the robot moves between these waypoints (timing, noise, inverse
+kinematics, fingers).
 
 World frame = the robot's root link; the table top is the plane z = 0; the robot's base
 stands on it at the origin. Poses are (4, 4) homogeneous matrices; `pose7` turns one into
-the feature layout (x, y, z, qw, qx, qy, qz) with qw >= 0.
+the feature layout (x, y, z, qw, qx, qy, qz) with qw >= 0 (see `canonical_quat`).
 
 Palm frame facts used below (bundled kuka_allegro): the palm frame's origin sits at the
 finger bases; its +z points along the straight fingers, +x is the palm normal (the side the
@@ -23,6 +24,7 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
+import numpy.typing as npt
 
 from ngf_rt.demos.collision import Box, Capsule, Cylinder, Primitive, pose_matrix
 
@@ -33,17 +35,21 @@ __all__ = [
     "HandSynergies",
     "Scene",
     "Segment",
+    "canonical_quat",
     "features",
     "make_scene",
     "matrix_from_pose7",
     "pose7",
     "quat_from_matrix",
     "rot_z",
+    "scene_geometry",
 ]
 
 #: The 14 feature names (p): the object's initial pose, then the palm's target pose.
 FEATURE_NAMES: tuple[str, ...] = tuple(
-    f"{prefix}_{c}" for prefix in ("object", "palm_target") for c in ("x", "y", "z", "qw", "qx", "qy", "qz")
+    f"{prefix}_{c}"
+    for prefix in ("object", "palm_target")
+    for c in ("x", "y", "z", "qw", "qx", "qy", "qz")
 )
 
 #: Hand joints of the bundled robot, in joint order (index, middle, ring, thumb; 0..3 each).
@@ -65,7 +71,7 @@ def rot_z(yaw: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
-def frame_from_axes(x: Sequence[float], z: Sequence[float]) -> np.ndarray:
+def frame_from_axes(x: npt.ArrayLike, z: npt.ArrayLike) -> np.ndarray:
     """Rotation whose x axis is `x` and whose z axis is `z` made orthogonal to it."""
     xa = np.asarray(x, dtype=np.float64)
     xa = xa / np.linalg.norm(xa)
@@ -75,29 +81,57 @@ def frame_from_axes(x: Sequence[float], z: Sequence[float]) -> np.ndarray:
     return np.stack([xa, np.cross(za, xa), za], axis=1)
 
 
+def canonical_quat(q: npt.ArrayLike) -> np.ndarray:
+    """The unit quaternion of `q`'s rotation in the stored sign: qw >= 0, and for a half-turn
+    (qw = 0, e.g. a palm turned fingers-down) the largest of |qx|, |qy|, |qz| positive.
+
+    Why the tie-break: q and -q are the same rotation; qw >= 0 picks one except at qw = 0,
+    where a rounding error in qw would otherwise flip the whole feature vector.
+    """
+    a = np.asarray(q, dtype=np.float64)
+    a = a / np.linalg.norm(a)
+    if abs(a[0]) <= _HALF_TURN_TOL:
+        a[0] = 0.0
+        flip = a[1 + int(np.argmax(np.abs(a[1:])))] < 0
+    else:
+        flip = a[0] < 0
+    return -a if flip else a
+
+
+_HALF_TURN_TOL = 1e-12
+
+
 def quat_from_matrix(r: np.ndarray) -> np.ndarray:
-    """(w, x, y, z) unit quaternion of a rotation matrix, with w >= 0 (Shepperd's method)."""
+    """(w, x, y, z) unit quaternion of a rotation matrix, in `canonical_quat`'s sign."""
     m = np.asarray(r, dtype=np.float64)
     tr = np.trace(m)
     if tr > 0:
         s = 2.0 * math.sqrt(1.0 + tr)
-        q = np.array([0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s])
+        q = np.array(
+            [0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s]
+        )
     elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
         s = 2.0 * math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
-        q = np.array([(m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s])
+        q = np.array(
+            [(m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s]
+        )
     elif m[1, 1] > m[2, 2]:
         s = 2.0 * math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
-        q = np.array([(m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s])
+        q = np.array(
+            [(m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s]
+        )
     else:
         s = 2.0 * math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
-        q = np.array([(m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s])
-    q /= np.linalg.norm(q)
-    return -q if q[0] < 0 else q
+        q = np.array(
+            [(m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s]
+        )
+    return canonical_quat(q)
 
 
-def matrix_from_quat(q: Sequence[float]) -> np.ndarray:
+def matrix_from_quat(q: npt.ArrayLike) -> np.ndarray:
     """Rotation matrix of a (w, x, y, z) quaternion (normalised first)."""
-    w, x, y, z = np.asarray(q, dtype=np.float64) / np.linalg.norm(q)
+    a = np.asarray(q, dtype=np.float64)
+    w, x, y, z = a / np.linalg.norm(a)
     return np.array(
         [
             [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
@@ -112,7 +146,7 @@ def pose7(t: np.ndarray) -> np.ndarray:
     return np.concatenate([t[:3, 3], quat_from_matrix(t[:3, :3])])
 
 
-def matrix_from_pose7(p: Sequence[float]) -> np.ndarray:
+def matrix_from_pose7(p: npt.ArrayLike) -> np.ndarray:
     """The (4, 4) pose of a pose7 vector."""
     a = np.asarray(p, dtype=np.float64)
     return pose_matrix(matrix_from_quat(a[3:7]), a[:3])
@@ -139,6 +173,8 @@ class HandSynergies:
 class Segment:
     """One leg of the plan: the palm moves to `palm` while the fingers reach `pre`/`close`.
 
+    `duration` (s) is the nominal duration's lower bound: the expert lengthens segments whose
+    palm travel or turn needs more at a human pace (see `expert.ExpertConfig`).
     `pre` and `close` are the synergy activations (0..1) reached at the end of the segment.
     `contact`: the hand may touch the object during this segment (the intended contact).
     `attached`: the object moves rigidly with the palm during this segment (grasped or
@@ -190,13 +226,15 @@ def features(object_pose: np.ndarray, target_palm: np.ndarray) -> np.ndarray:
     return np.concatenate([pose7(object_pose), pose7(target_palm)])
 
 
-def _translate(t: np.ndarray, d: Sequence[float]) -> np.ndarray:
+def _translate(t: np.ndarray, d: npt.ArrayLike) -> np.ndarray:
     out = t.copy()
     out[:3, 3] += np.asarray(d, dtype=np.float64)
     return out
 
 
-def _hand(fingers: Sequence[float], thumb: Sequence[float], ring: Sequence[float] | None = None) -> np.ndarray:
+def _hand(
+    fingers: Sequence[float], thumb: Sequence[float], ring: Sequence[float] | None = None
+) -> np.ndarray:
     """A 16-joint hand posture: the same four values for index and middle (and ring unless
     given), then the thumb's four."""
     f = list(fingers)
@@ -222,36 +260,39 @@ PICK_GAP = 0.007
 
 
 def _pick(rng: np.random.Generator, split: str, index: int, count: int) -> Scene:
-    """Whole-hand grasp from the robot's side: the palm against the box's near narrow face,
-    thumb up, the fingers bent 90 deg at their bases along one wide face and the thumb on the
-    other; then lift 0.20 m.
+    """Grasp from above: fingers pointing down, the palm and fingers flat against one wide
+    face of the box's upper part, the thumb coming round the top onto the other wide face;
+    then lift 0.20 m.
 
-    Why this grasp: the palm frame is 0.27 m in front of the wrist centre, and the iiwa's
-    elbow cannot fold enough to put a forward-pointing hand at x = 0.5 m; with the fingers
-    pointing sideways the wrist sits beside the palm, well inside the reach, for every pose
-    of the sampled range.
+    Why from above: the palm frame is 0.23 m from the iiwa's wrist centre, and an elbow
+    that cannot fold past 120 deg puts a sideways- or forward-pointing hand out of reach at
+    x = 0.5 m; with the fingers down the wrist sits above the palm at shoulder height, well
+    inside the reach for every pose of the sampled range.
     """
     x, y = rng.uniform(0.50, 0.70), rng.uniform(-0.20, 0.20)
     yaw = math.radians(rng.uniform(-45.0, 45.0))
     r_box = rot_z(yaw)
     t_obj = pose_matrix(r_box, (x, y, 0.5 * PICK_BOX[2]))
-    box_x, box_y = r_box[:, 0], r_box[:, 1]
-    r_palm = frame_from_axes(box_x, -box_y)  # palm normal +box_x, fingers along -box_y, thumb up
-    # The box centre in the palm frame: half the box's depth (x) past the palm surface plus
-    # the gap; its -y wide face 6 mm along the fingers, where the bent fingers' inner faces
-    # are; the palm 1.25 cm above the box's centre.
-    c = np.array([0.011 + PICK_GAP + 0.5 * PICK_BOX[0], -0.0125, 0.006 - 0.5 * PICK_BOX[1]])
+    box_y = r_box[:, 1]
+    r_palm = frame_from_axes(box_y, (0.0, 0.0, -1.0))  # palm normal +box_y, fingers down
+    # The box centre in the palm frame: half its thickness past the palm surface plus the
+    # gap; centred across the fingers; its top 1.5 cm above the finger bases, so that the
+    # thumb (which reaches no lower than the finger bases) presses the far face just below
+    # the top edge while the straight fingertips stay 1.2 cm above the table.
+    c = np.array([0.011 + PICK_GAP + 0.5 * PICK_BOX[1], 0.0, 0.5 * PICK_BOX[2] - 0.015])
     grasp = pose_matrix(r_palm, t_obj[:3, 3] - r_palm @ c)
-    pre = _translate(grasp, -0.08 * box_x + np.array([0.0, 0.0, 0.05]))
+    # above the box (fingertips 4 cm over its top) and 2 cm back from the face: the
+    # approach comes down beside the face with the thumb reaching over the top
+    pre = _translate(grasp, np.array([0.0, 0.0, 0.20]) - 0.02 * box_y)
     lift = _translate(grasp, (0.0, 0.0, PICK_LIFT))
     syn = HandSynergies(
         open=HAND_OPEN,
-        pre=_hand([0.0, 0.1, 0.1, 0.1], [0.4, 0.2, 0.15, 0.15]),
-        close=_hand([0.0, 1.5, 0.2, 0.2], [0.6, 1.08, 1.1, 1.1]),
+        pre=_hand([0.0, -0.05, 0.0, 0.0], [1.0, 0.3, 0.5, 0.4]),
+        close=_hand([0.0, 0.05, 0.05, 0.05], [0.95, 0.55, 1.1, 0.7]),
     )
     segs = (
-        Segment("reach", pre, 1.8, pre=1.0, close=0.0, waypoint_noise=0.01, path_noise=0.02),
-        Segment("approach", grasp, 1.0, pre=1.0, close=0.0, path_noise=0.002),
+        Segment("reach", pre, 2.0, pre=1.0, close=0.0, waypoint_noise=0.01, path_noise=0.02),
+        Segment("approach", grasp, 1.0, pre=1.0, close=0.0, path_noise=0.001),
         Segment("close", grasp, 0.8, pre=1.0, close=1.0, contact=True),
         Segment("lift", lift, 1.2, pre=1.0, close=1.0, contact=True, attached=True),
     )
@@ -267,32 +308,60 @@ PUSH_HEIGHT = 0.14
 #: Height of the palm frame (finger bases) while pushing: the fingertips hang 2 cm above
 #: the table and the fingers cover the can's side from 2 to 14 cm.
 PUSH_PALM_Z = 0.17
+#: How far behind the can (m, finger faces to can) the hand comes down before touching it.
+PUSH_BEHIND = 0.04
+
+
+#: Distance (m) from the shoulder (the iiwa's joint 2, 0.34 m above the base) to the wrist
+#: centre that every palm waypoint of the push keeps. With two 0.4 m links the elbow then
+#: bends between 36 and 110 deg: nearer, it would fold past its 120 deg limit (less the
+#: margin; the expert rejects the few near misses), farther, the arm would be nearly
+#: straight (a singularity). 0.46 is the largest bound that leaves every can position of
+#: the range a reachable target.
+PUSH_REACH = (0.46, 0.76)
+_SHOULDER = np.array([0.0, 0.0, 0.34])
+#: The wrist centre in the palm frame of the bundled robot (joint 6's axis).
+_WRIST_IN_PALM = np.array([-0.061, 0.0, -0.226])
+
+
+def _wrist_distance(palm: np.ndarray) -> float:
+    """Shoulder-to-wrist distance (m) when the palm is at `palm` (4, 4)."""
+    return float(np.linalg.norm(palm[:3, :3] @ _WRIST_IN_PALM + palm[:3, 3] - _SHOULDER))
 
 
 def _push(rng: np.random.Generator, split: str, index: int, count: int) -> Scene:
-    """Fingers down, palm facing the push direction u: go over the can to its far side,
-    down behind it, touch it with the fingers, push it to the target.
+    """Fingers down, palm facing the push direction u: go over the can to its far side (the
+    side away from the target), down behind it, touch it with the fingers, push it to the
+    target.
 
     The target lies 0.15-0.25 m from the can, in a direction within +-60 deg of "towards
-    the robot" (so the far side is the one away from the robot and the hand must go around
-    the can), and 0.35-0.75 m from the robot's base axis (comfortable reach).
+    the robot", so the side to touch is the one away from the robot and the hand has to get
+    round (over) the can; distance and direction are drawn again until every palm waypoint
+    is within `PUSH_REACH` (for the few cans so near the robot that no such target is, the
+    cone widens to +-90 deg, then to any direction).
     """
     x, y = rng.uniform(0.45, 0.65), rng.uniform(-0.15, 0.15)
-    while True:
-        dist = rng.uniform(0.15, 0.25)
-        ang = math.pi + math.radians(rng.uniform(-60.0, 60.0))
-        tx, ty = x + dist * math.cos(ang), y + dist * math.sin(ang)
-        if 0.35 <= math.hypot(tx, ty) <= 0.75:
-            break
-    u = np.array([math.cos(ang), math.sin(ang), 0.0])
     t_obj = pose_matrix(np.eye(3), (x, y, 0.5 * PUSH_HEIGHT))
-    r_palm = frame_from_axes(u, (0.0, 0.0, -1.0))  # palm normal u, fingers down
-    # fingers' front faces (x = +0.0098 in the palm frame) touch the can's far side
-    contact = pose_matrix(r_palm, np.array([x, y, PUSH_PALM_Z]) - (PUSH_RADIUS + 0.0098) * u)
-    behind = _translate(contact, -0.06 * u)
-    above = _translate(behind, (0.0, 0.0, 0.17))
-    target = _translate(contact, dist * u)
-    flat = _hand([0.0, 0.05, 0.05, 0.05], [0.4, 0.1, 0.1, 0.1])
+    for attempt in range(900):
+        # the cone of directions widens for the few cans near the robot that cannot be
+        # pushed towards it within reach
+        cone = (60.0, 90.0, 180.0)[attempt // 300]
+        dist = rng.uniform(0.15, 0.25)
+        ang = math.pi + math.radians(rng.uniform(-cone, cone))
+        u = np.array([math.cos(ang), math.sin(ang), 0.0])
+        r_palm = frame_from_axes(u, (0.0, 0.0, -1.0))  # palm normal u, fingers down
+        # fingers' front faces (x = +0.0098 in the palm frame) touch the can's far side
+        contact = pose_matrix(r_palm, np.array([x, y, PUSH_PALM_Z]) - (PUSH_RADIUS + 0.0098) * u)
+        behind = _translate(contact, -PUSH_BEHIND * u)
+        above = _translate(behind, (0.0, 0.0, 0.15))
+        target = _translate(contact, dist * u)
+        lo, hi = PUSH_REACH
+        if all(lo <= _wrist_distance(t) <= hi for t in (above, behind, contact, target)):
+            break
+    else:  # pragma: no cover - every can position of the range has feasible directions
+        raise RuntimeError(f"push: no reachable target for a can at ({x:.3f}, {y:.3f})")
+    tx, ty = x + dist * u[0], y + dist * u[1]
+    flat = _hand([0.0, 0.0, 0.0, 0.0], [0.4, 0.1, 0.1, 0.1])
     syn = HandSynergies(open=HAND_OPEN, pre=flat, close=flat)
     segs = (
         Segment("over", above, 1.8, pre=1.0, close=0.0, waypoint_noise=0.01, path_noise=0.02),
@@ -301,7 +370,9 @@ def _push(rng: np.random.Generator, split: str, index: int, count: int) -> Scene
         Segment("push", target, 1.5, pre=1.0, close=0.0, contact=True, attached=True),
     )
     info = {"target_x": tx, "target_y": ty, "distance": dist, "direction": ang}
-    return Scene("push", t_obj, (Cylinder(np.eye(4), PUSH_RADIUS, PUSH_HEIGHT),), (), target, segs, syn, info)
+    return Scene(
+        "push", t_obj, (Cylinder(np.eye(4), PUSH_RADIUS, PUSH_HEIGHT),), (), target, segs, syn, info
+    )
 
 
 # --------------------------------------------------------------------------------------
@@ -310,15 +381,15 @@ def _push(rng: np.random.Generator, split: str, index: int, count: int) -> Scene
 
 #: The toolbox body (a static obstacle) and the tray that sits on it; the tray's frame is at
 #: the centre of its bottom face, its x along the handle.
-TOOLBOX_XY = (0.62, 0.0)
-TOOLBOX_SIZE = (0.36, 0.20, 0.14)
+TOOLBOX_XY = (0.62, -0.18)
+TOOLBOX_SIZE = (0.36, 0.20, 0.08)
 TRAY_SIZE = (0.36, 0.20, 0.06)
 HANDLE_RADIUS = 0.012
 HANDLE_LENGTH = 0.20
-HANDLE_Z = 0.14  # handle axis above the tray's bottom face
+HANDLE_Z = 0.19  # handle axis above the tray's bottom face (0.13 above its rim)
 TRAY_LIFT = 0.12
 #: Where the tray is put down: on the table, left of the toolbox, same yaw.
-TRAY_TARGET_XY = (0.40, 0.40)
+TRAY_TARGET_XY = (0.45, 0.25)
 #: Rotation of the hand about the handle: fingers pitched down by this angle from horizontal
 #: (a hook grasp is free to turn about a round handle; pitching keeps the wrist high).
 TRAY_HAND_PITCH = math.radians(60.0)
@@ -335,13 +406,23 @@ def tray_shapes() -> tuple[Primitive, ...]:
         Box(pose_matrix(None, (0, 0, 0.5 * z_top)), TRAY_SIZE),
         Box(pose_matrix(None, (-half, 0, z_top + 0.5 * post_h)), (0.02, 0.02, post_h)),
         Box(pose_matrix(None, (half, 0, z_top + 0.5 * post_h)), (0.02, 0.02, post_h)),
-        Capsule(pose_matrix(frame_from_axes((0, 0, 1), (1, 0, 0)), (0, 0, HANDLE_Z)), HANDLE_RADIUS, HANDLE_LENGTH - 0.04),
+        Capsule(
+            pose_matrix(frame_from_axes((0, 0, 1), (1, 0, 0)), (0, 0, HANDLE_Z)),
+            HANDLE_RADIUS,
+            HANDLE_LENGTH - 0.04,
+        ),
     )
 
 
+def _toolbox(t_tray: np.ndarray) -> Box:
+    """The toolbox body under a tray standing on it (the tray's frame is on its top face)."""
+    return Box(t_tray @ pose_matrix(None, (0.0, 0.0, -0.5 * TOOLBOX_SIZE[2])), TOOLBOX_SIZE)
+
+
 def _tray(rng: np.random.Generator, split: str, index: int, count: int) -> Scene:
-    """Hook grasp on the handle (palm over it, fingers across it), lift, carry to the target
-    spot, put the tray down, let go.
+    """Hook grasp on the round handle (the palm just above it, the fingers hanging down over
+    its far side and curling under it), lift, carry to the target spot, put the tray down on
+    the table, let go.
 
     Training yaws are stratified over [0, 120] deg (one draw per equal sub-interval, so six
     demonstrations cover the range like the paper's); test yaws cycle through
@@ -356,7 +437,7 @@ def _tray(rng: np.random.Generator, split: str, index: int, count: int) -> Scene
     r_tray = rot_z(yaw)
     base_z = TOOLBOX_SIZE[2]
     t_obj = pose_matrix(r_tray, (TOOLBOX_XY[0], TOOLBOX_XY[1], base_z))
-    toolbox = Box(pose_matrix(r_tray, (TOOLBOX_XY[0], TOOLBOX_XY[1], 0.5 * base_z)), TOOLBOX_SIZE)
+    toolbox = _toolbox(t_obj)
     h = r_tray[:, 0]
     # palm normal: straight down turned about the handle by the pitch; the fingers then
     # point across the handle and down
@@ -374,7 +455,7 @@ def _tray(rng: np.random.Generator, split: str, index: int, count: int) -> Scene
         return pose_matrix(r_palm, handle - r_palm @ c)
 
     grasp = palm_for(t_obj)
-    pre = _translate(grasp, -0.07 * normal)
+    pre = _translate(grasp, -0.06 * normal + np.array([0.0, 0.0, 0.22]))
     lift = _translate(grasp, (0.0, 0.0, TRAY_LIFT))
     t_place = pose_matrix(r_tray, (TRAY_TARGET_XY[0], TRAY_TARGET_XY[1], 0.002))
     place = palm_for(t_place)
@@ -385,13 +466,15 @@ def _tray(rng: np.random.Generator, split: str, index: int, count: int) -> Scene
         close=_hand([0.0, 0.5, 1.2, 1.0], [1.0, 0.5, 0.5, 0.5]),
     )
     segs = (
-        Segment("reach", pre, 1.5, pre=1.0, close=0.0, waypoint_noise=0.01, path_noise=0.02),
+        Segment("reach", pre, 1.4, pre=1.0, close=0.0, waypoint_noise=0.01, path_noise=0.02),
         Segment("approach", grasp, 0.7, pre=1.0, close=0.0, path_noise=0.002),
-        Segment("close", grasp, 0.6, pre=1.0, close=1.0, contact=True),
-        Segment("lift", lift, 0.7, pre=1.0, close=1.0, contact=True, attached=True),
-        Segment("carry", carry, 1.2, pre=1.0, close=1.0, contact=True, attached=True, path_noise=0.01),
-        Segment("lower", place, 0.8, pre=1.0, close=1.0, contact=True, attached=True),
-        Segment("release", place, 0.5, pre=1.0, close=0.0, contact=True),
+        Segment("close", grasp, 0.5, pre=1.0, close=1.0, contact=True),
+        Segment("lift", lift, 0.6, pre=1.0, close=1.0, contact=True, attached=True),
+        Segment(
+            "carry", carry, 1.6, pre=1.0, close=1.0, contact=True, attached=True, path_noise=0.01
+        ),
+        Segment("lower", place, 0.7, pre=1.0, close=1.0, contact=True, attached=True),
+        Segment("release", place, 0.6, pre=1.0, close=0.0, contact=True),
     )
     info = {"yaw": yaw, "target_x": TRAY_TARGET_XY[0], "target_y": TRAY_TARGET_XY[1]}
     return Scene("tray", t_obj, tray_shapes(), (toolbox,), place, segs, syn, info)
@@ -404,7 +487,24 @@ _MAKERS: dict[str, Callable[[np.random.Generator, str, int, int], Scene]] = {
 }
 
 
-def make_scene(task: str, rng: np.random.Generator, split: str = "train", index: int = 0, count: int = 1) -> Scene:
+def scene_geometry(task: str, object_pose: np.ndarray) -> tuple[list[Primitive], list[Primitive]]:
+    """The object's shapes and the obstacles, in world, for an object at `object_pose`.
+
+    For plots of stored demonstrations (a file holds the object's pose, not the scene);
+    an unknown task gives nothing to draw.
+    """
+    if task == "pick":
+        return [Box(object_pose, PICK_BOX)], []
+    if task == "push":
+        return [Cylinder(object_pose, PUSH_RADIUS, PUSH_HEIGHT)], []
+    if task == "tray":
+        return [s.local(object_pose) for s in tray_shapes()], [_toolbox(object_pose)]
+    return [], []
+
+
+def make_scene(
+    task: str, rng: np.random.Generator, split: str = "train", index: int = 0, count: int = 1
+) -> Scene:
     """Sample a scene of `task` ("pick", "push" or "tray").
 
     `split`, `index` and `count` only matter for the tray, whose yaws are stratified over
