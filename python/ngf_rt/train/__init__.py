@@ -1,40 +1,85 @@
 """Training side of ngf_rt (needs torch): differentiable kinematics, the policies, the file.
 
-* `TorchKinematics`: frame positions, point Jacobians and `Jd qd` from `Robot.kinematic_tree()`.
+* `TorchKinematics`: frame positions, point Jacobians and `Jd qd` from `Robot.kinematic_tree()`;
+  `ChainKinematics`: the same for one frame, vectorised over its chain (training speed).
 * `MLP`, `softplus`, `metric_from_raw`, `smooth_norm`: the spec's building blocks.
 * `fit_hand_pca`: the hand eigenspace from demonstrations.
-* `NGFPolicy`, `RMPPolicy`, `NNPolicy`, `rollout`: the accelerations of the policy spec.
+* `NGFPolicy`, `RMPPolicy`, `NNPolicy`, `rollout`: the accelerations of the policy spec;
+  `LSTMPolicy`, `NDPPolicy`: the torch-only baselines (`baselines.py`).
 * `save_policy`, `load_policy`: the safetensors policy file (spec version 1).
+* `Trainer`, `TrainConfig`: multi-step-prediction training (`trainer.py`); `evaluate`: the
+  imitation error (`metrics.py`); `commands`: the `ngf train / eval / study` commands.
 
-The binding contract is the policy spec (`ngf-policy.md`); everything here is float64.
+The binding contract is the policy spec (`ngf-policy.md`); everything here is float64 unless a
+trainer is told otherwise. Names are imported on first use (PEP 562), so that
+`ngf_rt.train.commands` can be imported, and the `ngf` CLI can start, without torch.
 """
 
 from __future__ import annotations
 
-from ngf_rt.train.export import load_policy, save_policy
-from ngf_rt.train.kinematics import TorchKinematics
-from ngf_rt.train.nets import MLP, metric_from_raw, smooth_norm, softplus
-from ngf_rt.train.pca import fit_hand_pca
-from ngf_rt.train.policies import (
-    HandPCA,
-    NGFPolicy,
-    NNPolicy,
-    Policy,
-    RMPPolicy,
-    TaskSpacePolicy,
-    network_shapes,
-    rollout,
-)
+import importlib
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from ngf_rt.train.baselines import LSTMPolicy, NDPPolicy
+    from ngf_rt.train.chain import ChainKinematics
+    from ngf_rt.train.export import load_policy, save_policy
+    from ngf_rt.train.kinematics import TorchKinematics
+    from ngf_rt.train.metrics import evaluate
+    from ngf_rt.train.nets import MLP, metric_from_raw, smooth_norm, softplus
+    from ngf_rt.train.pca import fit_hand_pca
+    from ngf_rt.train.policies import (
+        HandPCA,
+        NGFPolicy,
+        NNPolicy,
+        Policy,
+        RMPPolicy,
+        TaskSpacePolicy,
+        network_shapes,
+        rollout,
+    )
+    from ngf_rt.train.trainer import TrainConfig, Trainer
+
+_WHERE = {
+    "load_policy": "export",
+    "save_policy": "export",
+    "TorchKinematics": "kinematics",
+    "ChainKinematics": "chain",
+    "MLP": "nets",
+    "metric_from_raw": "nets",
+    "smooth_norm": "nets",
+    "softplus": "nets",
+    "fit_hand_pca": "pca",
+    "HandPCA": "policies",
+    "NGFPolicy": "policies",
+    "NNPolicy": "policies",
+    "Policy": "policies",
+    "RMPPolicy": "policies",
+    "TaskSpacePolicy": "policies",
+    "network_shapes": "policies",
+    "rollout": "policies",
+    "LSTMPolicy": "baselines",
+    "NDPPolicy": "baselines",
+    "TrainConfig": "trainer",
+    "Trainer": "trainer",
+    "evaluate": "metrics",
+}
 
 __all__ = [
-    "MLP",
+    "ChainKinematics",
     "HandPCA",
+    "LSTMPolicy",
+    "MLP",
+    "NDPPolicy",
     "NGFPolicy",
     "NNPolicy",
     "Policy",
     "RMPPolicy",
     "TaskSpacePolicy",
     "TorchKinematics",
+    "TrainConfig",
+    "Trainer",
+    "evaluate",
     "fit_hand_pca",
     "load_policy",
     "metric_from_raw",
@@ -44,3 +89,16 @@ __all__ = [
     "smooth_norm",
     "softplus",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    module = _WHERE.get(name)
+    if module is None:
+        raise AttributeError(f"module 'ngf_rt.train' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"ngf_rt.train.{module}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_WHERE))

@@ -36,6 +36,7 @@ import torch
 from torch import Tensor, nn
 
 import ngf_rt
+from ngf_rt.train.kinematics import TorchKinematics
 
 __all__ = ["ChainKinematics"]
 
@@ -52,7 +53,8 @@ class ChainKinematics(nn.Module):
     """Position, point Jacobian and `Jd qd` of one frame (link origin), vectorised over its chain.
 
     Args:
-        robot: the `ngf_rt.Robot` whose `kinematic_tree()` is copied.
+        robot: the `ngf_rt.Robot` whose `kinematic_tree()` is copied, or a `TorchKinematics`
+            (the same tree, e.g. a policy's `kinematics`) that evaluates `frame`.
         frame: the frame (link) name.
 
     Buffers are non-persistent (they never enter a `state_dict`) and follow `.to()`, so a
@@ -71,31 +73,46 @@ class ChainKinematics(nn.Module):
     end_rot: Tensor
     end_pos: Tensor
 
-    def __init__(self, robot: ngf_rt.Robot, frame: str) -> None:
+    def __init__(self, robot: ngf_rt.Robot | TorchKinematics, frame: str) -> None:
         super().__init__()
-        tree = robot.kinematic_tree()
-        names = list(tree["link_names"])
-        if frame not in names:
-            raise ValueError(f"unknown frame {frame!r}; the robot's links are {names}")
-        parent = [int(v) for v in tree["parent"]]
-        kind = [str(v) for v in tree["kind"]]
-        coord = [int(v) for v in tree["coord"]]
-        origin_rot = np.asarray(tree["origin_rot"], dtype=np.float64)
-        origin_pos = np.asarray(tree["origin_pos"], dtype=np.float64)
-        axis = np.asarray(tree["axis"], dtype=np.float64)
-        mult = np.asarray(tree["multiplier"], dtype=np.float64)
-        offset = np.asarray(tree["offset"], dtype=np.float64)
+        if isinstance(robot, TorchKinematics):
+            # the same tree, copied from a TorchKinematics that was built with this frame
+            if frame not in robot.frames:
+                raise ValueError(f"frame {frame!r} is not one of {list(robot.frames)}")
+            link = robot._frame_links[robot.frames.index(frame)]
+            parent = list(robot._parent)
+            kind = list(robot._kind)
+            coord = list(robot._coord)
+            origin_rot = robot.origin_rot.detach().cpu().double().numpy()
+            origin_pos = robot.origin_pos.detach().cpu().double().numpy()
+            axis = robot.axis.detach().cpu().double().numpy()
+            mult = robot.multiplier.detach().cpu().double().numpy()
+            offset = robot.offset.detach().cpu().double().numpy()
+            dof = int(robot.dof)
+        else:
+            tree = robot.kinematic_tree()
+            names = list(tree["link_names"])
+            if frame not in names:
+                raise ValueError(f"unknown frame {frame!r}; the robot's links are {names}")
+            link = names.index(frame)
+            parent = [int(v) for v in tree["parent"]]
+            kind = [str(v) for v in tree["kind"]]
+            coord = [int(v) for v in tree["coord"]]
+            origin_rot = np.asarray(tree["origin_rot"], dtype=np.float64)
+            origin_pos = np.asarray(tree["origin_pos"], dtype=np.float64)
+            axis = np.asarray(tree["axis"], dtype=np.float64)
+            mult = np.asarray(tree["multiplier"], dtype=np.float64)
+            offset = np.asarray(tree["offset"], dtype=np.float64)
+            dof = int(robot.dof)
         for k in kind:
             if k not in ("fixed", "revolute", "prismatic"):
                 raise ValueError(f"kinematic_tree has unknown joint kind {k!r}")
         chain = []
-        link = names.index(frame)
         while link >= 0:
             chain.append(link)
             link = parent[link]
         chain.reverse()  # root first
 
-        dof = int(robot.dof)
         # walk the chain, folding fixed links (and undriven joints) into the pending transform
         pend_r, pend_p = np.eye(3), np.zeros(3)
         fixed_rot, fixed_pos, axes, kinds, coords, mults, offs = [], [], [], [], [], [], []

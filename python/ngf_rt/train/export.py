@@ -87,6 +87,7 @@ def save_policy(
     urdf_path: PathLike | None = None,
     task: Any = None,
     training: Mapping[str, Any] | None = None,
+    urdf_sha256: str | None = None,
 ) -> None:
     """Write `policy` (an `NGFPolicy`, `RMPPolicy` or `NNPolicy`) to a policy file.
 
@@ -98,6 +99,8 @@ def save_policy(
         urdf_path: the URDF trained with; its sha256 is recorded as `urdf_sha256`.
         task: optional task description (any JSON value).
         training: optional free-form JSON object (data set, epochs, seed, losses).
+        urdf_sha256: the digest to record when `urdf_path` is not given (e.g. a loaded
+            robot's `urdf_sha256`).
     """
     kind = getattr(policy, "kind", None)
     if kind not in POLICY_KINDS or not isinstance(policy, POLICY_KINDS[kind]):
@@ -139,6 +142,8 @@ def save_policy(
     }
     if urdf_path is not None:
         meta["urdf_sha256"] = _sha256(urdf_path)
+    elif urdf_sha256 is not None:
+        meta["urdf_sha256"] = str(urdf_sha256)
     if task is not None:
         meta["task"] = task
     meta["created_by"] = f"ngf_rt {ngf_rt.__version__}"
