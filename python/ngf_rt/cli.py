@@ -13,6 +13,7 @@ import click
 import numpy as np
 
 import ngf_rt
+from ngf_rt.train.commands import register as _register_training
 
 
 @click.group()
@@ -39,33 +40,80 @@ def robot_info(urdf: Path | None) -> None:
 
 
 @main.command()
-@click.option("--calls", default=20000, show_default=True, help="Timed calls.")
-def quickstart(calls: int) -> None:
-    """The main job on the built-in default robot.
+@click.option("--demos", default=4, show_default=True, help="Training demonstrations.")
+@click.option("--test", "n_test", default=2, show_default=True, help="Held-out demonstrations.")
+@click.option("--epochs", default=10, show_default=True, help="Training epochs (paper: 2000).")
+@click.option("--seed", default=0, show_default=True)
+@click.option(
+    "-o",
+    "--out",
+    type=click.Path(path_type=Path),
+    default=Path("runs/quickstart"),
+    show_default=True,
+)
+def quickstart(demos: int, n_test: int, epochs: int, seed: int, out: Path) -> None:
+    """The main job, end to end, on the built-in default (the pick task, kuka_allegro).
 
-    Today: load kuka_allegro, evaluate the five named frames and gravity, and report the
-    per-call latency of the Rust runtime from Python. Demonstrations, training and the policy
-    runtime join this command as they land (see the README's roadmap).
+    Generates demonstrations, trains a small NGF (hidden (64, 32)) in torch, exports it, runs it
+    in the Rust runtime and prints the imitation error (Delta, eq. 12, on the training and the
+    held-out demonstrations, before and after training) and the runtime's step latency. The
+    defaults take a few minutes on two cores; the paper's settings are `ngf train`'s.
     """
-    r = ngf_rt.Robot(ngf_rt.default_urdf())
-    rng = np.random.default_rng(0)
-    lim = r.position_limits
-    q = rng.uniform(lim[:, 0], lim[:, 1])
-    qd = rng.uniform(-1.0, 1.0, r.dof)
-    frames = list(ngf_rt.KUKA_ALLEGRO_FRAMES)
-    out = r.frames(q, frames, qd=qd)
-    click.echo(f"robot {r.name}: {r.dof} DOF; palm at {np.round(out['pose'][0][:3, 3], 4)} m")
-    times = np.empty(calls)
-    for i in range(calls):
-        t0 = time.perf_counter_ns()
-        r.frames(q, frames, qd=qd)
-        times[i] = time.perf_counter_ns() - t0
+    import time
+
+    from ngf_rt.demos import generate, save_demos
+    from ngf_rt.train import TrainConfig, Trainer, evaluate
+
+    out.mkdir(parents=True, exist_ok=True)
+    robot = ngf_rt.Robot(ngf_rt.default_urdf())
+    t0 = time.perf_counter()
+    data = generate("pick", demos, n_test, seed, robot=robot)
+    save_demos(out / "pick.h5", data, robot)
     click.echo(
-        f"kinematics of {len(frames)} frames (pose, Jacobian, Jd*qd) from Python: "
-        f"median {np.median(times) / 1e3:.2f} us, p99 {np.percentile(times, 99) / 1e3:.2f} us"
+        f"1. demonstrations: {len(data.train)} train + {len(data.test)} test pick demos "
+        f"({time.perf_counter() - t0:.1f} s) -> {out / 'pick.h5'}"
     )
-    g = r.gravity_torques(q)
-    click.echo(f"gravity torques: |g|max = {np.abs(g).max():.2f} N m")
+
+    config = TrainConfig(policy="ngf", task="pick", epochs=epochs, seed=seed, hidden=(64, 32))
+    trainer = Trainer(config, robot, data)
+    before = out / "untrained.safetensors"
+    trainer.export(before)
+    t0 = time.perf_counter()
+    with click.progressbar(length=epochs, label="2. training NGF") as bar:
+        for _ in range(epochs):
+            log = trainer.step()
+            bar.update(1)
+    click.echo(f"   {epochs} epochs in {time.perf_counter() - t0:.0f} s, final loss {log.loss:.3e}")
+    path = trainer.export(out / "policy.safetensors")
+    click.echo(f"3. exported -> {path}")
+
+    policy = ngf_rt.Policy.load(path, robot)
+    click.echo("4. imitation error Delta (Rust runtime rollouts), mm:")
+    for name, f in (("untrained", before), ("trained", path)):
+        tr = evaluate(f, data.train, dt=data.dt, robot=robot).delta
+        te = evaluate(f, data.test, dt=data.dt, robot=robot).delta
+        click.echo(f"   {name:<9}  train {1e3 * tr:8.2f}   test {1e3 * te:8.2f}")
+
+    demo = data.test[0]
+    q0, qd0 = demo.q[0], (demo.q[1] - demo.q[0]) / data.dt
+    for _ in range(200):
+        policy.acceleration(q0, qd0, demo.features)
+    times = np.empty(5000)
+    for i in range(times.size):
+        t = time.perf_counter_ns()
+        policy.acceleration(q0, qd0, demo.features)
+        times[i] = time.perf_counter_ns() - t
+    ctl = ngf_rt.Controller(policy, robot)
+    ctl.reset(q0, qd0, demo.features)
+    ticks = np.empty(5000)
+    for i in range(ticks.size):
+        ctl.step(q0, qd0)
+        ticks[i] = ctl.last_tick_ns
+    click.echo(
+        f"5. Rust step latency (from Python, {times.size} calls): policy step median "
+        f"{np.median(times) / 1e3:.1f} us (p99 {np.percentile(times, 99) / 1e3:.1f}); "
+        f"controller tick median {np.median(ticks) / 1e3:.1f} us"
+    )
 
 
 @main.command("loop")
@@ -237,6 +285,9 @@ def demos_import(source: Path, output: Path, task: str | None, dt: float | None)
         f"imported {len(s)} demonstrations ({len(s.train)} train, {len(s.test)} test) into {output}"
     )
 
+
+# `ngf train`, `ngf eval`, `ngf study` (torch is imported inside them, not here).
+_register_training(main)
 
 if __name__ == "__main__":
     main()

@@ -1,0 +1,151 @@
+"""Training speed of NGF on the pick demonstrations: seconds per epoch, projected to 2000 epochs.
+
+One epoch = roll all training demonstrations out (T about 250..370 steps of 1/60 s), the loss,
+full back-propagation through time, one Adam step: `Trainer.step()`. Variants:
+
+    plain      NGFPolicy.forward (tree-walking TorchKinematics, autograd through Cholesky)
+    fast       ngf_rt.train.fast: vectorised palm kinematics, normalisation folded into first
+               layers, Mt = G G^T, one Cholesky solve with a hand-written backward
+    fast-f32   the same in float32 (the exported file is float64 either way)
+    compile    fast + torch.compile of the policy step (float64); compile time reported apart
+    compile-f32
+
+Each variant runs in its own process (torch state, threads and compile caches stay apart),
+with `--threads` torch threads, for `--epochs` timed epochs after `--warmup` ones.
+The machine is shared: CPU time of the process is reported next to wall time, and the
+median over epochs is what counts.
+
+    python bench/training_speed.py --data data/pick.h5 [--demos 80] [--variants plain fast ...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+VARIANTS = {
+    "plain": {"fast": False, "dtype": "float64", "compile": False},
+    "fast": {"fast": True, "dtype": "float64", "compile": False},
+    "fast-f32": {"fast": True, "dtype": "float32", "compile": False},
+    "compile": {"fast": True, "dtype": "float64", "compile": True},
+    "compile-f32": {"fast": True, "dtype": "float32", "compile": True},
+}
+
+
+def worker(args: argparse.Namespace) -> None:
+    import numpy as np
+    import torch
+
+    import ngf_rt
+    from ngf_rt.demos import load_demos
+    from ngf_rt.train.trainer import TrainConfig, Trainer
+
+    torch.set_num_threads(args.threads)
+    robot = ngf_rt.Robot(ngf_rt.default_urdf())
+    ds = load_demos(args.data, robot)
+    v = VARIANTS[args.worker]
+    cfg = TrainConfig(policy="ngf", task=ds.task, demos=args.demos, seed=0, **v)
+    trainer = Trainer(cfg, robot, ds)
+    first_wall = time.perf_counter()
+    for _ in range(args.warmup):
+        trainer.step()
+    first_wall = time.perf_counter() - first_wall
+    walls, cpus = [], []
+    for _ in range(args.epochs):
+        w, c = time.perf_counter(), time.process_time()
+        trainer.step()
+        walls.append(time.perf_counter() - w)
+        cpus.append(time.process_time() - c)
+    steps = trainer.batch.steps
+    out = {
+        "variant": args.worker,
+        "threads": args.threads,
+        "demos": len(trainer.demos),
+        "horizon": [min(steps), max(steps)],
+        "total_steps": int(sum(steps)),
+        "warmup_s": first_wall,
+        "epoch_wall_s": float(np.median(walls)),
+        "epoch_cpu_s": float(np.median(cpus)),
+        "epoch_walls": walls,
+        "loss": trainer.history[-1].loss,
+    }
+    print("RESULT " + json.dumps(out))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--data", type=Path, default=Path("data/pick.h5"))
+    ap.add_argument("--demos", type=int, default=80)
+    ap.add_argument("--epochs", type=int, default=3, help="timed epochs per variant")
+    ap.add_argument("--warmup", type=int, default=1, help="untimed first epochs (compiles)")
+    ap.add_argument("--threads", type=int, nargs="+", default=[1])
+    ap.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
+    ap.add_argument("--json", type=Path, default=None, help="also write the results here")
+    ap.add_argument("--worker", default=None, help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.worker:
+        args.threads = args.threads[0]
+        worker(args)
+        return
+    if not args.data.exists():
+        sys.exit(
+            f"{args.data} not found: ngf demos generate --task pick --n 80 --test 20 -o {args.data}"
+        )
+    results = []
+    for variant in args.variants:
+        for threads in args.threads:
+            cmd = [
+                sys.executable,
+                __file__,
+                "--worker",
+                variant,
+                "--data",
+                str(args.data),
+                "--demos",
+                str(args.demos),
+                "--epochs",
+                str(args.epochs),
+                "--warmup",
+                str(args.warmup),
+                "--threads",
+                str(threads),
+            ]
+            proc = subprocess.run(cmd, capture_output=True, text=True, env=dict(os.environ))
+            line = [x for x in proc.stdout.splitlines() if x.startswith("RESULT ")]
+            if proc.returncode != 0 or not line:
+                print(f"{variant} x{threads}: failed\n{proc.stderr[-2000:]}")
+                continue
+            r = json.loads(line[0][7:])
+            results.append(r)
+            proj = (r["warmup_s"] + (2000 - args.warmup) * r["epoch_wall_s"]) / 60
+            print(
+                f"{variant:12s} threads {threads}: {r['epoch_wall_s']:.2f} s/epoch wall "
+                f"({r['epoch_cpu_s']:.2f} s CPU), first {r['warmup_s']:.1f} s -> 2000 epochs "
+                f"{proj:.0f} min   [{r['demos']} demos, T {r['horizon'][0]}..{r['horizon'][1]}]",
+                flush=True,
+            )
+    if args.json:
+        args.json.write_text(json.dumps(results, indent=1))
+    if results:
+        base = next((r for r in results if r["variant"] == "plain"), results[0])
+        print(
+            "\n| variant | threads | s / epoch (wall) | s / epoch (CPU) | first epoch (s) | "
+            "2000 epochs (min) | vs plain |"
+        )
+        print("|---|---:|---:|---:|---:|---:|---:|")
+        for r in results:
+            proj = (r["warmup_s"] + (2000 - args.warmup) * r["epoch_wall_s"]) / 60
+            print(
+                f"| {r['variant']} | {r['threads']} | {r['epoch_wall_s']:.2f} | "
+                f"{r['epoch_cpu_s']:.2f} | {r['warmup_s']:.1f} | {proj:.0f} | "
+                f"{base['epoch_wall_s'] / r['epoch_wall_s']:.2f}x |"
+            )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,537 @@
+"""Click commands `train`, `eval` and `study` (register them on the `ngf` group).
+
+Nothing here imports torch at module level: `ngf --help` must start without it. torch, the
+trainer and matplotlib are imported inside the commands.
+
+    from ngf_rt.train.commands import register   # or: train_command, eval_command, ...
+    register(main)                               # adds `ngf train`, `ngf eval`, `ngf study`
+
+`--demos` and `--policies` of `study` take several values after one flag
+(`--demos 10 30 60 80`), as well as repeated flags or commas.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import click
+
+__all__ = ["eval_command", "register", "study_command", "train_command"]
+
+POLICY_KINDS = ("ngf", "rmp", "nn", "lstm", "ndp")
+
+
+class _ManyValues(click.Command):
+    """A command whose listed options take every value up to the next option."""
+
+    greedy: tuple[str, ...] = ()
+
+    def parse_args(self, ctx: click.Context, args: list[str]) -> list[str]:
+        out: list[str] = []
+        i = 0
+        while i < len(args):
+            a = args[i]
+            if a in self.greedy:
+                j = i + 1
+                values: list[str] = []
+                while j < len(args) and not args[j].startswith("-"):
+                    values.extend(v for v in args[j].split(",") if v)
+                    j += 1
+                if not values:
+                    out.append(a)  # let click report the missing value
+                for v in values:
+                    out += [a, v]
+                i = j
+            else:
+                out.append(a)
+                i += 1
+        return super().parse_args(ctx, out)
+
+
+class _StudyCommand(_ManyValues):
+    greedy = ("--demos", "--policies")
+
+
+def _load(data: Path, task: str | None) -> tuple[Any, Any]:
+    import ngf_rt
+    from ngf_rt.demos import load_demos
+
+    robot = ngf_rt.Robot(ngf_rt.default_urdf())
+    ds = load_demos(data, robot)
+    if task is not None and ds.task != task:
+        raise click.BadParameter(
+            f"--task {task} but {data} holds task {ds.task!r}", param_hint="--task"
+        )
+    return robot, ds
+
+
+def _progress(total: int, initial: int, desc: str) -> Any:
+    try:
+        from tqdm import tqdm
+
+        return tqdm(total=total, initial=initial, desc=desc, unit="epoch", dynamic_ncols=True)
+    except ImportError:  # tqdm is optional: a plain line per update instead
+        return None
+
+
+def _latest_checkpoint(path: Path) -> Path:
+    if path.is_dir():
+        found = sorted(path.glob("epoch_*.pt"))
+        if not found:
+            raise click.BadParameter(
+                f"no checkpoints (epoch_*.pt) in {path}", param_hint="--resume"
+            )
+        return found[-1]
+    return path
+
+
+@click.command("train", short_help="Train a policy on demonstrations (BPTT).")
+@click.option("--task", default=None, help="Task of the data file (checked); default: the file's.")
+@click.option(
+    "--data",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    required=True,
+    help="Demonstration file (HDF5, `ngf demos generate`).",
+)
+@click.option("--policy", type=click.Choice(POLICY_KINDS), default="ngf", show_default=True)
+@click.option("--demos", type=int, default=None, help="Train on the first N training demos.")
+@click.option("--epochs", type=int, default=2000, show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option(
+    "--lr",
+    type=float,
+    default=1e-3,
+    show_default=True,
+    help="Adam learning rate (Table 3: 1e-3; Appendix D's text: 1e-2).",
+)
+@click.option(
+    "--eval-every",
+    type=int,
+    default=50,
+    show_default=True,
+    help="Test Delta (exported policy) every N epochs; 0: only at the end.",
+)
+@click.option("--checkpoint-every", type=int, default=100, show_default=True)
+@click.option(
+    "--resume",
+    type=click.Path(exists=True, path_type=Path),
+    default=None,
+    help="A checkpoint (or a folder of them: the latest) to continue from.",
+)
+@click.option(
+    "--dtype",
+    type=click.Choice(["float64", "float32"]),
+    default="float64",
+    show_default=True,
+    help="Training precision (the exported file is float64).",
+)
+@click.option(
+    "--initial-velocity",
+    type=click.Choice(["difference", "zero"]),
+    default="difference",
+    show_default=True,
+    help="qd_0 of each rollout: the demo's forward difference, or rest.",
+)
+@click.option(
+    "--threads",
+    type=int,
+    default=1,
+    show_default=True,
+    help="torch intra-op threads (small tensors: one is usually fastest).",
+)
+@click.option(
+    "--compile",
+    "use_compile",
+    is_flag=True,
+    help="torch.compile the policy step (ngf, rmp, nn; compiling takes minutes).",
+)
+@click.option(
+    "-o",
+    "--out",
+    type=click.Path(file_okay=False, path_type=Path),
+    required=True,
+    help="Run folder: policy file, train.log, history.csv, checkpoints/.",
+)
+def train_command(
+    task: str | None,
+    data: Path,
+    policy: str,
+    demos: int | None,
+    epochs: int,
+    seed: int,
+    lr: float,
+    eval_every: int,
+    checkpoint_every: int,
+    resume: Path | None,
+    dtype: str,
+    initial_velocity: str,
+    threads: int,
+    use_compile: bool,
+    out: Path,
+) -> None:
+    """Train a policy on demonstrations by multi-step prediction (full BPTT).
+
+    Writes OUT/policy.safetensors (ngf, rmp, nn: runs in `ngf_rt.Policy`) or OUT/policy.pt
+    (lstm, ndp: torch only), OUT/train.log, OUT/history.csv, OUT/metrics.json and
+    OUT/checkpoints/epoch_NNNNN.pt.
+    """
+    import torch
+
+    from ngf_rt.train.metrics import evaluate
+    from ngf_rt.train.trainer import EXPORTABLE, TrainConfig, Trainer
+
+    if threads:
+        torch.set_num_threads(threads)
+    robot, ds = _load(data, task)
+    out.mkdir(parents=True, exist_ok=True)
+    ckpt_dir = out / "checkpoints"
+    if resume is not None:
+        trainer = Trainer.resume(_latest_checkpoint(resume), robot, ds, epochs=epochs)
+    else:
+        cfg = TrainConfig(
+            policy=policy,
+            task=ds.task,
+            epochs=epochs,
+            lr=lr,
+            seed=seed,
+            demos=demos,
+            dtype=dtype,
+            initial_velocity=initial_velocity,
+            compile=use_compile,
+        )
+        trainer = Trainer(cfg, robot, ds)
+    cfg = trainer.config
+    log_path = out / "train.log"
+    hist_path = out / "history.csv"
+    log = log_path.open("a")
+    if trainer.epoch == 0 or not hist_path.exists():
+        hist_path.write_text("epoch,loss,train_delta,test_delta,grad_norm,seconds\n")
+
+    def note(msg: str) -> None:
+        log.write(msg + "\n")
+        log.flush()
+
+    note(f"# {time.strftime('%Y-%m-%d %H:%M:%S')} ngf train: {json.dumps(cfg.to_json())}")
+    note(
+        f"# data {data}: {len(trainer.demos)} training demos, {len(ds.test)} test demos, "
+        f"dt {ds.dt}, T {min(trainer.batch.steps)}..{max(trainer.batch.steps)}; "
+        f"start at epoch {trainer.epoch}"
+    )
+    test_delta = float("nan")
+
+    def test_now() -> float:
+        if not ds.test:
+            return float("nan")
+        return evaluate(
+            trainer.policy, ds.test, dt=ds.dt, robot=robot, initial=cfg.initial_velocity
+        ).delta
+
+    if trainer.epoch == 0 and eval_every > 0:
+        test_delta = test_now()  # the untrained policy's, for comparison
+        note(f"epoch 0 test_delta {test_delta:.6g} (untrained)")
+    bar = _progress(cfg.epochs, trainer.epoch, f"{cfg.policy} x{len(trainer.demos)}")
+
+    def on_epoch(e: Any) -> None:
+        nonlocal test_delta
+        tested = ""
+        if eval_every > 0 and (e.epoch % eval_every == 0 or e.epoch == cfg.epochs):
+            test_delta = test_now()
+            tested = f"{test_delta:.6g}"
+        with hist_path.open("a") as fh:
+            fh.write(
+                f"{e.epoch},{e.loss:.9g},{e.delta:.9g},{tested},{e.grad_norm:.6g},{e.seconds:.4f}\n"
+            )
+        note(
+            f"epoch {e.epoch} loss {e.loss:.6g} train_delta {e.delta:.6g} "
+            f"test_delta {tested or '-'} grad_norm {e.grad_norm:.4g} {e.seconds:.3f}s"
+        )
+        if bar is not None:
+            bar.set_postfix(
+                loss=f"{e.loss:.3g}",
+                delta=f"{e.delta * 1e3:.1f}mm",
+                test=f"{test_delta * 1e3:.1f}mm",
+            )
+            bar.update(1)
+        elif e.epoch % 10 == 0 or e.epoch == cfg.epochs:
+            click.echo(
+                f"epoch {e.epoch}/{cfg.epochs} loss {e.loss:.4g} "
+                f"Delta {e.delta * 1e3:.2f} mm test {test_delta * 1e3:.2f} mm"
+            )
+
+    t0 = time.perf_counter()
+    try:
+        trainer.run(callback=on_epoch, checkpoint_dir=ckpt_dir, checkpoint_every=checkpoint_every)
+    finally:
+        if bar is not None:
+            bar.close()
+    seconds = time.perf_counter() - t0
+    suffix = ".safetensors" if cfg.policy in EXPORTABLE else ".pt"
+    path = trainer.export(out / f"policy{suffix}", data=str(data))
+    test = (
+        evaluate(path, ds.test, dt=ds.dt, robot=robot, initial=cfg.initial_velocity)
+        if ds.test
+        else None
+    )
+    train = evaluate(path, trainer.demos, dt=ds.dt, robot=robot, initial=cfg.initial_velocity)
+    metrics = {
+        "policy_file": str(path),
+        "kind": cfg.policy,
+        "epochs": trainer.epoch,
+        "demos": len(trainer.demos),
+        "train_delta": train.delta,
+        "test_delta": None if test is None else test.delta,
+        "delta_source": train.source,
+        "final_loss": trainer.history[-1].loss if trainer.history else None,
+        "train_seconds": seconds,
+    }
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=1))
+    note(f"# done: {json.dumps(metrics)}")
+    log.close()
+    click.echo(f"policy -> {path}")
+    click.echo(
+        f"Delta train {train.delta * 1e3:.2f} mm"
+        + ("" if test is None else f", test {test.delta * 1e3:.2f} mm")
+        + f" ({train.source}); {seconds:.1f} s"
+    )
+
+
+def plot_rollouts(
+    robot: Any,
+    demos: Sequence[Any],
+    rollouts: Sequence[Any],
+    path: Path,
+    *,
+    title: str,
+    max_demos: int = 4,
+) -> Path:
+    """Palm and fingertip coordinates over time: demonstration (solid) vs rollout (dashed)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from ngf_rt.train.metrics import FK_FRAMES, fk_positions
+
+    count = min(max_demos, len(demos))
+    fig, axes = plt.subplots(count, 3, figsize=(11, 2.4 * count), squeeze=False, sharex="row")
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for row in range(count):
+        d, r = demos[row], rollouts[row]
+        fd, fr = fk_positions(robot, np.asarray(d.q)), fk_positions(robot, np.asarray(r))
+        t = np.arange(fd.shape[0])
+        for c, axis in enumerate("xyz"):
+            ax = axes[row, c]
+            for f, frame in enumerate(FK_FRAMES):
+                color = colors[f % len(colors)]
+                ax.plot(
+                    t,
+                    fd[:, 3 * f + c],
+                    color=color,
+                    lw=1.2,
+                    label=frame if (row == 0 and c == 0) else None,
+                )
+                ax.plot(t, fr[:, 3 * f + c], color=color, lw=1.2, ls="--")
+            ax.set_ylabel(f"{getattr(d, 'name', row)}: {axis} (m)", fontsize=8)
+            ax.grid(alpha=0.3)
+            if row == count - 1:
+                ax.set_xlabel("step")
+    axes[0, 0].legend(fontsize=7, loc="best")
+    fig.suptitle(title + "  (solid: demonstration, dashed: rollout)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+@click.command("eval", short_help="Imitation error Delta of a policy, and a plot.")
+@click.argument("policy", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.option("--data", type=click.Path(exists=True, dir_okay=False, path_type=Path), required=True)
+@click.option(
+    "--split", type=click.Choice(["test", "train", "all"]), default="test", show_default=True
+)
+@click.option(
+    "--initial-velocity",
+    type=click.Choice(["difference", "zero"]),
+    default="difference",
+    show_default=True,
+)
+@click.option(
+    "--plot",
+    "plot_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Rollouts vs demonstrations (PNG); default: POLICY's folder/eval_SPLIT.png.",
+)
+@click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
+def eval_command(
+    policy: Path,
+    data: Path,
+    split: str,
+    initial_velocity: str,
+    plot_path: Path | None,
+    as_json: bool,
+) -> None:
+    """Imitation error Delta (equation 12) of POLICY on a split of FILE, and a plot.
+
+    Policy files (ngf, rmp, nn) are rolled out by the Rust runtime; torch files (lstm, ndp)
+    by torch.
+    """
+    from ngf_rt.train.metrics import evaluate
+
+    robot, ds = _load(data, None)
+    demos = {"test": ds.test, "train": ds.train, "all": ds.demos}[split]
+    if not demos:
+        raise click.ClickException(f"{data} has no {split} demonstrations")
+    ev = evaluate(
+        policy,
+        demos,
+        dt=ds.dt,
+        robot=robot,
+        initial=initial_velocity,
+        joint_names=ds.joint_names,
+        feature_names=ds.feature_names,
+    )
+    plot_path = plot_path or policy.parent / f"eval_{split}.png"
+    plot_rollouts(
+        robot,
+        demos,
+        ev.rollouts,
+        plot_path,
+        title=f"{policy.name} on {data.name} ({split}): Delta {ev.delta * 1e3:.2f} mm",
+    )
+    if as_json:
+        click.echo(
+            json.dumps(
+                {
+                    "delta": ev.delta,
+                    "per_demo": dict(zip(ev.names, ev.per_demo)),
+                    "source": ev.source,
+                    "kind": ev.kind,
+                    "plot": str(plot_path),
+                }
+            )
+        )
+        return
+    click.echo(f"{ev.kind} policy {policy} on {len(demos)} {split} demos ({ev.source}):")
+    click.echo(f"Delta = {ev.delta:.6g} m ({ev.delta * 1e3:.2f} mm)")
+    worst = sorted(zip(ev.per_demo, ev.names), reverse=True)[:3]
+    click.echo("worst: " + ", ".join(f"{n} {v * 1e3:.2f} mm" for v, n in worst))
+    click.echo(f"plot -> {plot_path}")
+
+
+@click.command("study", cls=_StudyCommand, short_help="Test Delta vs. number of demos, per policy.")
+@click.option("--task", default=None, help="Task of the data file (checked).")
+@click.option("--data", type=click.Path(exists=True, dir_okay=False, path_type=Path), required=True)
+@click.option(
+    "--demos",
+    "sizes",
+    type=int,
+    multiple=True,
+    default=(10, 30, 60, 80),
+    show_default=True,
+    help="Data-set sizes (several values after one flag).",
+)
+@click.option("--seeds", type=int, default=5, show_default=True)
+@click.option(
+    "--policies",
+    type=click.Choice(POLICY_KINDS),
+    multiple=True,
+    default=POLICY_KINDS,
+    show_default=True,
+)
+@click.option("--epochs", type=int, default=2000, show_default=True)
+@click.option("--lr", type=float, default=1e-3, show_default=True)
+@click.option(
+    "--jobs",
+    type=int,
+    default=1,
+    show_default=True,
+    help="Runs in parallel (processes, one torch thread each).",
+)
+@click.option(
+    "--dtype", type=click.Choice(["float64", "float32"]), default="float64", show_default=True
+)
+@click.option("--compile", "use_compile", is_flag=True, help="torch.compile ngf/rmp/nn steps.")
+@click.option(
+    "-o",
+    "--out",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="Study folder (default: runs/study_TASK).",
+)
+def study_command(
+    task: str | None,
+    data: Path,
+    sizes: tuple[int, ...],
+    seeds: int,
+    policies: tuple[str, ...],
+    epochs: int,
+    lr: float,
+    jobs: int,
+    dtype: str,
+    use_compile: bool,
+    out: Path | None,
+) -> None:
+    """Sample-efficiency study: test Delta per policy and number of demonstrations.
+
+    Writes OUT/results.csv (one row per run; an interrupted study resumes), OUT/summary.csv,
+    OUT/summary.md and OUT/delta_vs_demos.png.
+    """
+    from ngf_rt.train.study import run_study, summarise, write_summary
+
+    robot, ds = _load(data, task)
+    n_train = len(ds.train)
+    too_big = [n for n in sizes if n > n_train]
+    if too_big:
+        raise click.BadParameter(
+            f"{too_big} > the {n_train} training demos of {data}", param_hint="--demos"
+        )
+    out = out or Path("runs") / f"study_{ds.task}"
+    total = len(sizes) * len(policies) * seeds
+    click.echo(
+        f"study {ds.task}: {len(policies)} policies x {len(sizes)} sizes x {seeds} seeds "
+        f"= {total} runs of {epochs} epochs -> {out}"
+    )
+
+    def on_row(r: Any) -> None:
+        click.echo(
+            f"  {r.policy:5s} N={r.demos:3d} seed {r.seed}: test Delta "
+            f"{r.test_delta * 1e3:.2f} mm, train {r.train_delta * 1e3:.2f} mm "
+            f"({r.seconds:.0f} s)"
+        )
+        sys.stdout.flush()
+
+    rows = run_study(
+        data=data,
+        task=ds.task,
+        policies=policies,
+        sizes=sizes,
+        seeds=seeds,
+        epochs=epochs,
+        lr=lr,
+        out=out,
+        jobs=jobs,
+        dtype=dtype,
+        compile=use_compile,
+        on_row=on_row,
+    )
+    table = summarise(rows, policies, sizes, epochs)
+    title = (
+        f"{ds.task}: {epochs} epochs, lr {lr:g}, {seeds} seeds, test set {len(ds.test)} "
+        f"demos ({data.name})"
+    )
+    paths = write_summary(table, out, policies=policies, sizes=sizes, title=title)
+    click.echo(paths["md"].read_text())
+    click.echo(f"-> {paths['csv']}, {paths['md']}, {paths['png']}")
+
+
+def register(group: click.Group) -> None:
+    """Add `train`, `eval` and `study` to `group` (the `ngf` CLI)."""
+    for cmd in (train_command, eval_command, study_command):
+        group.add_command(cmd)

@@ -1,0 +1,182 @@
+"""The imitation error Delta (eq. (12)) of a policy on demonstrations.
+
+    Delta = sqrt( 1 / sum_i T_i  *  sum_i sum_{t=0}^{T_i} |fk(q^_t) - fk(q_t)|^2 )
+
+with `q_t` the policy's rollout from the demonstration's initial state (`q_0 = q^_0`, and
+`qd_0` as in training, see `ngf_rt.train.data`), fk = palm and the four fingertips (15
+values, metres): Delta is a root-mean-square distance summed over five points, in metres.
+
+Where the rollouts come from (`evaluate`):
+* exportable policies (ngf, rmp, nn): the *exported* file, run by the Rust runtime
+  (`ngf_rt.Policy.rollout`, Algorithm 2), so the number describes what runs on the robot; a
+  torch module of these kinds is first written to a temporary policy file;
+* lstm and ndp (torch-only): their torch rollouts.
+
+fk is evaluated by the Rust kinematics (`Robot.frames`); `delta_from_rollouts` is the formula
+alone, shared by every path (and by the trainer's torch value, tested equal).
+"""
+
+from __future__ import annotations
+
+import tempfile
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Union
+
+import numpy as np
+
+import ngf_rt
+from ngf_rt.train.data import check_demos, initial_velocity
+
+__all__ = [
+    "Evaluation",
+    "delta_from_rollouts",
+    "evaluate",
+    "fk_positions",
+    "runtime_rollouts",
+]
+
+FK_FRAMES = tuple(ngf_rt.KUKA_ALLEGRO_FRAMES)
+PolicyLike = Union[str, Path, "ngf_rt.Policy", Any]
+
+
+def fk_positions(
+    robot: ngf_rt.Robot, q: np.ndarray, frames: Sequence[str] = FK_FRAMES
+) -> np.ndarray:
+    """fk of every row of `q` (T, n): (T, 3 m), frame positions concatenated in frame order."""
+    names = list(frames)
+    out = np.empty((q.shape[0], 3 * len(names)))
+    for t in range(q.shape[0]):
+        out[t] = robot.frames(q[t], names)["pose"][:, :3, 3].reshape(-1)
+    return out
+
+
+def delta_from_rollouts(
+    robot: ngf_rt.Robot,
+    rollouts: Sequence[np.ndarray],
+    demos_q: Sequence[np.ndarray],
+    frames: Sequence[str] = FK_FRAMES,
+) -> tuple[float, list[float]]:
+    """Eq. (12) over all demonstrations, and the same per demonstration.
+
+    `rollouts[i]` and `demos_q[i]` are (T_i + 1, n), row 0 the shared initial state.
+    """
+    if len(rollouts) != len(demos_q) or not rollouts:
+        raise ValueError("need one rollout per demonstration, and at least one")
+    total_sq, total_steps, per_demo = 0.0, 0, []
+    for r, d in zip(rollouts, demos_q):
+        r, d = np.asarray(r, dtype=np.float64), np.asarray(d, dtype=np.float64)
+        if r.shape != d.shape:
+            raise ValueError(f"rollout shape {r.shape} != demonstration shape {d.shape}")
+        diff = fk_positions(robot, r, frames) - fk_positions(robot, d, frames)
+        sq = float((diff * diff).sum())
+        steps = d.shape[0] - 1
+        per_demo.append(float(np.sqrt(sq / steps)))
+        total_sq += sq
+        total_steps += steps
+    return float(np.sqrt(total_sq / total_steps)), per_demo
+
+
+def runtime_rollouts(
+    policy: ngf_rt.Policy, demos: Sequence[Any], dt: float, *, initial: str = "difference"
+) -> list[np.ndarray]:
+    """Rollouts of an exported policy by the Rust runtime, one per demonstration."""
+    out = []
+    for d in demos:
+        q = np.asarray(d.q, dtype=np.float64)
+        qd0 = initial_velocity(q, dt, initial)
+        rq, _ = policy.rollout(
+            q[0], qd0, np.asarray(d.features, dtype=np.float64), q.shape[0] - 1, dt=dt
+        )
+        out.append(np.asarray(rq))
+    return out
+
+
+@dataclass
+class Evaluation:
+    """Delta on a list of demonstrations, per demonstration, and the rollouts behind it."""
+
+    delta: float
+    per_demo: list[float]
+    names: list[str]
+    rollouts: list[np.ndarray] = field(repr=False)
+    source: str  # "rust runtime" or "torch"
+    kind: str
+
+
+def _is_torch_file(path: Path) -> bool:
+    with path.open("rb") as fh:
+        return fh.read(2) == b"PK"
+
+
+def evaluate(
+    policy: PolicyLike,
+    demos: Sequence[Any],
+    *,
+    dt: float,
+    robot: ngf_rt.Robot,
+    initial: str = "difference",
+    joint_names: Sequence[str] | None = None,
+    feature_names: Sequence[str] | None = None,
+) -> Evaluation:
+    """Delta of `policy` on `demos` (see the module docstring for where rollouts come from).
+
+    Args:
+        policy: a policy file path (spec file or trainer's torch file), an `ngf_rt.Policy`,
+            or a torch policy module (`NGFPolicy`, ..., `LSTMPolicy`, `NDPPolicy`).
+        demos: demonstrations (`name`, `q`, `features`).
+        dt: the demonstrations' time step; the rollouts use it.
+        robot: the robot (fk, and the runtime's model).
+        initial: the initial-velocity rule (as in training).
+        joint_names, feature_names: when given, checked like training data.
+    """
+    demos = list(demos)
+    if joint_names is not None and feature_names is not None:
+        check_demos(
+            demos,
+            dt=dt,
+            joint_names=joint_names,
+            feature_names=feature_names,
+            robot_joint_names=robot.joint_names,
+            what="evaluation set",
+        )
+    names = [str(getattr(d, "name", i)) for i, d in enumerate(demos)]
+    qs = [np.asarray(d.q, dtype=np.float64) for d in demos]
+    if isinstance(policy, (str, Path)):
+        path = Path(policy)
+        if not path.exists():
+            raise FileNotFoundError(f"no such policy file: {path}")
+        if _is_torch_file(path):
+            from ngf_rt.train.trainer import load_trained
+
+            module, info = load_trained(path, robot)
+            return evaluate(module, demos, dt=dt, robot=robot, initial=initial)
+        policy = ngf_rt.Policy.load(str(path), urdf=robot)
+    if isinstance(policy, ngf_rt.Policy):
+        rollouts = runtime_rollouts(policy, demos, dt, initial=initial)
+        delta, per = delta_from_rollouts(robot, rollouts, qs)
+        return Evaluation(delta, per, names, rollouts, "rust runtime", str(policy.kind))
+    # a torch module
+    from ngf_rt.train.policies import Policy as TorchPolicy
+    from ngf_rt.train.rollouts import rollout_demos
+
+    if isinstance(policy, TorchPolicy):
+        from ngf_rt.train.trainer import save_trained
+
+        with tempfile.TemporaryDirectory() as tmp:
+            path = Path(tmp) / "policy.safetensors"
+            save_trained(
+                policy,
+                path,
+                dt=dt,
+                feature_names=[f"p{i}" for i in range(policy.n_features)],
+                urdf_sha256=robot.urdf_sha256,
+                urdf_path=None,
+                task=None,
+                training={},
+            )
+            return evaluate(path, demos, dt=dt, robot=robot, initial=initial)
+    rollouts = rollout_demos(policy, demos, dt, initial=initial)
+    delta, per = delta_from_rollouts(robot, rollouts, qs)
+    return Evaluation(delta, per, names, rollouts, "torch", str(getattr(policy, "kind", "?")))

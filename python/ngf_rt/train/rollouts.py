@@ -1,0 +1,147 @@
+"""Batched rollouts of any trainable policy from its demonstrations' initial states.
+
+Two transitions (Appendix D):
+
+* acceleration policies (`ngf`, `rmp`, `nn`), eq. (7), explicit Euler exactly as the runtime's
+  Algorithm 2: `q_{t+1} = q_t + qd_t dt`, `qd_{t+1} = qd_t + pi(q_t, qd_t, p) dt`;
+* sequence policies (`lstm`, `ndp`, see `baselines.py`): their own `start` / `advance`
+  (eq. (8) for the LSTM's velocity action, the DMP's Euler integration for NDP).
+
+All demonstrations of a `Batch` are rolled out together; at step t only the prefix of
+demonstrations that still need a state is computed (`Batch.active`), and the policy is not
+evaluated for a state whose successor's velocity nobody needs (the last step of each
+demonstration). The result is differentiable: training back-propagates through all of it
+(full back-propagation through time).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any, Callable, Union
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from ngf_rt.train.baselines import SequencePolicy
+from ngf_rt.train.data import Batch, make_batch
+from ngf_rt.train.fast import fast_policy
+from ngf_rt.train.policies import Policy
+
+__all__ = ["TrainablePolicy", "rollout_demos", "simulate", "unflatten"]
+
+TrainablePolicy = Union[Policy, SequencePolicy]
+
+
+def _call(step: Callable[[Tensor, Tensor], Tensor], q: Tensor, qd: Tensor) -> Tensor:
+    return step(q, qd)
+
+
+_compiled: Callable[..., Tensor] | None = None
+
+
+def _compiled_call() -> Callable[..., Tensor]:
+    """`torch.compile` of one policy evaluation, made once per process.
+
+    The batch size changes as demonstrations finish; torch's automatic dynamic shapes
+    recompile once with a symbolic batch size and reuse that graph afterwards.
+    """
+    global _compiled
+    if _compiled is None:
+        import torch._dynamo
+
+        torch._dynamo.config.cache_size_limit = max(torch._dynamo.config.cache_size_limit, 64)
+        _compiled = torch.compile(_call)
+    return _compiled
+
+
+def _acceleration_step(
+    policy: Policy, p: Tensor, fast: bool, compile: bool = False
+) -> Callable[[Tensor, Tensor], Tensor]:
+    if compile:
+        evaluator = fast_policy(policy, p)
+        compiled = _compiled_call()
+        return lambda q, qd: compiled(evaluator, q, qd)
+    if fast:
+        return fast_policy(policy, p)
+
+    def step(q: Tensor, qd: Tensor) -> Tensor:
+        return policy(q, qd, p[: q.shape[0]])
+
+    return step
+
+
+def simulate(
+    policy: nn.Module, batch: Batch, *, fast: bool = True, compile: bool = False
+) -> Tensor:
+    """Rollout positions `q_t`, t = 1..T_max, flattened like `Batch.targets()` (sum T_i, n).
+
+    Args:
+        policy: an acceleration `Policy` or a `SequencePolicy`.
+        batch: the demonstrations (initial states, features, lengths).
+        fast: use the restructured evaluators of `ngf_rt.train.fast` for acceleration
+            policies (same function, fewer operations); `False` calls `policy(q, qd, p)`.
+        compile: run the fast evaluator through `torch.compile` (acceleration policies;
+            the first call compiles, for a minute or two).
+    """
+    dt = batch.dt
+    active = batch.active
+    horizon = len(active) - 1
+    q, qd, p = batch.q[:, 0], batch.qd0, batch.p
+    out: list[Tensor] = []
+    if isinstance(policy, SequencePolicy):
+        state = policy.start(q, qd, p)
+        for t in range(horizon):
+            m = active[t + 1]
+            state = policy.advance((state[0][:m], *state[1:]), dt)
+            out.append(state[0])
+        return torch.cat(out, 0)
+    if not isinstance(policy, Policy):
+        raise TypeError(f"cannot roll out a {type(policy).__name__}")
+    step = _acceleration_step(policy, p, fast, compile)
+    for t in range(horizon):
+        m1 = active[t + 1]
+        m2 = active[t + 2] if t + 2 <= horizon else 0
+        q_next = q[:m1] + qd[:m1] * dt
+        if m2 > 0:
+            qd = qd[:m2] + step(q[:m2], qd[:m2]) * dt
+        q = q_next
+        out.append(q)
+    return torch.cat(out, 0)
+
+
+def unflatten(flat: Tensor | np.ndarray, batch: Batch) -> list[np.ndarray]:
+    """Per-demonstration rollouts (T_i + 1, n), q_0 first, in the *input* order of the batch."""
+    arr = flat.detach().cpu().numpy() if isinstance(flat, Tensor) else np.asarray(flat)
+    q0 = batch.q[:, 0].detach().cpu().numpy()
+    rows: list[list[np.ndarray]] = [[q0[i]] for i in range(batch.size)]
+    start = 0
+    for t in range(1, len(batch.active)):
+        m = batch.active[t]
+        for i in range(m):
+            rows[i].append(arr[start + i])
+        start += m
+    by_row = [np.stack(r) for r in rows]
+    out: list[np.ndarray] = [np.empty(0)] * batch.size
+    for row, i in enumerate(batch.order):
+        out[i] = by_row[row]
+    return out
+
+
+def rollout_demos(
+    policy: nn.Module,
+    demos: Sequence[Any],
+    dt: float,
+    *,
+    initial: str = "difference",
+    fast: bool = True,
+) -> list[np.ndarray]:
+    """Torch rollouts (no gradient) of `policy` from each demonstration's initial state.
+
+    Returns one (T_i + 1, n) float64 array per demonstration, in the order given.
+    """
+    dtype = next(iter(policy.parameters())).dtype
+    batch = make_batch(demos, dt, initial=initial, dtype=dtype)
+    with torch.no_grad():
+        flat = simulate(policy, batch, fast=fast)
+    return [r.astype(np.float64) for r in unflatten(flat, batch)]

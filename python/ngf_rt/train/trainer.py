@@ -1,0 +1,645 @@
+"""Training by multi-step prediction (Appendix D, eqs. (4)-(10)): full BPTT over whole rollouts.
+
+The loss of one epoch rolls every training demonstration out from its first state (q_0 = q^_0,
+qd_0 by `TrainConfig.initial_velocity`, see `ngf_rt.train.data`) under the policy's transition
+(`ngf_rt.train.rollouts`) and averages, as eq. (4),
+
+    L = 1 / (2 sum_i T_i) sum_i sum_{t=0}^{T_i} lambda |q^_t - q_t|^2 + |fk(q^_t) - fk(q_t)|^2
+
+with lambda = 0.1 and fk = the palm and the four fingertips (15 values). The t = 0 term is zero
+(the rollout starts on the demonstration). The imitation error of the same rollouts,
+`Delta = sqrt(sum |fk(q^) - fk(q)|^2 / sum_i T_i)` (eq. (12)), comes for free and is logged as
+the training Delta.
+
+Optimisation (Table 3): Adam, learning rate 1e-3 by default (Table 3; Appendix D's text says
+1e-2, `lr=` sets it), weight decay 1e-6 (Adam's L2 form, as `torch.optim.Adam`), gradient-norm
+clip 1.0, 2000 epochs; one step per epoch on the whole set (all demonstrations batched). Network
+sizes follow Table 2 (`default_hidden`). Before training: the input normalisation of every
+network is fitted on the training demonstrations (per-quantity mean and std, std floored at
+`STD_FLOOR`) and so is the hand PCA (k = 5).
+
+Reproducibility: the initial parameters are drawn from `seed` alone, the data order is fixed
+(longest first, then the file's order) and there is no sampling, so a run is a function of
+(data, config). A checkpoint holds the parameters, the optimiser state and the loss history;
+resuming from it continues the same sequence of updates as an uninterrupted run (tested to be
+bitwise equal on one machine with one thread count).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import Any, Callable, cast
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+import ngf_rt
+from ngf_rt.train.baselines import LSTMPolicy, NDPPolicy, SequencePolicy
+from ngf_rt.train.chain import ChainKinematics
+from ngf_rt.train.data import (
+    INITIAL_VELOCITIES,
+    Batch,
+    TrainingDataError,
+    check_demos,
+    make_batch,
+    statistics,
+)
+from ngf_rt.train.export import save_policy
+from ngf_rt.train.nets import MLP
+from ngf_rt.train.pca import fit_hand_pca
+from ngf_rt.train.policies import NGFPolicy, NNPolicy, Policy, RMPPolicy, TaskSpacePolicy
+from ngf_rt.train.rollouts import simulate
+
+__all__ = [
+    "CHECKPOINT_FORMAT",
+    "EXPORTABLE",
+    "LAMBDA",
+    "POLICY_BUILDERS",
+    "TrainConfig",
+    "Trainer",
+    "build_policy",
+    "default_hidden",
+    "load_trained",
+    "multi_step_loss",
+    "save_trained",
+]
+
+LAMBDA = 0.1
+CHECKPOINT_FORMAT = "ngf_rt.checkpoint"
+EXPORTABLE = ("ngf", "rmp", "nn")
+FK_FRAMES = tuple(ngf_rt.KUKA_ALLEGRO_FRAMES)
+
+# Table 2 (pick and push = tasks 1 and 2; tray = task 3). NDP: Appendix K's median size for the
+# first task; the tray size is our choice (one step smaller, as for the others).
+_TABLE2: dict[str, dict[str, Any]] = {
+    "ngf": {"large": (128, 64), "small": (64, 32)},
+    "rmp": {"large": (128, 64), "small": (64, 32)},
+    "nn": {"large": (512, 256), "small": (256, 128)},
+    "lstm": {"large": {"hidden": 256, "head": (128, 64)}, "small": {"hidden": 128, "head": ()}},
+    "ndp": {"large": (256, 128), "small": (128, 64)},
+}
+
+
+def default_hidden(kind: str, task: str) -> Any:
+    """Network sizes of Table 2: the first two tasks (pick, push) vs. the third (tray)."""
+    if kind not in _TABLE2:
+        raise ValueError(f"unknown policy kind {kind!r}; known: {list(POLICY_BUILDERS)}")
+    return _TABLE2[kind]["small" if task == "tray" else "large"]
+
+
+@dataclass
+class TrainConfig:
+    """Everything a training run depends on besides the data (saved in checkpoints)."""
+
+    policy: str = "ngf"
+    task: str = "pick"
+    epochs: int = 2000
+    lr: float = 1e-3
+    weight_decay: float = 1e-6
+    clip_norm: float = 1.0
+    lam: float = LAMBDA
+    seed: int = 0
+    demos: int | None = None  # the first N training demonstrations (name order); None: all
+    hidden: Any = None  # None: Table 2 for (policy, task)
+    k: int = 5
+    init_scale: float = 0.1  # the last layer of every network starts scaled by this
+    initial_velocity: str = "difference"
+    dtype: str = "float64"
+    fast: bool = True  # the restructured evaluators (ngf_rt.train.fast): same math, faster
+    compile: bool = False  # torch.compile the policy step (first epoch compiles)
+    hand_joints: list[str] | None = None  # None: the joints after the arm (bundled robot: 16)
+    palm_frame: str = "palm"
+    fk_frames: list[str] = field(default_factory=lambda: list(FK_FRAMES))
+
+    def __post_init__(self) -> None:
+        if self.policy not in POLICY_BUILDERS:
+            raise ValueError(
+                f"unknown policy kind {self.policy!r}; known: {list(POLICY_BUILDERS)} "
+                "(EEF-GF comes with the hand-designed fabric: see ngf_rt.train.baselines)"
+            )
+        if self.initial_velocity not in INITIAL_VELOCITIES:
+            raise ValueError(f"initial_velocity must be one of {INITIAL_VELOCITIES}")
+        if self.dtype not in ("float64", "float32"):
+            raise ValueError(f"dtype must be 'float64' or 'float32', got {self.dtype!r}")
+        if self.epochs < 0 or self.lr <= 0 or self.clip_norm <= 0 or self.weight_decay < 0:
+            raise ValueError("epochs >= 0, lr > 0, clip_norm > 0 and weight_decay >= 0 required")
+        if self.demos is not None and self.demos < 1:
+            raise ValueError(f"demos must be >= 1, got {self.demos}")
+        if self.hidden is None:
+            self.hidden = default_hidden(self.policy, self.task)
+
+    @property
+    def torch_dtype(self) -> torch.dtype:
+        return torch.float64 if self.dtype == "float64" else torch.float32
+
+    def to_json(self) -> dict[str, Any]:
+        d = asdict(self)
+        if isinstance(d["hidden"], tuple):
+            d["hidden"] = list(d["hidden"])
+        if isinstance(d["hidden"], dict):
+            d["hidden"] = {
+                k: list(v) if isinstance(v, tuple) else v for k, v in d["hidden"].items()
+            }
+        return d
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any]) -> TrainConfig:
+        known = {f.name for f in fields(cls)}
+        return cls(**{k: v for k, v in d.items() if k in known})
+
+
+# -- building and fitting the policies --------------------------------------------------------
+
+
+def _hand_joints(robot: ngf_rt.Robot, config: TrainConfig) -> list[str]:
+    if config.hand_joints is not None:
+        return list(config.hand_joints)
+    names = list(robot.joint_names)
+    if len(names) <= 7:
+        raise ValueError("cannot guess the hand joints of this robot: give hand_joints")
+    return names[7:]
+
+
+_INPUTS: dict[str, tuple[str, ...]] = {
+    "h_task": ("x1", "p"),
+    "h_config": ("q", "p"),
+    "metric_task": ("x1", "xd1", "p"),
+    "metric_config": ("q", "qd", "p"),
+    "damping": ("q", "qd", "p"),
+    "a_task": ("x1", "xd1", "p"),
+    "a_config": ("q", "qd", "p"),
+    "accel": ("q", "qd", "p"),
+}
+
+
+def _task_space_stats(
+    policy: TaskSpacePolicy, demos: Sequence[Any], dt: float
+) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Mean and std of x1 and xd1 = J1 qd over the demonstrations (after the PCA is set)."""
+    from ngf_rt.train.data import STD_FLOOR
+
+    q = torch.as_tensor(np.concatenate([np.asarray(d.q)[:-1] for d in demos]), dtype=torch.float64)
+    qd = torch.as_tensor(
+        np.concatenate([np.diff(np.asarray(d.q), axis=0) / dt for d in demos]), dtype=torch.float64
+    )
+    with torch.no_grad():
+        x1, j1, _ = policy.task_map(q, qd)
+        xd1 = (j1 @ qd[..., None])[..., 0]
+    out = {}
+    for name, x in (("x1", x1), ("xd1", xd1)):
+        arr = x.numpy()
+        out[name] = (arr.mean(0), np.maximum(arr.std(0), STD_FLOOR))
+    return out
+
+
+def build_policy(
+    config: TrainConfig,
+    robot: ngf_rt.Robot,
+    demos: Sequence[Any],
+    dt: float,
+    n_features: int,
+) -> nn.Module:
+    """A fresh policy of `config.policy`, seeded, with normalisation (and PCA) fitted on `demos`."""
+    builder = POLICY_BUILDERS[config.policy]
+    model = builder(config, robot, demos, dt, n_features)
+    _scale_last_layers(model, config.init_scale)
+    return model.to(config.torch_dtype)
+
+
+def _scale_last_layers(model: nn.Module, scale: float) -> None:
+    """Shrink the last layer of every network (weights and bias) by `scale`.
+
+    Why: with torch's default initialisation the untrained NGF's geometry terms and the
+    metrics' off-diagonal entries are large enough that explicit-Euler rollouts over the
+    demonstrations' horizon (about 300 steps of 1/60 s) diverge, or make `Mt` lose positive
+    definiteness in floating point, before the first gradient. Scaled by 0.1, every untrained
+    policy is close to a damped, nearly isotropic system that stays near its start: the
+    first rollouts are bounded and training starts from there.
+    """
+    if scale == 1.0:
+        return
+    with torch.no_grad():
+        for module in model.modules():
+            if isinstance(module, MLP):
+                last = cast(nn.Linear, module.layers[-1])
+                last.weight.mul_(scale)
+                last.bias.mul_(scale)
+
+
+def _fit_normalisation(policy: Policy, stats: dict[str, tuple[np.ndarray, np.ndarray]]) -> None:
+    for name, net in policy.networks().items():
+        parts = _INPUTS[name]
+        mean = np.concatenate([stats[k][0] for k in parts])
+        std = np.concatenate([stats[k][1] for k in parts])
+        net.set_normalization(torch.as_tensor(mean), torch.as_tensor(std))
+
+
+def _build_task_space(
+    cls: type[TaskSpacePolicy],
+) -> Callable[[TrainConfig, ngf_rt.Robot, Sequence[Any], float, int], nn.Module]:
+    def build(
+        config: TrainConfig, robot: ngf_rt.Robot, demos: Sequence[Any], dt: float, n_p: int
+    ) -> nn.Module:
+        hand = _hand_joints(robot, config)
+        idx = [list(robot.joint_names).index(j) for j in hand]
+        basis, mean = fit_hand_pca([np.asarray(d.q) for d in demos], idx, k=config.k)
+        policy = cls(
+            robot,
+            n_features=n_p,
+            hand_joints=hand,
+            palm_frame=config.palm_frame,
+            k=config.k,
+            hidden=tuple(config.hidden),
+            pca_basis=basis,
+            pca_mean=mean,
+            seed=config.seed,
+        )
+        stats = statistics(demos, dt)
+        stats.update(_task_space_stats(policy, demos, dt))
+        _fit_normalisation(policy, stats)
+        return policy
+
+    return build
+
+
+def _build_nn(
+    config: TrainConfig, robot: ngf_rt.Robot, demos: Sequence[Any], dt: float, n_p: int
+) -> nn.Module:
+    policy = NNPolicy(robot, n_p, hidden=tuple(config.hidden), seed=config.seed)
+    _fit_normalisation(policy, statistics(demos, dt))
+    return policy
+
+
+def _build_lstm(
+    config: TrainConfig, robot: ngf_rt.Robot, demos: Sequence[Any], dt: float, n_p: int
+) -> nn.Module:
+    h = config.hidden
+    policy = LSTMPolicy(
+        robot.dof, n_p, hidden=int(h["hidden"]), head=tuple(h["head"]), seed=config.seed
+    )
+    stats = statistics(demos, dt)
+    with torch.no_grad():
+        policy.in_mean.copy_(torch.as_tensor(np.concatenate([stats["q"][0], stats["p"][0]])))
+        policy.in_std.copy_(torch.as_tensor(np.concatenate([stats["q"][1], stats["p"][1]])))
+        policy.v_scale.copy_(torch.as_tensor(stats["qd"][1]))
+    return policy
+
+
+def _build_ndp(
+    config: TrainConfig, robot: ngf_rt.Robot, demos: Sequence[Any], dt: float, n_p: int
+) -> nn.Module:
+    from ngf_rt.train.data import STD_FLOOR
+
+    policy = NDPPolicy(robot.dof, n_p, hidden=tuple(config.hidden), seed=config.seed)
+    stats = statistics(demos, dt)
+    q0 = np.stack([np.asarray(d.q)[0] for d in demos])
+    mean = np.concatenate([q0.mean(0), stats["p"][0]])
+    std = np.concatenate([np.maximum(q0.std(0), STD_FLOOR), stats["p"][1]])
+    policy.set_normalization(torch.as_tensor(mean), torch.as_tensor(std))
+    goal = torch.as_tensor(stats["dq_goal"][1])
+    with torch.no_grad():
+        policy.goal_scale.copy_(goal)
+        policy.weight_scale.copy_(NDPPolicy.ALPHA * NDPPolicy.BETA * goal)
+        policy.tau.fill_(float(np.mean([np.asarray(d.q).shape[0] - 1 for d in demos])) * dt)
+    return policy
+
+
+POLICY_BUILDERS: dict[
+    str, Callable[[TrainConfig, ngf_rt.Robot, Sequence[Any], float, int], nn.Module]
+] = {
+    "ngf": _build_task_space(NGFPolicy),
+    "rmp": _build_task_space(RMPPolicy),
+    "nn": _build_nn,
+    "lstm": _build_lstm,
+    "ndp": _build_ndp,
+}
+
+
+# -- the loss ---------------------------------------------------------------------------------
+
+
+@dataclass
+class Targets:
+    """The demonstrations' positions and fk at t = 1..T_max, in rollout order."""
+
+    q: Tensor
+    fk: Tensor
+    total_steps: int
+
+
+def make_targets(batch: Batch, fk: Callable[[Tensor], Tensor]) -> Targets:
+    q = batch.targets()
+    with torch.no_grad():
+        f = fk(q)
+    return Targets(q, f, batch.total_steps)
+
+
+def multi_step_loss(
+    rollout_q: Tensor, targets: Targets, fk: Callable[[Tensor], Tensor], lam: float = LAMBDA
+) -> tuple[Tensor, Tensor]:
+    """Eq. (4) with eq. (9), and Delta of eq. (12), from flattened rollout positions.
+
+    Returns `(loss, delta)`; `delta` is detached.
+    """
+    dq = rollout_q - targets.q
+    dfk = fk(rollout_q) - targets.fk
+    sq_q = (dq * dq).sum()
+    sq_fk = (dfk * dfk).sum()
+    loss = (lam * sq_q + sq_fk) / (2.0 * targets.total_steps)
+    delta = torch.sqrt(sq_fk.detach() / targets.total_steps)
+    return loss, delta
+
+
+class FKFrames(nn.Module):
+    """`fk(q)`: the positions of the named frames (default palm + four tips), (B, n) -> (B, 15).
+
+    Per frame a `ChainKinematics` (vectorised over its chain): on the tens of thousands of
+    rollout states of an epoch this is much cheaper than walking the tree link by link.
+    """
+
+    def __init__(self, robot: ngf_rt.Robot, frames: Sequence[str]) -> None:
+        super().__init__()
+        self.chains = nn.ModuleList([ChainKinematics(robot, f) for f in frames])
+
+    def forward(self, q: Tensor) -> Tensor:
+        return torch.cat([c(q)[:, 0] for c in self.chains], dim=-1)
+
+
+# -- the trainer ------------------------------------------------------------------------------
+
+
+@dataclass
+class EpochLog:
+    epoch: int
+    loss: float
+    delta: float
+    grad_norm: float
+    seconds: float
+
+
+class Trainer:
+    """One training run: data checks, the policy, Adam, epochs, checkpoints, export.
+
+    Args:
+        config: the run's settings.
+        robot: the robot the demonstrations were recorded with.
+        demo_set: an `ngf_rt.demos.DemoSet` (or any object with `dt`, `joint_names`,
+            `feature_names` and `train`, a list of demonstrations with `name`, `q`,
+            `features`).
+
+    Construction refuses bad input (TrainingDataError) before anything is built.
+    """
+
+    def __init__(self, config: TrainConfig, robot: ngf_rt.Robot, demo_set: Any) -> None:
+        self.config = config
+        self.robot = robot
+        train = list(demo_set.train)
+        check_demos(
+            train,
+            dt=demo_set.dt,
+            joint_names=demo_set.joint_names,
+            feature_names=demo_set.feature_names,
+            robot_joint_names=robot.joint_names,
+            what="training set",
+        )
+        if config.demos is not None:
+            if config.demos > len(train):
+                raise TrainingDataError(
+                    f"{config.demos} training demonstrations asked for, the set has {len(train)}"
+                )
+            train = train[: config.demos]
+        self.demos = train
+        self.dt = float(demo_set.dt)
+        self.feature_names = list(demo_set.feature_names)
+        self.policy = build_policy(config, robot, train, self.dt, len(self.feature_names))
+        dtype = config.torch_dtype
+        self.batch = make_batch(train, self.dt, initial=config.initial_velocity, dtype=dtype)
+        self.fk = FKFrames(robot, config.fk_frames).to(dtype)
+        self.targets = make_targets(self.batch, self.fk)
+        self.optimizer = torch.optim.Adam(
+            self.policy.parameters(), lr=config.lr, weight_decay=config.weight_decay
+        )
+        self.epoch = 0
+        self.history: list[EpochLog] = []
+
+    # -- one epoch ----------------------------------------------------------------------------
+
+    def evaluate_loss(self) -> tuple[Tensor, Tensor]:
+        """Loss and training Delta of the current policy (with the autograd graph)."""
+        rollout_q = simulate(
+            self.policy, self.batch, fast=self.config.fast, compile=self.config.compile
+        )
+        return multi_step_loss(rollout_q, self.targets, self.fk, self.config.lam)
+
+    def step(self) -> EpochLog:
+        """One epoch: rollout, loss, BPTT, clip, Adam step."""
+        t0 = time.perf_counter()
+        self.optimizer.zero_grad(set_to_none=True)
+        loss, delta = self.evaluate_loss()
+        if not torch.isfinite(loss):
+            raise FloatingPointError(
+                f"epoch {self.epoch + 1}: the loss is {loss.item()} (the rollouts diverged); "
+                "try a smaller learning rate"
+            )
+        loss.backward()
+        norm = torch.nn.utils.clip_grad_norm_(self.policy.parameters(), self.config.clip_norm)
+        self.optimizer.step()
+        self.epoch += 1
+        log = EpochLog(
+            self.epoch, float(loss.item()), float(delta), float(norm), time.perf_counter() - t0
+        )
+        self.history.append(log)
+        return log
+
+    def run(
+        self,
+        epochs: int | None = None,
+        *,
+        callback: Callable[[EpochLog], None] | None = None,
+        checkpoint_dir: str | Path | None = None,
+        checkpoint_every: int = 0,
+    ) -> list[EpochLog]:
+        """Train until `epochs` (default: `config.epochs`) epochs are done in total."""
+        target = self.config.epochs if epochs is None else int(epochs)
+        logs = []
+        while self.epoch < target:
+            log = self.step()
+            logs.append(log)
+            if callback is not None:
+                callback(log)
+            if checkpoint_dir is not None and checkpoint_every > 0:
+                if self.epoch % checkpoint_every == 0 or self.epoch == target:
+                    self.save_checkpoint(Path(checkpoint_dir) / f"epoch_{self.epoch:05d}.pt")
+        return logs
+
+    # -- checkpoints --------------------------------------------------------------------------
+
+    def checkpoint(self) -> dict[str, Any]:
+        return {
+            "format": CHECKPOINT_FORMAT,
+            "version": 1,
+            "config": self.config.to_json(),
+            "epoch": self.epoch,
+            "demo_names": [str(getattr(d, "name", i)) for i, d in enumerate(self.demos)],
+            "model": self.policy.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "history": [asdict(h) for h in self.history],
+        }
+
+    def save_checkpoint(self, path: str | Path) -> Path:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(path.suffix + ".tmp")
+        torch.save(self.checkpoint(), tmp)
+        tmp.replace(path)
+        return path
+
+    @classmethod
+    def resume(
+        cls,
+        path: str | Path,
+        robot: ngf_rt.Robot,
+        demo_set: Any,
+        *,
+        epochs: int | None = None,
+    ) -> Trainer:
+        """Rebuild a run from a checkpoint (same data required); `epochs` may extend it."""
+        ckpt = torch.load(str(path), map_location="cpu", weights_only=True)
+        if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
+            raise ValueError(f"{path}: not an ngf_rt training checkpoint")
+        config = TrainConfig.from_json(ckpt["config"])
+        if epochs is not None:
+            config.epochs = int(epochs)
+        trainer = cls(config, robot, demo_set)
+        names = [str(getattr(d, "name", i)) for i, d in enumerate(trainer.demos)]
+        if names != ckpt["demo_names"]:
+            raise ValueError(f"{path}: the checkpoint was trained on other demonstrations")
+        trainer.policy.load_state_dict(ckpt["model"])
+        trainer.optimizer.load_state_dict(ckpt["optimizer"])
+        trainer.epoch = int(ckpt["epoch"])
+        trainer.history = [EpochLog(**h) for h in ckpt["history"]]
+        return trainer
+
+    # -- the result ---------------------------------------------------------------------------
+
+    def training_metadata(self, **extra: Any) -> dict[str, Any]:
+        last = self.history[-1] if self.history else None
+        meta = {
+            "config": self.config.to_json(),
+            "epochs_done": self.epoch,
+            "demos": len(self.demos),
+            "final_loss": None if last is None else last.loss,
+            "final_train_delta_torch": None if last is None else last.delta,
+        }
+        meta.update(extra)
+        return json.loads(json.dumps(meta, default=str))
+
+    def export(self, path: str | Path, **extra: Any) -> Path:
+        """Write the trained policy: a spec policy file (ngf, rmp, nn) or a torch file."""
+        return save_trained(
+            self.policy,
+            path,
+            dt=self.dt,
+            feature_names=self.feature_names,
+            urdf_sha256=self.robot.urdf_sha256,
+            urdf_path=None,
+            task=self.config.task,
+            training=self.training_metadata(**extra),
+        )
+
+
+def save_trained(
+    policy: nn.Module,
+    path: str | Path,
+    *,
+    dt: float,
+    feature_names: Sequence[str],
+    urdf_sha256: str | None,
+    urdf_path: str | Path | None,
+    task: str | None,
+    training: dict[str, Any],
+) -> Path:
+    """ngf / rmp / nn: the spec's safetensors policy file (float64). lstm / ndp: a torch file.
+
+    The torch file (`torch.save` of a dict) holds `kind`, the constructor `config`, the
+    `state_dict`, `dt`, `feature_names` and `training`; `load_trained` reads both kinds.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if isinstance(policy, Policy):
+        pol64 = policy if _dtype(policy) == torch.float64 else _copy64(policy)
+        save_policy(
+            pol64,
+            path,
+            dt=dt,
+            feature_names=feature_names,
+            urdf_path=urdf_path,
+            urdf_sha256=urdf_sha256,
+            task=task,
+            training=training,
+        )
+        return path
+    if not isinstance(policy, SequencePolicy):
+        raise TypeError(f"cannot save a {type(policy).__name__}")
+    torch.save(
+        {
+            "format": "ngf_rt.torch_policy",
+            "version": 1,
+            "kind": policy.kind,
+            "config": policy.config(),
+            "state_dict": {k: v.double() for k, v in policy.state_dict().items()},
+            "dt": float(dt),
+            "feature_names": list(feature_names),
+            "task": task,
+            "training": training,
+        },
+        path,
+    )
+    return path
+
+
+def _dtype(module: nn.Module) -> torch.dtype:
+    return next(iter(module.parameters())).dtype
+
+
+def _copy64(policy: Policy) -> Policy:
+    import copy
+
+    return copy.deepcopy(policy).to(torch.float64)
+
+
+def load_trained(path: str | Path, robot: ngf_rt.Robot) -> tuple[nn.Module, dict[str, Any]]:
+    """Read what `save_trained` wrote: `(policy module, info)`; info has `kind`, `dt`, ..."""
+    from ngf_rt.train.export import load_policy
+
+    path = Path(path)
+    with path.open("rb") as fh:
+        is_zip = fh.read(2) == b"PK"  # torch.save writes a zip archive; safetensors does not
+    if not is_zip:
+        policy = load_policy(path, robot)
+        meta: dict[str, Any] = dict(getattr(policy, "metadata", {}))
+        info = {k: meta.get(k) for k in ("dt", "feature_names", "task", "training")}
+        info["kind"] = meta["policy"]
+        return policy, info
+    blob = torch.load(str(path), map_location="cpu", weights_only=True)
+    if not isinstance(blob, dict) or blob.get("format") != "ngf_rt.torch_policy":
+        raise ValueError(f"{path}: neither a policy file nor an ngf_rt torch policy")
+    kind = blob["kind"]
+    cfg = dict(blob["config"])
+    model: SequencePolicy
+    if kind == "lstm":
+        model = LSTMPolicy(cfg["dof"], cfg["n_features"], hidden=cfg["hidden"], head=cfg["head"])
+    elif kind == "ndp":
+        model = NDPPolicy(
+            cfg["dof"], cfg["n_features"], hidden=cfg["hidden"], n_basis=cfg["n_basis"]
+        )
+    else:
+        raise ValueError(f"{path}: unknown torch policy kind {kind!r}")
+    model.load_state_dict(blob["state_dict"])
+    info = {k: blob.get(k) for k in ("kind", "dt", "feature_names", "task", "training")}
+    return model.eval(), info

@@ -1,0 +1,432 @@
+"""Training (issue 5): the multi-step loss, BPTT training, export parity, Delta, resume, refusals.
+
+Everything runs on tiny synthetic demonstration sets (smooth minimum-jerk motions whose
+amplitude depends linearly on the features), small networks and short horizons, so the whole
+file takes well under a minute; the expert generator is not needed.
+"""
+
+from __future__ import annotations
+
+import copy
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from click.testing import CliRunner
+
+import ngf_rt
+from ngf_rt.demos import Demo, DemoSet, save_demos
+from ngf_rt.train import ChainKinematics, NNPolicy, TorchKinematics
+from ngf_rt.train.data import TrainingDataError, make_batch
+from ngf_rt.train.fast import fast_policy, spd_solve
+from ngf_rt.train.metrics import delta_from_rollouts, evaluate, fk_positions
+from ngf_rt.train.rollouts import rollout_demos, unflatten
+from ngf_rt.train.trainer import LAMBDA, TrainConfig, Trainer, load_trained
+
+DT = 1.0 / 60.0
+FRAMES = list(ngf_rt.KUKA_ALLEGRO_FRAMES)
+SMALL = {
+    "ngf": (32, 16),
+    "rmp": (32, 16),
+    "nn": (32, 16),
+    "lstm": {"hidden": 16, "head": (16,)},
+    "ndp": (32, 16),
+}
+
+
+@pytest.fixture(scope="module")
+def robot() -> ngf_rt.Robot:
+    return ngf_rt.Robot(ngf_rt.default_urdf())
+
+
+@pytest.fixture(autouse=True, scope="module")
+def one_thread():
+    """Small tensors: one thread is faster, and immune to a busy machine's oversubscription."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def synthetic_set(robot, n_train=4, n_test=2, steps=(20,), seed=0, amp=0.3) -> DemoSet:
+    """Minimum-jerk motions from a home pose, amplitude a linear function of the features."""
+    rng = np.random.default_rng(seed)
+    lim = robot.position_limits
+    home = 0.5 * (lim[:, 0] + lim[:, 1])
+    half = 0.5 * (lim[:, 1] - lim[:, 0])
+    w = rng.normal(size=(robot.dof, 14)) / np.sqrt(14)
+    demos = []
+    for i in range(n_train + n_test):
+        p = rng.uniform(-1.0, 1.0, 14)
+        a = np.clip(amp * (w @ p), -0.4 * half, 0.4 * half)
+        t_i = steps[i % len(steps)]
+        s = np.linspace(0.0, 1.0, t_i + 1)
+        q = home + np.outer(10 * s**3 - 15 * s**4 + 6 * s**5, a)
+        split = "train" if i < n_train else "test"
+        pose = np.array([0.5, 0.0, 0.1, 1.0, 0.0, 0.0, 0.0])
+        demos.append(Demo(f"demo_{i:03d}", q, p, pose, split, i))
+    names = [f"f{i}" for i in range(14)]
+    return DemoSet("synthetic", DT, list(robot.joint_names), names, robot.urdf_sha256, demos)
+
+
+def config(kind, **kw) -> TrainConfig:
+    return TrainConfig(policy=kind, hidden=SMALL[kind], **kw)
+
+
+def rel(a, b) -> float:
+    a, b = np.asarray(a), np.asarray(b)
+    return float(np.max(np.abs(a - b)) / max(np.max(np.abs(b)), 1e-300))
+
+
+# -- building blocks: vectorised kinematics and the fast evaluators ----------------------------
+
+
+def test_chain_kinematics_match_tree_walk(robot):
+    rng = np.random.default_rng(0)
+    lim = np.clip(robot.position_limits, -3, 3)
+    q = torch.from_numpy(rng.uniform(lim[:, 0], lim[:, 1], size=(16, robot.dof)))
+    qd = torch.from_numpy(rng.normal(size=(16, robot.dof)))
+    for frame in FRAMES + ["iiwa_link_3"]:
+        ref = TorchKinematics(robot, [frame]).with_jacobians(q, qd)
+        got = ChainKinematics(robot, frame).with_jacobians(q, qd)
+        for a, b in zip(got, ref):
+            assert a.shape == b.shape
+            assert rel(a, b) <= 1e-12, frame
+
+
+def test_fast_evaluators_equal_policies_with_gradients(robot):
+    ds = synthetic_set(robot)
+    rng = np.random.default_rng(1)
+    for kind in ("ngf", "rmp", "nn"):
+        tr = Trainer(config(kind, init_scale=1.0), robot, ds)
+        pol = tr.policy
+        q = tr.batch.q[:, 3] + torch.from_numpy(rng.normal(scale=0.05, size=(4, robot.dof)))
+        qd = torch.from_numpy(rng.normal(size=(4, robot.dof)))
+        p = tr.batch.p
+        ref = pol(q, qd, p)
+        got = fast_policy(pol, p)(q, qd)
+        assert rel(got.detach(), ref.detach()) <= 1e-10, kind
+        g_ref = torch.autograd.grad((ref**2).sum(), list(pol.parameters()), allow_unused=True)
+        got = fast_policy(pol, p)(q, qd)
+        g_got = torch.autograd.grad((got**2).sum(), list(pol.parameters()), allow_unused=True)
+        for a, b in zip(g_got, g_ref):
+            if b is not None:
+                assert rel(a, b) <= 1e-9, kind
+        assert rel(fast_policy(pol, p)(q[:2], qd[:2]).detach(), ref[:2].detach()) <= 1e-10
+
+
+def test_spd_solve_gradient():
+    gen = torch.Generator().manual_seed(0)
+    g = torch.randn(2, 4, 6, dtype=torch.float64, generator=gen, requires_grad=True)
+    f = torch.randn(2, 4, 2, dtype=torch.float64, generator=gen, requires_grad=True)
+
+    def fn(g, f):
+        return spd_solve(g @ g.transpose(1, 2) + 0.1 * torch.eye(4, dtype=torch.float64), f)
+
+    assert torch.autograd.gradcheck(fn, (g, f))
+
+
+# -- the loss and Delta against hand-computed values -------------------------------------------
+
+
+def constant_acceleration_policy(robot, accel):
+    """An NN policy whose output is exactly `accel` (all weights zero, last bias = accel)."""
+    pol = NNPolicy(robot, 14, hidden=(4,), seed=0)
+    with torch.no_grad():
+        for layer in pol.accel.layers:
+            layer.weight.zero_()
+            layer.bias.zero_()
+        pol.accel.layers[-1].bias.copy_(torch.as_tensor(accel))
+    return pol
+
+
+def test_loss_and_delta_match_hand_computation(robot, tmp_path):
+    """Two demos of unequal length (T = 2 and 3) under qdd = c: closed-form rollouts."""
+    ds = synthetic_set(robot, n_train=2, n_test=0, steps=(3, 2), amp=0.5)
+    rng = np.random.default_rng(3)
+    c = rng.normal(scale=2.0, size=robot.dof)
+    pol = constant_acceleration_policy(robot, c)
+    tr = Trainer(config("nn", init_scale=1.0), robot, ds)
+    tr.policy = pol
+    loss, delta = tr.evaluate_loss()
+
+    sq_q = sq_fk = 0.0
+    total = 0
+    expected_rollouts = []
+    for d in ds.train:
+        qh = d.q
+        q0, qd0 = qh[0], (qh[1] - qh[0]) / DT
+        t = np.arange(qh.shape[0])[:, None]
+        q = q0 + qd0 * t * DT + c * DT**2 * t * (t - 1) / 2  # Euler with constant qdd
+        expected_rollouts.append(q)
+        fk_h = np.stack([robot.frames(x, FRAMES)["pose"][:, :3, 3].ravel() for x in qh])
+        fk_r = np.stack([robot.frames(x, FRAMES)["pose"][:, :3, 3].ravel() for x in q])
+        sq_q += ((q - qh) ** 2).sum()
+        sq_fk += ((fk_r - fk_h) ** 2).sum()
+        total += qh.shape[0] - 1
+    hand_loss = (LAMBDA * sq_q + sq_fk) / (2 * total)
+    hand_delta = np.sqrt(sq_fk / total)
+    assert total == 5
+    assert abs(loss.item() - hand_loss) <= 1e-12 * hand_loss
+    assert abs(delta.item() - hand_delta) <= 1e-12 * hand_delta
+    # the same Delta from the exported policy, rolled out by the Rust runtime
+    ev = evaluate(pol, ds.train, dt=DT, robot=robot)
+    assert ev.source == "rust runtime"
+    assert abs(ev.delta - hand_delta) <= 1e-10 * hand_delta
+    for got, want in zip(ev.rollouts, expected_rollouts):
+        assert rel(got, want) <= 1e-12
+    # and with a zero initial velocity, from the torch rollouts
+    zero = rollout_demos(pol, ds.train, DT, initial="zero")
+    for got, d in zip(zero, ds.train):
+        t = np.arange(d.q.shape[0])[:, None]
+        assert rel(got, d.q[0] + c * DT**2 * t * (t - 1) / 2) <= 1e-12
+
+
+def test_batch_masks_unequal_lengths(robot):
+    ds = synthetic_set(robot, n_train=3, n_test=0, steps=(4, 7, 2))
+    batch = make_batch(ds.train, DT)
+    assert batch.steps == [7, 4, 2] and batch.order == [1, 0, 2]
+    assert batch.active == [3, 3, 3, 2, 2, 1, 1, 1]
+    assert batch.total_steps == 13 and batch.targets().shape == (13, robot.dof)
+    flat = batch.targets()
+    back = unflatten(flat, batch)
+    for got, d in zip(back, ds.train):
+        np.testing.assert_array_equal(got, d.q)
+
+
+# -- training ------------------------------------------------------------------------------------
+
+
+def test_ngf_training_reduces_loss_and_test_delta(robot):
+    ds = synthetic_set(robot, n_train=4, n_test=2, steps=(20, 24))
+    tr = Trainer(config("ngf", lr=1e-2, epochs=40), robot, ds)
+    untrained = copy.deepcopy(tr.policy)
+    logs = tr.run()
+    assert logs[-1].loss < 0.2 * logs[0].loss, [round(g.loss, 5) for g in logs[::5]]
+    before = evaluate(untrained, ds.test, dt=DT, robot=robot)
+    after = evaluate(tr.policy, ds.test, dt=DT, robot=robot)
+    assert before.source == after.source == "rust runtime"
+    assert after.delta < 0.7 * before.delta, (before.delta, after.delta)
+
+
+@pytest.mark.parametrize("kind", ["lstm", "ndp", "rmp"])
+def test_other_policies_train(robot, kind):
+    ds = synthetic_set(robot, n_train=3, n_test=1, steps=(15,))
+    tr = Trainer(config(kind, lr=1e-2, epochs=15), robot, ds)
+    logs = tr.run()
+    assert logs[-1].loss < 0.6 * logs[0].loss, [round(g.loss, 5) for g in logs]
+
+
+@pytest.mark.parametrize("kind", ["ngf", "rmp", "nn"])
+def test_exported_policy_reproduces_torch_rollout(robot, tmp_path, kind):
+    ds = synthetic_set(robot, n_train=3, n_test=1, steps=(30, 25))
+    tr = Trainer(config(kind, lr=1e-2, epochs=3), robot, ds)
+    tr.run()
+    path = tr.export(tmp_path / "policy.safetensors")
+    rt = ngf_rt.Policy.load(str(path), urdf=robot)
+    assert rt.kind == kind and rt.metadata["training"]["epochs_done"] == 3
+    torch_fast = rollout_demos(tr.policy, ds.demos, DT)
+    torch_ref = rollout_demos(tr.policy, ds.demos, DT, fast=False)
+    for d, a, b in zip(ds.demos, torch_fast, torch_ref):
+        q0, qd0 = d.q[0], (d.q[1] - d.q[0]) / DT
+        rq, _ = rt.rollout(q0, qd0, d.features, d.q.shape[0] - 1)
+        assert np.abs(rq - d.q[0]).max() > 1e-3  # it moved
+        assert rel(rq, b) <= 1e-8
+        assert rel(rq, a) <= 1e-8
+    # Delta from the runtime's rollouts equals the trainer's torch value
+    with torch.no_grad():
+        _, delta_torch = tr.evaluate_loss()
+    ev = evaluate(path, tr.demos, dt=DT, robot=robot)
+    assert ev.source == "rust runtime"
+    assert abs(ev.delta - delta_torch.item()) <= 1e-8 * ev.delta
+
+
+@pytest.mark.parametrize("kind", ["lstm", "ndp"])
+def test_torch_only_policies_save_and_load(robot, tmp_path, kind):
+    ds = synthetic_set(robot, n_train=2, n_test=1, steps=(12,))
+    tr = Trainer(config(kind, epochs=2), robot, ds)
+    tr.run()
+    path = tr.export(tmp_path / "policy.pt")
+    model, info = load_trained(path, robot)
+    assert info["kind"] == kind and info["dt"] == DT
+    for a, b in zip(rollout_demos(model, ds.demos, DT), rollout_demos(tr.policy, ds.demos, DT)):
+        np.testing.assert_array_equal(a, b)
+    ev = evaluate(path, ds.test, dt=DT, robot=robot)
+    assert ev.source == "torch" and np.isfinite(ev.delta)
+
+
+def test_resume_equals_uninterrupted(robot, tmp_path):
+    ds = synthetic_set(robot, n_train=3, n_test=0, steps=(12, 10))
+    straight = Trainer(config("ngf", epochs=4, lr=1e-2), robot, ds)
+    straight.run()
+    first = Trainer(config("ngf", epochs=4, lr=1e-2), robot, ds)
+    first.run(2, checkpoint_dir=tmp_path, checkpoint_every=2)
+    ckpt = tmp_path / "epoch_00002.pt"
+    assert ckpt.exists()
+    resumed = Trainer.resume(ckpt, robot, ds)
+    assert resumed.epoch == 2
+    resumed.run()
+    assert [h.loss for h in resumed.history] == [h.loss for h in straight.history]
+    for (name, a), (_, b) in zip(
+        resumed.policy.state_dict().items(), straight.policy.state_dict().items()
+    ):
+        assert torch.equal(a, b), name
+
+
+# -- refusals -------------------------------------------------------------------------------------
+
+
+def test_bad_training_input_is_refused(robot):
+    def edit(change):
+        ds = synthetic_set(robot, n_train=2, n_test=1, steps=(8,))
+        change(ds)
+        return ds
+
+    cases = [
+        (lambda ds: setattr(ds, "demos", [d for d in ds.demos if d.split == "test"]), "empty"),
+        (
+            lambda ds: setattr(ds, "joint_names", ds.joint_names[1:] + ds.joint_names[:1]),
+            "joint_names do not match",
+        ),
+        (lambda ds: setattr(ds, "joint_names", ds.joint_names[:-1] + ["nope"]), "unknown"),
+        (lambda ds: setattr(ds.demos[1], "features", ds.demos[1].features[:13]), "14 values"),
+        (lambda ds: ds.demos[0].q.__setitem__((3, 2), np.nan), "not finite"),
+        (lambda ds: ds.demos[1].features.__setitem__(0, np.inf), "not finite"),
+        (lambda ds: setattr(ds.demos[0], "q", ds.demos[0].q[:1]), "T >= 1"),
+    ]
+    for change, message in cases:
+        with pytest.raises(TrainingDataError, match=message):
+            Trainer(config("ngf"), robot, edit(change))
+    with pytest.raises(ValueError, match="unknown policy kind"):
+        TrainConfig(policy="eef-gf")
+    with pytest.raises(TrainingDataError, match="asked for"):
+        Trainer(config("ngf", demos=5), robot, synthetic_set(robot, n_train=2))
+
+
+# -- the commands -----------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def demo_file(robot, tmp_path_factory) -> Path:
+    ds = synthetic_set(robot, n_train=3, n_test=2, steps=(10, 12))
+    path = tmp_path_factory.mktemp("demos") / "synthetic.h5"
+    save_demos(path, ds, robot)
+    return path
+
+
+def cli():
+    import click
+
+    from ngf_rt.train.commands import register
+
+    @click.group()
+    def main() -> None:
+        pass
+
+    register(main)
+    return main
+
+
+def test_train_and_eval_commands(demo_file, tmp_path):
+    out = tmp_path / "run"
+    args = [
+        "train",
+        "--data",
+        str(demo_file),
+        "--policy",
+        "ngf",
+        "--epochs",
+        "4",
+        "--eval-every",
+        "2",
+        "--checkpoint-every",
+        "2",
+        "-o",
+        str(out),
+    ]
+    res = CliRunner().invoke(cli(), args)
+    assert res.exit_code == 0, res.output + repr(res.exception)
+    assert (out / "policy.safetensors").exists() and (out / "train.log").exists()
+    assert sorted(p.name for p in (out / "checkpoints").iterdir()) == [
+        "epoch_00002.pt",
+        "epoch_00004.pt",
+    ]
+    hist = (out / "history.csv").read_text().splitlines()
+    assert len(hist) == 5 and hist[0].startswith("epoch,loss")
+    # resume to 6 epochs from the folder's latest checkpoint
+    res = CliRunner().invoke(
+        cli(), args[:5] + ["--epochs", "6", "--resume", str(out / "checkpoints"), "-o", str(out)]
+    )
+    assert res.exit_code == 0, res.output + repr(res.exception)
+    assert (out / "checkpoints" / "epoch_00006.pt").exists()
+    res = CliRunner().invoke(
+        cli(), ["eval", str(out / "policy.safetensors"), "--data", str(demo_file), "--json"]
+    )
+    assert res.exit_code == 0, res.output + repr(res.exception)
+    assert '"source": "rust runtime"' in res.output
+    assert (out / "eval_test.png").stat().st_size > 1000
+
+
+def test_study_command(demo_file, tmp_path):
+    out = tmp_path / "study"
+    args = [
+        "study",
+        "--data",
+        str(demo_file),
+        "--demos",
+        "1",
+        "3",
+        "--seeds",
+        "2",
+        "--policies",
+        "ngf",
+        "nn",
+        "ndp",
+        "--epochs",
+        "2",
+        "-o",
+        str(out),
+    ]
+    res = CliRunner().invoke(cli(), args)
+    assert res.exit_code == 0, res.output + repr(res.exception)
+    rows = (out / "results.csv").read_text().splitlines()
+    assert len(rows) == 1 + 3 * 2 * 2
+    md = (out / "summary.md").read_text()
+    assert "| ngf |" in md and "N = 3" in md and "Lowest mean test Delta" in md
+    assert (out / "delta_vs_demos.png").stat().st_size > 1000
+    # a second call finds every run done and only rewrites the summary
+    res = CliRunner().invoke(cli(), args)
+    assert res.exit_code == 0 and len((out / "results.csv").read_text().splitlines()) == 13
+
+
+def test_commands_import_without_torch():
+    code = textwrap.dedent(
+        """
+        import sys
+        sys.modules["torch"] = None  # any import of torch now fails
+        import ngf_rt.train.commands as c
+        assert {"train", "eval", "study"} <= {cmd.name for cmd in
+            (c.train_command, c.eval_command, c.study_command)}
+        print("ok")
+        """
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 0 and "ok" in out.stdout, out.stderr
+
+
+def test_delta_formula(robot):
+    """Delta of eq. (12) on a rollout shifted by a known joint offset, checked by hand."""
+    ds = synthetic_set(robot, n_train=2, n_test=0, steps=(5, 3))
+    qs = [d.q for d in ds.train]
+    shifted = [q.copy() for q in qs]
+    for s in shifted:
+        s[1:, 0] += 0.01
+    delta, per = delta_from_rollouts(robot, shifted, qs)
+    num = sum(
+        ((fk_positions(robot, s) - fk_positions(robot, q)) ** 2).sum() for s, q in zip(shifted, qs)
+    )
+    assert abs(delta - np.sqrt(num / 8)) <= 1e-14 and len(per) == 2
