@@ -176,7 +176,8 @@ class Policy(nn.Module):
         return q_t, qd_t, p_t, single
 
     def _terms(self, q: Tensor, qd: Tensor, p: Tensor) -> dict[str, Tensor]:
-        raise NotImplementedError
+        """The policy's computation; every concrete policy (NGF, RMP, NN) defines it."""
+        raise TypeError(f"{type(self).__name__} is an abstract policy base: it defines no _terms")
 
     def terms(self, q: ArrayLike, qd: ArrayLike, p: ArrayLike) -> dict[str, Tensor]:
         """The named intermediate quantities of the acceleration (`"qdd"` is the result).
