@@ -155,7 +155,10 @@ fn controller_ticks_do_not_allocate() {
 /// "No locks in the tick": the runtime's source has no synchronisation primitive at all.
 #[test]
 fn runtime_source_has_no_locks() {
-    let mut dirs = vec![std::path::PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/src"))];
+    let mut dirs = vec![std::path::PathBuf::from(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/src"
+    ))];
     let mut files = Vec::new();
     while let Some(dir) = dirs.pop() {
         for entry in std::fs::read_dir(dir).unwrap() {
