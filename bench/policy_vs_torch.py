@@ -44,7 +44,10 @@ import numpy.typing as npt
 import torch
 
 import ngf_rt
-from ngf_rt.train import NGFPolicy, NNPolicy, RMPPolicy, save_policy
+from ngf_rt.train import save_policy
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from test_policy_runtime import build as _test_build  # noqa: E402
 
 Array = npt.NDArray[np.float64]
 N_FEATURES = 14
@@ -71,37 +74,8 @@ class Stats:
 
 
 def build(robot: ngf_rt.Robot, kind: str, seed: int) -> torch.nn.Module:
-    """A random-weight policy whose terms are all of order one (the default init is tiny)."""
-    rng = np.random.default_rng(seed)
-    hand = robot.joint_names[7:]
-    pol: NGFPolicy | RMPPolicy | NNPolicy
-    if kind == "nn":
-        pol = NNPolicy(robot, N_FEATURES, hidden=NN_HIDDEN, seed=seed)
-    else:
-        cls = NGFPolicy if kind == "ngf" else RMPPolicy
-        basis, _ = np.linalg.qr(rng.normal(size=(len(hand), K)))
-        pol = cls(
-            robot,
-            n_features=N_FEATURES,
-            hand_joints=hand,
-            k=K,
-            hidden=HIDDEN,
-            pca_basis=basis,
-            pca_mean=rng.normal(scale=0.1, size=len(hand)),
-            seed=seed,
-        )
-    gen = torch.Generator().manual_seed(seed)
-    with torch.no_grad():
-        for net in pol.networks().values():
-            for layer in net.layers:
-                layer.weight.mul_(1.5)
-                layer.bias.uniform_(-0.3, 0.3, generator=gen)
-            net.set_normalization(
-                torch.empty(net.inputs, dtype=torch.float64).uniform_(-0.2, 0.2, generator=gen),
-                torch.empty(net.inputs, dtype=torch.float64).uniform_(0.5, 2.0, generator=gen),
-            )
-    pol.eval()
-    return pol
+    """The test suite's random-weight policy (terms of order one), in eval mode."""
+    return _test_build(robot, kind, seed=seed).eval()
 
 
 def random_state(robot: ngf_rt.Robot, rng: np.random.Generator) -> tuple[Array, Array, Array]:
