@@ -38,19 +38,7 @@ from torch import Tensor, nn
 import ngf_rt
 from ngf_rt.train.kinematics import TorchKinematics
 
-__all__ = ["ChainKinematics", "batched_matmul"]
-
-
-def batched_matmul(a: Tensor, b: Tensor) -> Tensor:
-    """`a @ b` for small batched matrices, written for the mode it runs in.
-
-    Eager: torch's matmul. Under `torch.compile`: a broadcast multiply and a sum, which
-    inductor fuses into one loop nest; torch's CPU batched matmul runs one small matrix at a
-    time (a few microseconds of dispatch each), which is most of its cost at these sizes.
-    """
-    if torch.compiler.is_compiling():
-        return (a.unsqueeze(-1) * b.unsqueeze(-3)).sum(-2)
-    return a @ b
+__all__ = ["ChainKinematics"]
 
 
 def _rodrigues_np(axis: np.ndarray, angle: float) -> np.ndarray:
@@ -195,22 +183,17 @@ class ChainKinematics(nn.Module):
         c = (1.0 - torch.cos(v))[..., None, None]
         eye = torch.eye(3, dtype=q.dtype, device=q.device)
         rot = eye + s * self.skew + c * self.skew2  # identity for prismatic joints (skew = 0)
-        local = batched_matmul(
-            self.fixed_rot, rot
-        )  # (B, m, 3, 3): previous moving frame -> this joint's frame
+        local = self.fixed_rot @ rot  # (B, m, 3, 3): previous moving frame -> this joint's frame
         world = [local[:, 0]]
         for j in range(1, self.moving):
-            world.append(batched_matmul(world[-1], local[:, j]))
+            world.append(world[-1] @ local[:, j])
         prev = torch.stack([eye.expand(batch, 3, 3), *world[:-1]], dim=1)  # R_{j-1}
-        a = batched_matmul(prev, self.axis_local[..., None])[..., 0]
-        d = (
-            batched_matmul(prev, self.fixed_pos[..., None])[..., 0]
-            + a * (v * self.prismatic)[..., None]
-        )
+        a = (prev @ self.axis_local[..., None])[..., 0]
+        d = (prev @ self.fixed_pos[..., None])[..., 0] + a * (v * self.prismatic)[..., None]
         p = torch.cumsum(d, dim=1)
         r_last = world[-1]
-        x = p[:, -1] + batched_matmul(r_last, self.end_pos[:, None])[..., 0]
-        return a, p, x, batched_matmul(r_last, self.end_rot)
+        x = p[:, -1] + (r_last @ self.end_pos[:, None])[..., 0]
+        return a, p, x, (r_last @ self.end_rot)
 
     def forward(self, q: Tensor) -> Tensor:
         """Frame origin in world, (B, n) -> (B, 1, 3) (like `TorchKinematics.forward`)."""

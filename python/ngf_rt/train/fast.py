@@ -33,7 +33,7 @@ from typing import Callable, cast
 import torch
 from torch import Tensor, nn
 
-from ngf_rt.train.chain import ChainKinematics, batched_matmul
+from ngf_rt.train.chain import ChainKinematics
 from ngf_rt.train.nets import METRIC_DIAGONAL_OFFSET, MLP, smooth_norm, softplus, tril_size
 from ngf_rt.train.policies import (
     ENERGY_EPS,
@@ -67,7 +67,7 @@ class _SPDSolve(torch.autograd.Function):
     def backward(ctx: torch.autograd.function.FunctionCtx, gx: Tensor) -> tuple[Tensor, Tensor]:
         chol, x = ctx.saved_tensors  # type: ignore[attr-defined]
         gf = torch.cholesky_solve(gx, chol)
-        return -batched_matmul(gf, x.transpose(-1, -2)), gf
+        return -(gf @ x.transpose(-1, -2)), gf
 
 
 def spd_solve(a: Tensor, f: Tensor) -> Tensor:
@@ -176,9 +176,7 @@ class FastPolicy:
         eigen = torch.addmm(self.hand_shift.expand(b, -1), q, self.hand_map)
         x1 = torch.cat([x_palm[:, 0], eigen], dim=-1)
         j1 = torch.cat([j_palm[:, 0], self.hand_rows.expand(b, -1, -1)], dim=1)
-        xd1 = torch.cat(
-            [batched_matmul(j_palm[:, 0], qd[..., None])[..., 0], qd @ self.hand_map], -1
-        )
+        xd1 = torch.cat([(j_palm[:, 0] @ qd[..., None])[..., 0], qd @ self.hand_map], -1)
         jd1 = torch.cat([jd_palm[:, 0], q.new_zeros(b, self.k)], dim=-1)
         return x1, j1, xd1, jd1
 
@@ -187,7 +185,7 @@ class FastPolicy:
     ) -> tuple[Tensor, Tensor, Tensor]:
         l1 = _lower(self.metric_task(torch.cat([x1, xd1], -1)), self.d1, self.index1, self.diag1)
         l2 = _lower(self.metric_config(torch.cat([q, qd], -1)), self.dof, self.index2, self.diag2)
-        u = batched_matmul(j1.transpose(1, 2), l1)  # (B, n, d1): J1^T L1
+        u = j1.transpose(1, 2) @ l1  # (B, n, d1): J1^T L1
         return l1, l2, u
 
     def __call__(self, q: Tensor, qd: Tensor) -> Tensor:
@@ -200,31 +198,31 @@ class FastPolicy:
             a1 = self.a_task(torch.cat([x1, xd1], -1))
             a2 = self.a_config(torch.cat([q, qd], -1))
             g = torch.cat([u, l2], dim=2)
-            mt = batched_matmul(g, g.transpose(1, 2))  # J1^T M1 J1 + M2
+            mt = g @ g.transpose(1, 2)  # J1^T M1 J1 + M2
             r = torch.cat(
                 [
-                    batched_matmul(l1.transpose(1, 2), (a1 + jd1)[..., None]),
-                    batched_matmul(l2.transpose(1, 2), a2[..., None]),
+                    (l1.transpose(1, 2) @ (a1 + jd1)[..., None]),
+                    (l2.transpose(1, 2) @ a2[..., None]),
                 ],
                 dim=1,
             )
-            return -spd_solve(mt, batched_matmul(g, r))[..., 0]
+            return -spd_solve(mt, (g @ r))[..., 0]
         h1, grad = self.h_task.norm_gradient(x1)
         pi1 = h1 * (xd1 * xd1).sum(-1, keepdim=True)
         pi2 = self.h_config(q) * qq
         root2 = math.sqrt(2.0)
         g = torch.cat([root2 * u, l2], dim=2)  # Mt = 2 J1^T M1 J1 + M2 = G G^T
-        mt = batched_matmul(g, g.transpose(1, 2))
-        c = batched_matmul(l1.transpose(1, 2), torch.stack([pi1 + jd1, grad + jd1], -1))  # (B,d1,2)
+        mt = g @ g.transpose(1, 2)
+        c = l1.transpose(1, 2) @ torch.stack([pi1 + jd1, grad + jd1], -1)  # (B,d1,2)
         lower = torch.cat(
             [
-                batched_matmul(l2.transpose(1, 2), pi2[..., None]),
+                (l2.transpose(1, 2) @ pi2[..., None]),
                 pi2.new_zeros(pi2.shape[0], self.dof, 1),
             ],
             -1,
         )
         r = torch.cat([c / root2, lower], dim=1)  # ft = G r[:, :, 0], ft_f = G r[:, :, 1]
-        x = spd_solve(mt, batched_matmul(g, r))
+        x = spd_solve(mt, (g @ r))
         a_geo, potential = x[..., 0], x[..., 1]
         moving = qq > ENERGY_EPS
         safe_qq = torch.where(moving, qq, torch.ones_like(qq))
