@@ -25,7 +25,7 @@ from ngf_rt.train.data import TrainingDataError, make_batch
 from ngf_rt.train.fast import fast_policy, spd_solve
 from ngf_rt.train.metrics import delta_from_rollouts, evaluate, fk_positions
 from ngf_rt.train.rollouts import rollout_demos, unflatten
-from ngf_rt.train.trainer import LAMBDA, TrainConfig, Trainer, load_trained
+from ngf_rt.train.trainer import LAMBDA, FKFrames, TrainConfig, Trainer, load_trained
 
 DT = 1.0 / 60.0
 FRAMES = list(ngf_rt.KUKA_ALLEGRO_FRAMES)
@@ -96,6 +96,21 @@ def test_chain_kinematics_match_tree_walk(robot):
         for a, b in zip(got, ref):
             assert a.shape == b.shape
             assert rel(a, b) <= 1e-12, frame
+
+
+def test_fk_frames_share_the_trunk_and_match_the_runtime(robot):
+    fk = FKFrames(robot, FRAMES).double()
+    assert fk.trunk.frame == "palm_link"  # the arm is walked once, each branch on top of it
+    assert [b.moving for b in fk.branches] == [0, 4, 4, 4, 4]
+    rng = np.random.default_rng(1)
+    lim = np.clip(robot.position_limits, -3, 3)
+    qs = rng.uniform(lim[:, 0], lim[:, 1], size=(8, robot.dof))
+    got = fk(torch.from_numpy(qs)).numpy()
+    for q, row in zip(qs, got):
+        ref = np.concatenate([robot.frame_pose(q, f)[:3, 3] for f in FRAMES])
+        assert np.abs(row - ref).max() <= 1e-12
+    with pytest.raises(ValueError, match="ancestor"):
+        ChainKinematics(robot, "iiwa_link_3", base="palm_link")
 
 
 def test_fast_evaluators_equal_policies_with_gradients(robot):

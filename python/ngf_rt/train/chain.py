@@ -56,6 +56,9 @@ class ChainKinematics(nn.Module):
         robot: the `ngf_rt.Robot` whose `kinematic_tree()` is copied, or a `TorchKinematics`
             (the same tree, e.g. a policy's `kinematics`) that evaluates `frame`.
         frame: the frame (link) name.
+        base: an ancestor link of `frame` (`robot` must then be an `ngf_rt.Robot`): positions
+            and rotations are then relative to that link's frame, so a branch of the tree can
+            be evaluated on top of a trunk computed once (see `forward_pose`).
 
     Buffers are non-persistent (they never enter a `state_dict`) and follow `.to()`, so a
     float32 copy of a policy computes in float32.
@@ -73,9 +76,14 @@ class ChainKinematics(nn.Module):
     end_rot: Tensor
     end_pos: Tensor
 
-    def __init__(self, robot: ngf_rt.Robot | TorchKinematics, frame: str) -> None:
+    def __init__(
+        self, robot: ngf_rt.Robot | TorchKinematics, frame: str, base: str | None = None
+    ) -> None:
         super().__init__()
+        base_link = -1
         if isinstance(robot, TorchKinematics):
+            if base is not None:
+                raise ValueError("a base link needs an ngf_rt.Robot, not a TorchKinematics")
             # the same tree, copied from a TorchKinematics that was built with this frame
             if frame not in robot.frames:
                 raise ValueError(f"frame {frame!r} is not one of {list(robot.frames)}")
@@ -104,21 +112,27 @@ class ChainKinematics(nn.Module):
             mult = np.asarray(tree["multiplier"], dtype=np.float64)
             offset = np.asarray(tree["offset"], dtype=np.float64)
             dof = int(robot.dof)
+            if base is not None:
+                if base not in names:
+                    raise ValueError(f"unknown base {base!r}; the robot's links are {names}")
+                base_link = names.index(base)
         for k in kind:
             if k not in ("fixed", "revolute", "prismatic"):
                 raise ValueError(f"kinematic_tree has unknown joint kind {k!r}")
         chain = []
-        while link >= 0:
+        while link >= 0 and link != base_link:
             chain.append(link)
             link = parent[link]
-        chain.reverse()  # root first
+        if link != base_link:
+            raise ValueError(f"{base!r} is not an ancestor of {frame!r}")
+        chain.reverse()  # root (or the link after base) first
 
         # walk the chain, folding fixed links (and undriven joints) into the pending transform
         pend_r, pend_p = np.eye(3), np.zeros(3)
         fixed_rot, fixed_pos, axes, kinds, coords, mults, offs = [], [], [], [], [], [], []
         for i in chain:
             if parent[i] < 0:
-                continue  # the root link is the world frame
+                continue  # the root link is the world frame (and the base's frame is ours)
             # pending (after the previous moving joint) composed with this link's origin
             r_o = pend_r @ origin_rot[i]
             p_o = pend_p + pend_r @ origin_pos[i]
@@ -194,6 +208,17 @@ class ChainKinematics(nn.Module):
         r_last = world[-1]
         x = p[:, -1] + (r_last @ self.end_pos[:, None])[..., 0]
         return a, p, x, (r_last @ self.end_rot)
+
+    def forward_pose(self, q: Tensor) -> tuple[Tensor, Tensor]:
+        """Frame origin (B, 3) and rotation (B, 3, 3), relative to `base` (world if none)."""
+        self._check(q, "q")
+        if self.moving == 0:
+            return (
+                self.end_pos.to(q.dtype).expand(q.shape[0], 3),
+                self.end_rot.to(q.dtype).expand(q.shape[0], 3, 3),
+            )
+        _, _, x, rot = self._chain(q)
+        return x, rot
 
     def forward(self, q: Tensor) -> Tensor:
         """Frame origin in world, (B, n) -> (B, 1, 3) (like `TorchKinematics.forward`)."""

@@ -356,18 +356,40 @@ def multi_step_loss(
 
 
 class FKFrames(nn.Module):
-    """`fk(q)`: the positions of the named frames (default palm + four tips), (B, n) -> (B, 15).
+    """`fk(q)`: the positions of the named frames (default palm + four tips), (B, n) -> (B, 3 F).
 
-    Per frame a `ChainKinematics` (vectorised over its chain): on the tens of thousands of
-    rollout states of an epoch this is much cheaper than walking the tree link by link.
+    Vectorised over each chain (`ChainKinematics`), and the chain that all frames share (for
+    kuka_allegro the arm up to the palm) is evaluated once, each frame's branch on top of it:
+    on the tens of thousands of rollout states of an epoch this halves the work of walking
+    five 11-joint chains separately.
     """
 
     def __init__(self, robot: ngf_rt.Robot, frames: Sequence[str]) -> None:
         super().__init__()
-        self.chains = nn.ModuleList([ChainKinematics(robot, f) for f in frames])
+        if not frames:
+            raise ValueError("FKFrames needs at least one frame")
+        tree = robot.kinematic_tree()
+        names, parent = list(tree["link_names"]), [int(v) for v in tree["parent"]]
+        paths = []
+        for f in frames:
+            if f not in names:
+                raise ValueError(f"unknown frame {f!r}; the robot's links are {names}")
+            path, link = [], names.index(f)
+            while link >= 0:
+                path.append(link)
+                link = parent[link]
+            paths.append(path[::-1])
+        shared = 0  # the deepest link on every frame's path
+        while all(len(p) > shared for p in paths) and len({p[shared] for p in paths}) == 1:
+            shared += 1
+        trunk = names[paths[0][shared - 1]]
+        self.trunk = ChainKinematics(robot, trunk)
+        self.branches = nn.ModuleList([ChainKinematics(robot, f, base=trunk) for f in frames])
 
     def forward(self, q: Tensor) -> Tensor:
-        return torch.cat([c(q)[:, 0] for c in self.chains], dim=-1)
+        x0, r0 = self.trunk.forward_pose(q)
+        out = [x0 + (r0 @ b.forward_pose(q)[0][..., None])[..., 0] for b in self.branches]
+        return torch.cat(out, dim=-1)
 
 
 # -- the trainer ------------------------------------------------------------------------------
