@@ -445,3 +445,25 @@ def test_delta_formula(robot):
         ((fk_positions(robot, s) - fk_positions(robot, q)) ** 2).sum() for s, q in zip(shifted, qs)
     )
     assert abs(delta - np.sqrt(num / 8)) <= 1e-14 and len(per) == 2
+
+
+def test_quickstart_runs_the_main_job_end_to_end(tmp_path):
+    """`ngf quickstart` (README command 1), shrunk: every stage runs and prints its figure."""
+    import re
+
+    from ngf_rt.cli import main
+
+    out = tmp_path / "qs"
+    res = CliRunner().invoke(
+        main, ["quickstart", "--demos", "2", "--test", "1", "--epochs", "2", "-o", str(out)]
+    )
+    assert res.exit_code == 0, res.output + repr(res.exception)
+    for name in ("pick.h5", "untrained.safetensors", "policy.safetensors"):
+        assert (out / name).exists(), name
+    rows = re.findall(r"(untrained|trained)\s+train\s+([\d.]+)\s+test\s+([\d.]+)", res.output)
+    assert [r[0] for r in rows] == ["untrained", "trained"]
+    assert all(0 < float(v) < 5000 for r in rows for v in r[1:])  # finite Delta, in mm
+    lat = re.search(r"policy step median ([\d.]+) us", res.output)
+    assert lat and float(lat.group(1)) > 0
+    # the exported file is what the runtime loads
+    ngf_rt.Policy.load(out / "policy.safetensors")
