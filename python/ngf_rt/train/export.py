@@ -13,7 +13,7 @@ import json
 import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any, Union
+from typing import Any, Union, cast
 
 import numpy as np
 import torch
@@ -306,7 +306,7 @@ def load_policy(path: PathLike, robot: ngf_rt.Robot, *, check_urdf: bool = True)
     if kind == "nn":
         policy = NNPolicy(robot, n_features, hidden, joint_names=meta["joint_names"], seed=0)
     else:
-        policy = POLICY_KINDS[kind](
+        policy = cast(type[TaskSpacePolicy], POLICY_KINDS[kind])(
             robot,
             n_features=n_features,
             hand_joints=meta["hand_joints"],

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import cast
 
 import torch
 from torch import Tensor, nn
@@ -147,7 +148,7 @@ class MLP(nn.Module):
         h, pre = self._run(u)
         v = h / smooth_norm(h).unsqueeze(-1)
         for i in range(len(self.layers) - 1, -1, -1):
-            v = v @ self.layers[i].weight
+            v = v @ cast(nn.Linear, self.layers[i]).weight
             if i > 0:
                 v = v * (pre[i - 1] > 0).to(v.dtype)
         index = torch.as_tensor(list(idx), dtype=torch.long, device=u.device)

@@ -204,6 +204,10 @@ class Policy(nn.Module):
 class TaskSpacePolicy(Policy):
     """NGF and RMP: the stacked task space (palm + hand eigenspace) and configuration space."""
 
+    # the networks, registered by `_build_networks` (annotated for type checkers)
+    metric_task: MLP
+    metric_config: MLP
+
     def __init__(
         self,
         robot: ngf_rt.Robot,
@@ -295,6 +299,10 @@ class NGFPolicy(TaskSpacePolicy):
     (`-Mt^-1 ft_f`), `b`, `damping_term` (`-b qd`) and `qdd` (their sum).
     """
 
+    h_task: MLP
+    h_config: MLP
+    damping: MLP
+
     kind = "ngf"
     network_names = ("h_task", "h_config", "metric_task", "metric_config", "damping")
 
@@ -360,6 +368,9 @@ class RMPPolicy(TaskSpacePolicy):
     Networks: `a_task`, `a_config`, `metric_task`, `metric_config`.
     """
 
+    a_task: MLP
+    a_config: MLP
+
     kind = "rmp"
     network_names = ("a_task", "a_config", "metric_task", "metric_config")
 
@@ -391,6 +402,8 @@ class RMPPolicy(TaskSpacePolicy):
 
 class NNPolicy(Policy):
     """Plain acceleration network baseline (spec "Baselines", `nn`): `qdd = accel([q, qd, p])`."""
+
+    accel: MLP
 
     kind = "nn"
     network_names = ("accel",)

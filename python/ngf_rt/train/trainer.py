@@ -388,7 +388,10 @@ class FKFrames(nn.Module):
 
     def forward(self, q: Tensor) -> Tensor:
         x0, r0 = self.trunk.forward_pose(q)
-        out = [x0 + (r0 @ b.forward_pose(q)[0][..., None])[..., 0] for b in self.branches]
+        out = [
+            x0 + (r0 @ cast(ChainKinematics, b).forward_pose(q)[0][..., None])[..., 0]
+            for b in self.branches
+        ]
         return torch.cat(out, dim=-1)
 
 
