@@ -386,6 +386,23 @@ def test_train_and_eval_commands(demo_file, tmp_path):
     assert (out / "eval_test.png").stat().st_size > 1000
 
 
+def test_curves_command(tmp_path):
+    run = tmp_path / "run_a"
+    run.mkdir()
+    (run / "history.csv").write_text(
+        "epoch,loss,train_delta,test_delta,grad_norm,seconds\n"
+        "1,0.5,0.4,,1.0,0.1\n2,0.25,0.3,0.35,1.0,0.1\n3,0.125,0.2,,1.0,0.1\n"
+    )
+    out = tmp_path / "curves.png"
+    res = CliRunner().invoke(cli(), ["curves", str(run), "-o", str(out)])
+    assert res.exit_code == 0, res.output + repr(res.exception)
+    assert "3 epochs" in res.output and "test Delta 350.00 mm at epoch 2" in res.output
+    assert out.stat().st_size > 10_000
+    (tmp_path / "empty").mkdir()
+    res = CliRunner().invoke(cli(), ["curves", str(tmp_path / "empty")])
+    assert res.exit_code != 0 and "history.csv not found" in res.output
+
+
 def test_study_command(demo_file, tmp_path):
     out = tmp_path / "study"
     args = [

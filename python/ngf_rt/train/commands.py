@@ -1,4 +1,4 @@
-"""Click commands `train`, `eval` and `study` (register them on the `ngf` group).
+"""Click commands `train`, `eval`, `study` and `curves` (register them on the `ngf` group).
 
 Nothing here imports torch at module level: `ngf --help` must start without it. torch, the
 trainer and matplotlib are imported inside the commands.
@@ -21,7 +21,15 @@ from typing import Any
 
 import click
 
-__all__ = ["eval_command", "register", "study_command", "train_command"]
+__all__ = [
+    "curves_command",
+    "eval_command",
+    "plot_histories",
+    "read_history",
+    "register",
+    "study_command",
+    "train_command",
+]
 
 POLICY_KINDS = ("ngf", "rmp", "nn", "lstm", "ndp")
 
@@ -349,6 +357,77 @@ def plot_rollouts(
     return path
 
 
+def read_history(path: Path) -> dict[str, list[float]]:
+    """A run's `history.csv` as columns (empty cells: NaN). `path`: the file or its run folder."""
+    import csv
+    import math
+
+    file = path / "history.csv" if path.is_dir() else path
+    if not file.exists():
+        raise click.ClickException(f"{file} not found (a run folder of `ngf train` has one)")
+    with file.open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    if not rows or "epoch" not in rows[0]:
+        raise click.ClickException(f"{file} is not a training history (no 'epoch' column)")
+    return {k: [float(r[k]) if r[k] != "" else math.nan for r in rows] for k in rows[0]}
+
+
+def plot_histories(runs: Sequence[Path], path: Path, *, labels: Sequence[str] = ()) -> Path:
+    """Training curves of several runs: loss (log scale), then train and test Delta (mm)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    fig, (ax_loss, ax_delta) = plt.subplots(1, 2, figsize=(11, 4))
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for i, run in enumerate(runs):
+        h = read_history(run)
+        label = labels[i] if i < len(labels) else (run.name if run.is_dir() else run.parent.name)
+        color = colors[i % len(colors)]
+        epoch = np.asarray(h["epoch"])
+        ax_loss.semilogy(epoch, h["loss"], color=color, lw=1.2, label=label)
+        ax_delta.semilogy(epoch, 1e3 * np.asarray(h["train_delta"]), color=color, lw=0.8, alpha=0.6)
+        test = 1e3 * np.asarray(h.get("test_delta", [np.nan] * len(epoch)))
+        has = np.isfinite(test)
+        ax_delta.semilogy(epoch[has], test[has], color=color, lw=1.6, marker="o", ms=3, label=label)
+    ax_loss.set(xlabel="epoch", ylabel="loss (eq. 4)", title="training loss")
+    ax_delta.set(
+        xlabel="epoch", ylabel="Delta (mm)", title="Delta: test (markers), train (thin line)"
+    )
+    for ax in (ax_loss, ax_delta):
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+@click.command("curves", short_help="Plot training curves (loss, Delta) of runs.")
+@click.argument("runs", nargs=-1, required=True, type=click.Path(exists=True, path_type=Path))
+@click.option("--label", "labels", multiple=True, help="Legend label per run (in order).")
+@click.option(
+    "-o", "--out", type=click.Path(path_type=Path), default=Path("curves.png"), show_default=True
+)
+def curves_command(runs: tuple[Path, ...], labels: tuple[str, ...], out: Path) -> None:
+    """Loss and Delta against epoch for each RUN (a run folder of `ngf train`, or its
+    history.csv), in one figure; prints the last test Delta of each."""
+    import math
+
+    for run in runs:
+        h = read_history(run)
+        tests = [(e, d) for e, d in zip(h["epoch"], h.get("test_delta", [])) if not math.isnan(d)]
+        last = (
+            f"test Delta {1e3 * tests[-1][1]:.2f} mm at epoch {int(tests[-1][0])}"
+            if tests
+            else "no test Delta"
+        )
+        click.echo(f"{run}: {int(h['epoch'][-1])} epochs, loss {h['loss'][-1]:.4g}, {last}")
+    click.echo(f"-> {plot_histories(runs, out, labels=labels)}")
+
+
 @click.command("eval", short_help="Imitation error Delta of a policy, and a plot.")
 @click.argument("policy", type=click.Path(exists=True, dir_okay=False, path_type=Path))
 @click.option("--data", type=click.Path(exists=True, dir_okay=False, path_type=Path), required=True)
@@ -532,6 +611,6 @@ def study_command(
 
 
 def register(group: click.Group) -> None:
-    """Add `train`, `eval` and `study` to `group` (the `ngf` CLI)."""
-    for cmd in (train_command, eval_command, study_command):
+    """Add `train`, `eval`, `study` and `curves` to `group` (the `ngf` CLI)."""
+    for cmd in (train_command, eval_command, study_command, curves_command):
         group.add_command(cmd)
