@@ -28,13 +28,11 @@ order) so drift on a noisy machine hits both alike, with the garbage collector o
 from __future__ import annotations
 
 import argparse
-import gc
 import os
 import platform
 import shlex
 import sys
 import tempfile
-import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -44,6 +42,9 @@ import numpy.typing as npt
 import torch
 
 import ngf_rt
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _timing import Stats, rel, time_interleaved, timer_floor_us  # noqa: E402
 from ngf_rt.train import save_policy
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
@@ -67,12 +68,6 @@ class Case:
     torch: Callable[[], object]
 
 
-@dataclass(frozen=True)
-class Stats:
-    median_us: float
-    p99_us: float
-
-
 def build(robot: ngf_rt.Robot, kind: str, seed: int) -> torch.nn.Module:
     """The test suite's random-weight policy (terms of order one), in eval mode."""
     return _test_build(robot, kind, seed=seed).eval()
@@ -89,57 +84,12 @@ def random_state(robot: ngf_rt.Robot, rng: np.random.Generator) -> tuple[Array, 
     return q, qd, p
 
 
-def rel(a: Array, b: Array) -> float:
-    return float(np.max(np.abs(a - b)) / max(float(np.max(np.abs(b))), 1e-300))
-
-
 def time_cases(cases: Sequence[Case], calls: int, warmup: int, block: int) -> dict[str, Stats]:
-    """Per-call times, the two sides of each case interleaved in blocks of `block` calls."""
+    """Per-call times, the two sides of every case interleaved in blocks of `block` calls."""
     fns: list[tuple[str, Callable[[], object]]] = []
     for c in cases:
         fns += [(f"{c.name}/ngf_rt", c.ngf), (f"{c.name}/torch", c.torch)]
-    for _, fn in fns:
-        for _ in range(warmup):
-            fn()
-    samples = {key: np.empty(calls, dtype=np.int64) for key, _ in fns}
-    clock = time.perf_counter_ns
-    gc.collect()
-    gc.disable()
-    try:
-        done = 0
-        rnd = 0
-        while done < calls:
-            k = min(block, calls - done)
-            order = fns if rnd % 2 == 0 else fns[::-1]  # ABBA: no side always goes first
-            for key, fn in order:
-                buf = samples[key]
-                for i in range(done, done + k):
-                    t0 = clock()
-                    fn()
-                    buf[i] = clock() - t0
-            done += k
-            rnd += 1
-    finally:
-        gc.enable()
-    return {
-        key: Stats(float(np.median(s)) / 1e3, float(np.percentile(s, 99)) / 1e3)
-        for key, s in samples.items()
-    }
-
-
-def timer_floor_us(calls: int) -> float:
-    """Median cost of timing an empty Python call the same way (included in every number)."""
-
-    def noop() -> None:
-        return None
-
-    clock = time.perf_counter_ns
-    s = np.empty(calls, dtype=np.int64)
-    for i in range(calls):
-        t0 = clock()
-        noop()
-        s[i] = clock() - t0
-    return float(np.median(s)) / 1e3
+    return time_interleaved(fns, calls, warmup, block)
 
 
 def make_case(
