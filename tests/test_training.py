@@ -228,6 +228,48 @@ def test_ngf_training_reduces_loss_and_test_delta(robot):
     assert after.delta < 0.7 * before.delta, (before.delta, after.delta)
 
 
+def test_float32_training_tracks_float64_and_exports_float64(robot, tmp_path):
+    ds = synthetic_set(robot, n_train=3, n_test=1, steps=(20, 16))
+    logs = {}
+    trainers = {}
+    for dtype in ("float64", "float32"):
+        trainers[dtype] = Trainer(config("ngf", lr=1e-2, epochs=4, dtype=dtype), robot, ds)
+        logs[dtype] = [g.loss for g in trainers[dtype].run()]
+    assert next(trainers["float32"].policy.parameters()).dtype == torch.float32
+    # same initial parameters (drawn in float64, then cast), same data: same trajectory to
+    # float32 rounding over a few Adam steps
+    assert rel(logs["float32"], logs["float64"]) < 1e-3, logs
+    path = trainers["float32"].export(tmp_path / "f32.safetensors")
+    rt = ngf_rt.Policy.load(str(path), urdf=robot)
+    from safetensors.numpy import load_file
+
+    assert {t.dtype for t in load_file(str(path)).values()} == {np.dtype("float64")}
+    demo = ds.test[0]
+    q0, qd0 = demo.q[0], (demo.q[1] - demo.q[0]) / DT
+    q_rt, _ = rt.rollout(q0, qd0, demo.features, steps=len(demo.q) - 1)
+    torch_roll = rollout_demos(trainers["float32"].policy, [demo], DT)[0]
+    assert rel(q_rt, torch_roll) < 1e-5  # the torch side rolled out in float32
+
+
+def test_compiled_step_equals_eager_with_gradients(robot):
+    """`--compile`: torch.compile of the fast evaluator is the same function and gradient."""
+    from ngf_rt.train.rollouts import simulate
+
+    ds = synthetic_set(robot, n_train=2, n_test=1, steps=(6, 5))
+    tr = Trainer(config("ngf", epochs=1), robot, ds)
+    results = []
+    for compiled in (False, True):
+        tr.policy.zero_grad()
+        out = simulate(tr.policy, tr.batch, fast=True, compile=compiled)
+        out.square().sum().backward()
+        grads = [p.grad.clone() for p in tr.policy.parameters()]
+        results.append((out.detach(), grads))
+    (eager, g_eager), (comp, g_comp) = results
+    assert rel(comp, eager) <= 1e-10
+    for a, b in zip(g_comp, g_eager):
+        assert rel(a, b) <= 1e-8
+
+
 @pytest.mark.parametrize("kind", ["lstm", "ndp", "rmp"])
 def test_other_policies_train(robot, kind):
     ds = synthetic_set(robot, n_train=3, n_test=1, steps=(15,))

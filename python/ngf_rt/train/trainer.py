@@ -633,9 +633,21 @@ def _dtype(module: nn.Module) -> torch.dtype:
 
 
 def _copy64(policy: Policy) -> Policy:
+    """A float64 copy of a (float32-trained) policy, ready for the float64 policy file.
+
+    The hand PCA basis is re-orthonormalised: its float32 rounding is orthonormal only to
+    ~1e-8, and the file's reader requires 1e-9. The nearest orthonormal matrix (the polar
+    factor `B (B^T B)^-1/2`) moves it by about that rounding, far below the float32 policy's
+    own precision.
+    """
     import copy
 
-    return copy.deepcopy(policy).to(torch.float64)
+    out = copy.deepcopy(policy).to(torch.float64)
+    if isinstance(out, TaskSpacePolicy):
+        with torch.no_grad():
+            u, _, vh = torch.linalg.svd(out.hand_pca.basis, full_matrices=False)
+            out.hand_pca.basis.copy_(u @ vh)
+    return out
 
 
 def load_trained(path: str | Path, robot: ngf_rt.Robot) -> tuple[nn.Module, dict[str, Any]]:
