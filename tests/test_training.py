@@ -526,3 +526,28 @@ def test_quickstart_runs_the_main_job_end_to_end(tmp_path):
     assert lat and float(lat.group(1)) > 0
     # the exported file is what the runtime loads
     ngf_rt.Policy.load(out / "policy.safetensors")
+
+
+def test_study_processes_can_share_a_folder(tmp_path, monkeypatch):
+    """A run that another study process finished meanwhile is skipped; duplicates count once."""
+    from ngf_rt.train import study
+
+    def row(policy: str, seed: int, delta: float) -> study.StudyRow:
+        return study.StudyRow(policy, 10, seed, 5, 1e-3, delta, delta, 0.1, 1.0, "x", "torch")
+
+    ran = []
+
+    def fake_run_one(spec):
+        ran.append((spec.policy, spec.seed))
+        if spec.seed == 0:  # meanwhile, "another process" finishes seed 1 and repeats seed 0
+            study._append_row(tmp_path / "results.csv", row(spec.policy, 1, 0.2))
+            study._append_row(tmp_path / "results.csv", row(spec.policy, 0, 0.9))
+        return row(spec.policy, spec.seed, 0.1)
+
+    monkeypatch.setattr(study, "run_one", fake_run_one)
+    rows = study.run_study(
+        data="unused.h5", task="pick", policies=["ngf"], sizes=[10], seeds=2, epochs=5,
+        lr=1e-3, out=tmp_path,
+    )  # fmt: skip
+    assert ran == [("ngf", 0)]
+    assert sorted((r.seed, r.test_delta) for r in rows) == [(0, 0.9), (1, 0.2)]  # first row wins

@@ -143,11 +143,15 @@ def run_one(spec: RunSpec) -> StudyRow:
 
 
 def _read_rows(path: Path) -> list[StudyRow]:
+    """The rows of `results.csv`, the first one of each (policy, demos, seed, epochs)."""
     if not path.exists():
         return []
-    rows = []
+    rows: list[StudyRow] = []
     with path.open(newline="") as fh:
         for r in csv.DictReader(fh):
+            key = (r["policy"], int(r["demos"]), int(r["seed"]), int(r["epochs"]))
+            if any((x.policy, x.demos, x.seed, x.epochs) == key for x in rows):
+                continue  # a duplicate (two study processes ran it): the first one counts
             rows.append(
                 StudyRow(
                     policy=r["policy"],
@@ -215,12 +219,14 @@ def run_study(
         for s in range(int(seeds))
         if (pol, int(n), s, int(epochs)) not in have
     ]
-    rows = list(done)
     if jobs <= 1:
         for spec in specs:
+            # another study process on the same folder may have finished this run meanwhile
+            key = (spec.policy, spec.demos, spec.seed, spec.epochs)
+            if any((r.policy, r.demos, r.seed, r.epochs) == key for r in _read_rows(results)):
+                continue
             row = run_one(spec)
             _append_row(results, row)
-            rows.append(row)
             if on_row is not None:
                 on_row(row)
     else:
@@ -229,10 +235,9 @@ def run_study(
         with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as pool:
             for row in pool.map(run_one, specs):
                 _append_row(results, row)
-                rows.append(row)
                 if on_row is not None:
                     on_row(row)
-    return rows
+    return _read_rows(results)  # with what other processes on this folder added
 
 
 def summarise(
