@@ -471,6 +471,7 @@ def test_study_command(demo_file, tmp_path):
     assert len(rows) == 1 + 3 * 2 * 2
     md = (out / "summary.md").read_text()
     assert "| ngf |" in md and "N = 3" in md and "Lowest mean test Delta" in md
+    assert "| *reference: nearest demo* |" in md and "| *reference: stand still* |" in md
     assert (out / "delta_vs_demos.png").stat().st_size > 1000
     # a second call finds every run done and only rewrites the summary
     res = CliRunner().invoke(cli(), args)
@@ -551,3 +552,26 @@ def test_study_processes_can_share_a_folder(tmp_path, monkeypatch):
     )  # fmt: skip
     assert ran == [("ngf", 0)]
     assert sorted((r.seed, r.test_delta) for r in rows) == [(0, 0.9), (1, 0.2)]  # first row wins
+
+
+def test_reference_deltas(robot):
+    from ngf_rt.train.metrics import delta_from_rollouts, reference_deltas
+
+    ds = synthetic_set(robot, n_train=3, n_test=1, steps=(12, 9, 15))
+    train, test = ds.train, ds.test
+    # a test demonstration that is a training one: nearest demo replays it exactly
+    refs = reference_deltas(robot, train, [train[1]])
+    assert refs["nearest demo"] == 0.0
+    still = delta_from_rollouts(robot, [np.repeat(train[1].q[:1], 10, 0)], [train[1].q])[0]
+    assert refs["stand still"] == pytest.approx(still, rel=1e-12) and still > 0
+    # mean demo: the mean displacement, each demo held at its last state, from q_0
+    refs = reference_deltas(robot, train, test)
+    t = test[0].q
+    disp = []
+    for d in train:
+        x = d.q - d.q[0]
+        disp.append(np.vstack([x, np.repeat(x[-1:], 16 - len(x), 0)]))
+    mean = t[0] + np.mean(disp, axis=0)[: len(t)]
+    assert refs["mean demo"] == pytest.approx(delta_from_rollouts(robot, [mean], [t])[0], rel=1e-12)
+    with pytest.raises(ValueError, match="needs training and test"):
+        reference_deltas(robot, [], test)

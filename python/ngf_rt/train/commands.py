@@ -605,7 +605,12 @@ def study_command(
         f"{ds.task}: {epochs} epochs, lr {lr:g}, {seeds} seeds, test set {len(ds.test)} "
         f"demos ({data.name})"
     )
-    paths = write_summary(table, out, policies=policies, sizes=sizes, title=title)
+    from ngf_rt.train.metrics import reference_deltas
+
+    references = {n: reference_deltas(robot, ds.train[:n], ds.test) for n in sizes}
+    paths = write_summary(
+        table, out, policies=policies, sizes=sizes, title=title, references=references
+    )
     click.echo(paths["md"].read_text())
     click.echo(f"-> {paths['csv']}, {paths['md']}, {paths['png']}")
 

@@ -34,6 +34,7 @@ __all__ = [
     "delta_from_rollouts",
     "evaluate",
     "fk_positions",
+    "reference_deltas",
     "runtime_rollouts",
 ]
 
@@ -180,3 +181,50 @@ def evaluate(
     rollouts = rollout_demos(policy, demos, dt, initial=initial)
     delta, per = delta_from_rollouts(robot, rollouts, qs)
     return Evaluation(delta, per, names, rollouts, "torch", str(getattr(policy, "kind", "?")))
+
+
+REFERENCES = ("stand still", "mean demo", "nearest demo")
+
+
+def _replay(q0: np.ndarray, source: np.ndarray, steps: int) -> np.ndarray:
+    """`source`'s displacement from its first state, started at `q0`, cut or held to `steps`."""
+    disp = source - source[0]
+    if disp.shape[0] < steps + 1:
+        disp = np.vstack([disp, np.repeat(disp[-1:], steps + 1 - disp.shape[0], axis=0)])
+    return q0 + disp[: steps + 1]
+
+
+def reference_deltas(
+    robot: ngf_rt.Robot,
+    train: Sequence[Any],
+    test: Sequence[Any],
+    frames: Sequence[str] = FK_FRAMES,
+) -> dict[str, float]:
+    """Delta on `test` of three references that learn nothing, to read a policy's Delta against.
+
+    * ``stand still``: `q_t = q^_0` (what an untrained, heavily damped policy does);
+    * ``mean demo``: the time-indexed mean displacement of the training demonstrations (each
+      held at its last state), replayed from the test demonstration's `q^_0`: the motion
+      that ignores the features;
+    * ``nearest demo``: the displacement of the training demonstration whose features are
+      nearest (each feature scaled by its training std), replayed from `q^_0`.
+
+    A policy that uses the features should beat ``nearest demo``; one that only learned the
+    average motion lands near ``mean demo``.
+    """
+    if not train or not test:
+        raise ValueError("reference_deltas needs training and test demonstrations")
+    tq = [np.asarray(d.q, dtype=np.float64) for d in train]
+    length = max(q.shape[0] for q in tq)
+    mean = np.mean([_replay(np.zeros(q.shape[1]), q, length - 1) for q in tq], axis=0)
+    feats = np.stack([np.asarray(d.features, dtype=np.float64) for d in train])
+    scale = np.where(feats.std(0) > 1e-12, feats.std(0), 1.0)
+    demos_q = [np.asarray(d.q, dtype=np.float64) for d in test]
+    preds: dict[str, list[np.ndarray]] = {name: [] for name in REFERENCES}
+    for d, q in zip(test, demos_q):
+        steps = q.shape[0] - 1
+        near = int(np.argmin((((feats - np.asarray(d.features)) / scale) ** 2).sum(1)))
+        preds["stand still"].append(np.repeat(q[:1], steps + 1, axis=0))
+        preds["mean demo"].append(_replay(q[0], mean, steps))
+        preds["nearest demo"].append(_replay(q[0], tq[near], steps))
+    return {k: delta_from_rollouts(robot, v, demos_q, frames)[0] for k, v in preds.items()}

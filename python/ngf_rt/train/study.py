@@ -280,8 +280,13 @@ def write_summary(
     policies: Sequence[str],
     sizes: Sequence[int],
     title: str,
+    references: dict[int, dict[str, float]] | None = None,
 ) -> dict[str, Path]:
-    """`summary.csv`, `summary.md` (test Delta in mm, mean +- std) and `delta_vs_demos.png`."""
+    """`summary.csv`, `summary.md` (test Delta in mm, mean +- std) and `delta_vs_demos.png`.
+
+    `references`: per size N, Delta of policy-free references (`metrics.reference_deltas`),
+    shown as extra table rows and dashed grey lines.
+    """
     out = Path(out)
     paths = {
         "csv": out / "summary.csv",
@@ -312,12 +317,27 @@ def write_summary(
                 m, s = 1e3 * r["test_delta_mean"], 1e3 * r["test_delta_std"]
                 vals.append(f"{m:.1f} +- {s:.1f} (n={r['seeds']}{failed})")
         lines.append(f"| {pol} | " + " | ".join(vals) + " |")
+    ref_names = sorted({k for v in (references or {}).values() for k in v})
+    for name in ref_names:
+        vals = [
+            f"{1e3 * references[n][name]:.1f}" if references and n in references else "-"
+            for n in sizes
+        ]
+        lines.append(f"| *reference: {name}* | " + " | ".join(vals) + " |")
     best = []
     for n in sizes:
         cands = [(cell[(p, n)]["test_delta_mean"], p) for p in policies if cell[(p, n)]["seeds"]]
         if cands:
             best.append(f"N = {n}: {min(cands)[1]}")
-    lines += ["", "Lowest mean test Delta: " + ", ".join(best), ""]
+    lines += ["", "Lowest mean test Delta: " + ", ".join(best)]
+    if ref_names:
+        lines += [
+            "",
+            "References (no learning, same test set): *stand still* holds q_0; *mean demo* "
+            "replays the mean training displacement; *nearest demo* replays the training "
+            "demonstration with the nearest features.",
+        ]
+    lines.append("")
     paths["md"].write_text("\n".join(lines))
 
     import matplotlib
@@ -335,6 +355,13 @@ def write_summary(
         s = 1e3 * np.array([r["test_delta_std"] for r in rows])
         ax.plot(x, m, marker="o", label=pol.upper())
         ax.fill_between(x, m - s, m + s, alpha=0.2)
+    styles = {"mean demo": ":", "nearest demo": "--"}
+    for name in ref_names:
+        if name not in styles or not references:
+            continue  # "stand still" is far above the policies: it would squash the plot
+        xs = [n for n in sizes if n in references]
+        ys = [1e3 * references[n][name] for n in xs]
+        ax.plot(xs, ys, color="grey", ls=styles[name], lw=1.2, label=f"ref: {name}")
     ax.set_xlabel("number of training demonstrations")
     ax.set_ylabel("test imitation error Delta (mm)")
     ax.set_xticks(list(sizes))
