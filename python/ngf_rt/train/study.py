@@ -367,7 +367,7 @@ def write_summary(
     ax.set_xticks(list(sizes))
     ax.set_title(title, fontsize=9)
     ax.grid(alpha=0.3)
-    ax.legend()
+    ax.legend(fontsize=7, ncol=2, loc="upper right")
     fig.tight_layout()
     fig.savefig(paths["png"], dpi=120)
     plt.close(fig)
