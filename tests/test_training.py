@@ -255,7 +255,7 @@ def test_compiled_step_equals_eager_with_gradients(robot):
     """`--compile`: torch.compile of the fast evaluator is the same function and gradient."""
     from ngf_rt.train.rollouts import simulate
 
-    ds = synthetic_set(robot, n_train=2, n_test=1, steps=(6, 5))
+    ds = synthetic_set(robot, n_train=2, n_test=1, steps=(5,))  # one batch size: one compile
     tr = Trainer(config("ngf", epochs=1), robot, ds)
     results = []
     for compiled in (False, True):
