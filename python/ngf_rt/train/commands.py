@@ -578,9 +578,16 @@ def study_command(
         f"= {total} runs of {epochs} epochs -> {out}"
     )
 
+    import time
+
+    started, finished = time.perf_counter(), [0]
+
     def on_row(r: Any) -> None:
+        finished[0] += 1
+        elapsed = time.perf_counter() - started
         click.echo(
-            f"  {r.policy:5s} N={r.demos:3d} seed {r.seed}: test Delta "
+            f"  [{finished[0]} new, {elapsed / 60:.0f} min] "
+            f"{r.policy:5s} N={r.demos:3d} seed {r.seed}: test Delta "
             f"{r.test_delta * 1e3:.2f} mm, train {r.train_delta * 1e3:.2f} mm "
             f"({r.seconds:.0f} s)"
         )
