@@ -580,13 +580,14 @@ def study_command(
 
     import time
 
-    started, finished = time.perf_counter(), [0]
+    started, finished = time.perf_counter(), 0
 
     def on_row(r: Any) -> None:
-        finished[0] += 1
+        nonlocal finished
+        finished += 1
         elapsed = time.perf_counter() - started
         click.echo(
-            f"  [{finished[0]} new, {elapsed / 60:.0f} min] "
+            f"  [{finished} new, {elapsed / 60:.0f} min] "
             f"{r.policy:5s} N={r.demos:3d} seed {r.seed}: test Delta "
             f"{r.test_delta * 1e3:.2f} mm, train {r.train_delta * 1e3:.2f} mm "
             f"({r.seconds:.0f} s)"

@@ -142,16 +142,23 @@ def run_one(spec: RunSpec) -> StudyRow:
     return row
 
 
+def _key(r: StudyRow | RunSpec) -> tuple[str, int, int, int]:
+    """What identifies a run in `results.csv`: (policy, demos, seed, epochs)."""
+    return (r.policy, r.demos, r.seed, r.epochs)
+
+
 def _read_rows(path: Path) -> list[StudyRow]:
     """The rows of `results.csv`, the first one of each (policy, demos, seed, epochs)."""
     if not path.exists():
         return []
     rows: list[StudyRow] = []
+    seen: set[tuple[str, int, int, int]] = set()
     with path.open(newline="") as fh:
         for r in csv.DictReader(fh):
             key = (r["policy"], int(r["demos"]), int(r["seed"]), int(r["epochs"]))
-            if any((x.policy, x.demos, x.seed, x.epochs) == key for x in rows):
+            if key in seen:
                 continue  # a duplicate (two study processes ran it): the first one counts
+            seen.add(key)
             rows.append(
                 StudyRow(
                     policy=r["policy"],
@@ -200,7 +207,7 @@ def run_study(
     out.mkdir(parents=True, exist_ok=True)
     results = out / "results.csv"
     done = _read_rows(results)
-    have = {(r.policy, r.demos, r.seed, r.epochs) for r in done}
+    have = {_key(r) for r in done}
     specs = [
         RunSpec(
             data=str(data),
@@ -222,8 +229,7 @@ def run_study(
     if jobs <= 1:
         for spec in specs:
             # another study process on the same folder may have finished this run meanwhile
-            key = (spec.policy, spec.demos, spec.seed, spec.epochs)
-            if any((r.policy, r.demos, r.seed, r.epochs) == key for r in _read_rows(results)):
+            if _key(spec) in {_key(r) for r in _read_rows(results)}:
                 continue
             row = run_one(spec)
             _append_row(results, row)
