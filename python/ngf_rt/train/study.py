@@ -103,18 +103,18 @@ def run_one(spec: RunSpec) -> StudyRow:
     except (FloatingPointError, RuntimeError) as e:  # a diverged run is a result, not a crash
         nan = float("nan")
         row = StudyRow(
-            spec.policy,
-            spec.demos,
-            spec.seed,
-            spec.epochs,
-            spec.lr,
-            nan,
-            nan,
-            nan,
-            time.perf_counter() - t0,
-            "",
-            "",
-            f"failed at epoch {trainer.epoch + 1}: {e}".replace("\n", " ")[:200],
+            policy=spec.policy,
+            demos=spec.demos,
+            seed=spec.seed,
+            epochs=spec.epochs,
+            lr=spec.lr,
+            test_delta=nan,
+            train_delta=nan,
+            final_loss=nan,
+            seconds=time.perf_counter() - t0,
+            policy_file="",
+            source="",
+            status=f"failed at epoch {trainer.epoch + 1}: {e}".replace("\n", " ")[:200],
         )
         Path(spec.out_dir).mkdir(parents=True, exist_ok=True)
         (Path(spec.out_dir) / "result.json").write_text(json.dumps(asdict(row), indent=1))
