@@ -15,17 +15,22 @@ pub mod controller;
 pub mod data;
 pub mod error;
 pub mod jacobian;
+pub(crate) mod kernels;
 pub mod kinematics;
+pub mod kinematics_grad;
 pub mod metric;
 pub mod mlp;
+pub mod mlp_grad;
 pub mod model;
 pub mod plant;
 pub mod policy;
 pub mod policy_file;
+pub mod policy_grad;
 pub mod rnea;
 pub mod rollout;
 #[cfg(target_os = "linux")]
 pub mod rt;
+pub mod training;
 mod urdf;
 
 pub use controller::{Command, Controller, ControllerConfig, Integration};
@@ -39,3 +44,4 @@ pub use policy::{Policy, PolicyData};
 pub use policy_file::{PolicyFile, PolicyKind};
 pub use rnea::{gravity_torques, rnea};
 pub use rollout::{euler_step, rollout};
+pub use training::{InitialVelocity, LossValue, TrainError, TrainingBatch};

@@ -7,18 +7,7 @@
 //! forward product is a sequence of contiguous axpy updates that the compiler vectorises
 //! without reordering any sum (each output accumulates its inputs in index order).
 
-/// Writes the indices of the non-zero entries of `x` to the front of `out`; returns how many.
-/// Branch-free: which ReLU units are active is data-dependent, so a branch would mispredict
-/// about half the time.
-#[inline]
-fn nonzero_indices(x: &[f64], out: &mut [usize]) -> usize {
-    let mut m = 0;
-    for (j, &v) in x.iter().enumerate() {
-        out[m] = j;
-        m += (v != 0.0) as usize;
-    }
-    m
-}
+use crate::kernels::{self, nonzero_indices};
 
 /// One affine layer, weights stored transposed: `w_t[j * outputs + o] = W[o][j]`.
 #[derive(Debug, Clone)]
@@ -27,10 +16,10 @@ pub struct Layer {
     pub inputs: usize,
     /// Output width.
     pub outputs: usize,
-    w_t: Vec<f64>,
+    pub(crate) w_t: Vec<f64>,
     /// Torch layout (outputs x inputs), for the backward pass as an axpy over rows.
-    w: Vec<f64>,
-    bias: Vec<f64>,
+    pub(crate) w: Vec<f64>,
+    pub(crate) bias: Vec<f64>,
 }
 
 impl Layer {
@@ -50,6 +39,20 @@ impl Layer {
             w_t,
             w: weight.to_vec(),
             bias: bias.to_vec(),
+        }
+    }
+
+    /// Replaces the weights (torch layout, outputs x inputs) and bias; sizes must match. The
+    /// training engine's way to take each optimiser step's parameters.
+    pub fn set_parameters(&mut self, weight: &[f64], bias: &[f64]) {
+        assert_eq!(weight.len(), self.outputs * self.inputs);
+        assert_eq!(bias.len(), self.outputs);
+        self.w.copy_from_slice(weight);
+        self.bias.copy_from_slice(bias);
+        for o in 0..self.outputs {
+            for j in 0..self.inputs {
+                self.w_t[j * self.outputs + o] = weight[o * self.inputs + j];
+            }
         }
     }
 
@@ -93,10 +96,13 @@ pub struct Mlp {
 /// layer i (after its ReLU, except for the last).
 #[derive(Debug, Clone)]
 pub struct MlpScratch {
-    acts: Vec<Vec<f64>>,
-    grad: Vec<Vec<f64>>,
-    active: Vec<usize>,
-    zeros: Vec<f64>,
+    pub(crate) acts: Vec<Vec<f64>>,
+    /// After [`Mlp::norm_gradient`]: `grad[L]` = h / |h|_e, `grad[i]` (0 < i < L) the
+    /// back-propagated vector at the output of layer i - 1 (after its ReLU mask), `grad[0]`
+    /// the gradient with respect to the normalised input.
+    pub(crate) grad: Vec<Vec<f64>>,
+    pub(crate) active: Vec<usize>,
+    pub(crate) zeros: Vec<f64>,
 }
 
 impl Mlp {
@@ -178,75 +184,6 @@ impl MlpScratch {
     /// The output of the last forward pass.
     pub fn output(&self) -> &[f64] {
         self.acts.last().map_or(&[], |v| v.as_slice())
-    }
-}
-
-/// The affine kernel, compiled twice: for the baseline target and, chosen at run time, for
-/// AVX2. No FMA, so both give the same bits (the same multiplications and additions in the
-/// same order); AVX2 only widens the vectors.
-mod kernels {
-    #[inline(always)]
-    fn affine_generic(
-        w_t: &[f64],
-        outputs: usize,
-        x: &[f64],
-        active: &[usize],
-        bias: &[f64],
-        y: &mut [f64],
-    ) {
-        y.copy_from_slice(bias);
-        let rows = |j: usize| &w_t[j * outputs..(j + 1) * outputs];
-        let mut blocks = active.chunks_exact(4);
-        for b in &mut blocks {
-            let (r0, r1, r2, r3) = (rows(b[0]), rows(b[1]), rows(b[2]), rows(b[3]));
-            let (x0, x1, x2, x3) = (x[b[0]], x[b[1]], x[b[2]], x[b[3]]);
-            for o in 0..outputs {
-                let mut acc = y[o];
-                acc += r0[o] * x0;
-                acc += r1[o] * x1;
-                acc += r2[o] * x2;
-                acc += r3[o] * x3;
-                y[o] = acc;
-            }
-        }
-        for &j in blocks.remainder() {
-            let (r, xj) = (rows(j), x[j]);
-            for o in 0..outputs {
-                y[o] += r[o] * xj;
-            }
-        }
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    unsafe fn affine_avx2(
-        w_t: &[f64],
-        outputs: usize,
-        x: &[f64],
-        active: &[usize],
-        bias: &[f64],
-        y: &mut [f64],
-    ) {
-        affine_generic(w_t, outputs, x, active, bias, y)
-    }
-
-    #[inline]
-    pub(super) fn affine(
-        w_t: &[f64],
-        outputs: usize,
-        x: &[f64],
-        active: &[usize],
-        bias: &[f64],
-        y: &mut [f64],
-    ) {
-        #[cfg(target_arch = "x86_64")]
-        {
-            if std::arch::is_x86_feature_detected!("avx2") {
-                // SAFETY: the CPU supports AVX2 (checked just above).
-                return unsafe { affine_avx2(w_t, outputs, x, active, bias, y) };
-            }
-        }
-        affine_generic(w_t, outputs, x, active, bias, y)
     }
 }
 

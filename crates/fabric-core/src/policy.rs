@@ -25,41 +25,41 @@ use crate::policy_file::{read_policy, PolicyFile, PolicyKind};
 pub struct Policy {
     /// The validated file (kind, names, dt, networks, metadata).
     pub file: PolicyFile,
-    model: Model,
-    palm: FrameId,
-    hand_idx: Vec<usize>,
-    n: usize,
-    np: usize,
-    k: usize,
-    d1: usize,
+    pub(crate) model: Model,
+    pub(crate) palm: FrameId,
+    pub(crate) hand_idx: Vec<usize>,
+    pub(crate) n: usize,
+    pub(crate) np: usize,
+    pub(crate) k: usize,
+    pub(crate) d1: usize,
 }
 
 /// Every buffer one evaluation needs.
 pub struct PolicyData {
-    kin: Data,
-    jpalm: DMatrix<f64>,
-    x1: Vec<f64>,
-    xd1: Vec<f64>,
-    jd1: Vec<f64>,
-    j1: Vec<f64>,
-    u_task: Vec<f64>,
-    u_task_vel: Vec<f64>,
-    u_config: Vec<f64>,
-    u_config_vel: Vec<f64>,
-    scratch: Vec<MlpScratch>,
-    grad: Vec<f64>,
-    l1: Vec<f64>,
-    m1: Vec<f64>,
-    l2: Vec<f64>,
-    m2: Vec<f64>,
-    m1j1: Vec<f64>,
-    w: Vec<f64>,
-    wf: Vec<f64>,
+    pub(crate) kin: Data,
+    pub(crate) jpalm: DMatrix<f64>,
+    pub(crate) x1: Vec<f64>,
+    pub(crate) xd1: Vec<f64>,
+    pub(crate) jd1: Vec<f64>,
+    pub(crate) j1: Vec<f64>,
+    pub(crate) u_task: Vec<f64>,
+    pub(crate) u_task_vel: Vec<f64>,
+    pub(crate) u_config: Vec<f64>,
+    pub(crate) u_config_vel: Vec<f64>,
+    pub(crate) scratch: Vec<MlpScratch>,
+    pub(crate) grad: Vec<f64>,
+    pub(crate) l1: Vec<f64>,
+    pub(crate) m1: Vec<f64>,
+    pub(crate) l2: Vec<f64>,
+    pub(crate) m2: Vec<f64>,
+    pub(crate) m1j1: Vec<f64>,
+    pub(crate) w: Vec<f64>,
+    pub(crate) wf: Vec<f64>,
     /// Mt, row-major n x n (symmetric, so also column-major for faer).
-    mt: Vec<f64>,
+    pub(crate) mt: Vec<f64>,
     /// The two right-hand sides [ft | ft_f], column-major n x 2.
-    rhs: Vec<f64>,
-    stack: MemBuffer,
+    pub(crate) rhs: Vec<f64>,
+    pub(crate) stack: MemBuffer,
     /// The last acceleration (also what [`crate::rollout`] integrates).
     pub qdd: Vec<f64>,
     /// Damping `b` of the last NGF evaluation (0 for other kinds).
@@ -143,7 +143,7 @@ impl Policy {
         &self.model
     }
 
-    fn net_names(&self) -> &'static [&'static str] {
+    pub(crate) fn net_names(&self) -> &'static [&'static str] {
         match self.file.kind {
             PolicyKind::Ngf => &NGF_NETS,
             PolicyKind::Rmp => &RMP_NETS,
@@ -151,7 +151,7 @@ impl Policy {
         }
     }
 
-    fn net(&self, slot: usize) -> &Mlp {
+    pub(crate) fn net(&self, slot: usize) -> &Mlp {
         &self.file.networks[self.net_names()[slot]]
     }
 

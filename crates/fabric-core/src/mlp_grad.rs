@@ -1,0 +1,255 @@
+//! Reverse mode of the MLP (training engine): the gradient of a scalar with respect to a
+//! network's parameters and inputs, from the activations its forward pass left in an
+//! [`MlpScratch`], and the reverse mode of [`Mlp::norm_gradient`] (a second derivative, needed
+//! because the NGF potential is the gradient of `|h_task|_e`).
+//!
+//! Gradient layout (one network's slice of a flat gradient vector): for each layer, the weight
+//! gradient *transposed* (inputs x outputs, like the forward weights `w_t`, so accumulating
+//! `dW += d x^T` skips the inputs that a ReLU zeroed), then the bias gradient. ReLU masks are
+//! constants (the derivative of ReLU at 0 is taken as 0, as torch does).
+
+use crate::kernels::{self, nonzero_indices};
+use crate::mlp::{Mlp, MlpScratch};
+
+/// Adjoints of one network's activations (sizes fixed at construction).
+#[derive(Debug, Clone)]
+pub struct MlpGradScratch {
+    /// `d[i]`: adjoint of `acts[i]` (backward) or of `grad[i]` (norm-gradient backward).
+    d: Vec<Vec<f64>>,
+    active: Vec<usize>,
+    zeros: Vec<f64>,
+}
+
+impl Mlp {
+    /// Number of parameters (weights and biases), the length of this network's gradient.
+    pub fn parameter_count(&self) -> usize {
+        self.layers
+            .iter()
+            .map(|l| l.inputs * l.outputs + l.outputs)
+            .sum()
+    }
+
+    /// A gradient scratch sized for this network.
+    pub fn grad_scratch(&self) -> MlpGradScratch {
+        let mut widths = vec![self.inputs()];
+        widths.extend(self.layers.iter().map(|l| l.outputs));
+        let widest = widths.iter().copied().max().unwrap_or(0);
+        MlpGradScratch {
+            d: widths.iter().map(|&w| vec![0.0; w]).collect(),
+            active: vec![0; widest],
+            zeros: vec![0.0; widest],
+        }
+    }
+
+    /// Back-propagates `out_grad` (the adjoint of the output of the forward pass held in `s`):
+    /// adds the parameter gradients to `g` (this network's slice, see the module doc) and
+    /// writes the adjoint of the raw inputs `u` into `u_grad`.
+    pub fn backward(
+        &self,
+        s: &MlpScratch,
+        out_grad: &[f64],
+        g: &mut [f64],
+        u_grad: &mut [f64],
+        b: &mut MlpGradScratch,
+    ) {
+        let nl = self.layers.len();
+        b.d[nl].copy_from_slice(out_grad);
+        let mut end = g.len();
+        for l in (0..nl).rev() {
+            let layer = &self.layers[l];
+            let (i, o) = (layer.inputs, layer.outputs);
+            let (gw, gb) = g[end - i * o - o..end].split_at_mut(i * o);
+            end -= i * o + o;
+            let (below, above) = b.d.split_at_mut(l + 1);
+            let delta = &above[0];
+            for (gv, &dv) in gb.iter_mut().zip(delta.iter()) {
+                *gv += dv;
+            }
+            let x = &s.acts[l];
+            let m = nonzero_indices(x, &mut b.active);
+            kernels::outer_accumulate(gw, o, x, &b.active[..m], delta);
+            // adjoint of this layer's input: W^T delta, masked by the ReLU below it
+            let m = nonzero_indices(delta, &mut b.active);
+            kernels::affine(
+                &layer.w,
+                i,
+                delta,
+                &b.active[..m],
+                &b.zeros[..i],
+                &mut below[l],
+            );
+            if l > 0 {
+                for (dv, &a) in below[l].iter_mut().zip(&s.acts[l]) {
+                    if a <= 0.0 {
+                        *dv = 0.0;
+                    }
+                }
+            }
+        }
+        for ((ug, &dv), &sd) in u_grad.iter_mut().zip(&b.d[0]).zip(&self.in_std) {
+            *ug = dv / sd;
+        }
+    }
+
+    /// Reverse mode of [`Mlp::norm_gradient`] (whose results must still be in `s`): given
+    /// `g_bar`, the adjoint of the norm gradient with respect to `u[start..start + g_bar.len()]`,
+    /// adds the parameter gradients to `g` and the adjoint of the network output to `h_grad`.
+    ///
+    /// The norm gradient is the linear chain `grad[i] = mask_i (W_i^T grad[i + 1])` applied to
+    /// `grad[L] = h / |h|_e`; this walks it in the other direction (input to output).
+    pub fn norm_gradient_backward(
+        &self,
+        s: &MlpScratch,
+        start: usize,
+        g_bar: &[f64],
+        g: &mut [f64],
+        h_grad: &mut [f64],
+        b: &mut MlpGradScratch,
+    ) {
+        let nl = self.layers.len();
+        b.d[0].fill(0.0);
+        for (k, &gb) in g_bar.iter().enumerate() {
+            b.d[0][start + k] = gb / self.in_std[start + k];
+        }
+        let mut off = 0;
+        for l in 0..nl {
+            let layer = &self.layers[l];
+            let (i, o) = (layer.inputs, layer.outputs);
+            let gw = &mut g[off..off + i * o];
+            off += i * o + o;
+            let (below, above) = b.d.split_at_mut(l + 1);
+            let xi = &mut below[l];
+            if l > 0 {
+                for (v, &a) in xi.iter_mut().zip(&s.acts[l]) {
+                    if a <= 0.0 {
+                        *v = 0.0;
+                    }
+                }
+            }
+            let m = nonzero_indices(xi, &mut b.active);
+            kernels::outer_accumulate(gw, o, xi, &b.active[..m], &s.grad[l + 1]);
+            kernels::affine(
+                &layer.w_t,
+                o,
+                xi,
+                &b.active[..m],
+                &b.zeros[..o],
+                &mut above[0],
+            );
+        }
+        // grad[L] = h / N with N = sqrt(h.h + 1e-12): d/dh = (I - v v^T) / N
+        let h = &s.acts[nl];
+        let norm = (h.iter().map(|v| v * v).sum::<f64>() + 1e-12).sqrt();
+        let v = &s.grad[nl];
+        let zeta = &b.d[nl];
+        let vz: f64 = v.iter().zip(zeta).map(|(a, c)| a * c).sum();
+        for ((hg, &z), &vv) in h_grad.iter_mut().zip(zeta).zip(v) {
+            *hg += (z - vv * vz) / norm;
+        }
+    }
+}
+
+/// Copies a network's gradient from the internal layout (weights transposed) to torch's
+/// (`layers.{i}.weight` outputs x inputs, then `layers.{i}.bias`), the layout of the file.
+pub fn gradient_to_torch_layout(mlp: &Mlp, internal: &[f64], torch: &mut [f64]) {
+    let mut off = 0;
+    for layer in &mlp.layers {
+        let (i, o) = (layer.inputs, layer.outputs);
+        for r in 0..o {
+            for c in 0..i {
+                torch[off + r * i + c] = internal[off + c * o + r];
+            }
+        }
+        torch[off + i * o..off + i * o + o]
+            .copy_from_slice(&internal[off + i * o..off + i * o + o]);
+        off += i * o + o;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::mlp::{Layer, Mlp};
+
+    fn net() -> Mlp {
+        // 3 -> 4 (ReLU) -> 3 (ReLU) -> 2
+        let w0: Vec<f64> = (0..12)
+            .map(|i| ((i * 37) % 11) as f64 / 5.0 - 1.0)
+            .collect();
+        let w1: Vec<f64> = (0..12)
+            .map(|i| ((i * 53) % 13) as f64 / 6.0 - 1.0)
+            .collect();
+        let w2: Vec<f64> = (0..6).map(|i| ((i * 29) % 7) as f64 / 3.0 - 1.0).collect();
+        Mlp {
+            in_mean: vec![0.1, -0.2, 0.3],
+            in_std: vec![1.5, 0.7, 2.0],
+            layers: vec![
+                Layer::from_torch(&w0, &[0.1, -0.1, 0.2, 0.05], 4, 3),
+                Layer::from_torch(&w1, &[0.0, 0.3, -0.2], 3, 4),
+                Layer::from_torch(&w2, &[0.1, 0.2], 2, 3),
+            ],
+        }
+    }
+
+    /// f(u, theta) = c . h(u) + e . grad_u |h|_e: its gradient by the two backward passes
+    /// against central differences in u and in every parameter.
+    #[test]
+    fn backward_and_norm_gradient_backward_match_finite_differences() {
+        let base = net();
+        let u = [0.4, -0.3, 0.9];
+        let c = [0.7, -1.3];
+        let e = [0.5, -0.25, 1.0];
+        let f = |m: &Mlp, u: &[f64]| {
+            let mut s = m.scratch();
+            m.forward(u, &mut s);
+            let mut gr = [0.0; 3];
+            m.norm_gradient(&mut s, 0, &mut gr);
+            c.iter().zip(s.output()).map(|(a, b)| a * b).sum::<f64>()
+                + e.iter().zip(&gr).map(|(a, b)| a * b).sum::<f64>()
+        };
+        let mut s = base.scratch();
+        base.forward(&u, &mut s);
+        let mut gr = [0.0; 3];
+        base.norm_gradient(&mut s, 0, &mut gr);
+        let mut b = base.grad_scratch();
+        let mut g = vec![0.0; base.parameter_count()];
+        let mut hbar = c.to_vec();
+        base.norm_gradient_backward(&s, 0, &e, &mut g, &mut hbar, &mut b);
+        let mut ubar = [0.0; 3];
+        base.backward(&s, &hbar, &mut g, &mut ubar, &mut b);
+        let h = 1e-6;
+        for k in 0..3 {
+            let (mut up, mut um) = (u, u);
+            up[k] += h;
+            um[k] -= h;
+            let fd = (f(&base, &up) - f(&base, &um)) / (2.0 * h);
+            assert!((fd - ubar[k]).abs() < 1e-7, "u[{k}]: {fd} vs {}", ubar[k]);
+        }
+        let mut torch = vec![0.0; g.len()];
+        super::gradient_to_torch_layout(&base, &g, &mut torch);
+        let mut off = 0;
+        for l in 0..base.layers.len() {
+            let (i, o) = (base.layers[l].inputs, base.layers[l].outputs);
+            for idx in 0..i * o + o {
+                let perturbed = |delta: f64| {
+                    let mut m = base.clone();
+                    let mut w = m.layers[l].w.clone();
+                    let mut bias = m.layers[l].bias.clone();
+                    if idx < i * o {
+                        w[idx] += delta;
+                    } else {
+                        bias[idx - i * o] += delta;
+                    }
+                    m.layers[l].set_parameters(&w, &bias);
+                    f(&m, &u)
+                };
+                let fd = (perturbed(h) - perturbed(-h)) / (2.0 * h);
+                let got = torch[off + idx];
+                assert!(
+                    (fd - got).abs() < 1e-7,
+                    "layer {l} param {idx}: {fd} vs {got}"
+                );
+            }
+            off += i * o + o;
+        }
+    }
+}

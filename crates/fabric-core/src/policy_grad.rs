@@ -1,0 +1,500 @@
+//! Reverse mode of Algorithm 1 (training engine): given the adjoint of one acceleration
+//! `qdd(q, qd, p)`, the adjoints of `q`, `qd` and of every network parameter.
+//!
+//! It reads the intermediates that [`Policy::acceleration`] left in its [`PolicyData`] (the
+//! forward pass is the runtime's own, not a copy): network activations, the metrics and their
+//! factors, the factorised `Mt` and the two solutions. Every derivative is exact:
+//!
+//! * solve: `X = Mt^-1 F` gives `F_bar = Mt^-1 X_bar` (the same factor) and
+//!   `Mt_bar = -F_bar X^T`;
+//! * pullback: `Mt = c J1^T M1 J1 + M2` (c = 2 for NGF, whose potential metric is `Mt_1`),
+//!   `ft = J1^T M1 v + M2 a2`, `ft_f = J1^T M1 v_f`;
+//! * metrics: `M = L L^T` gives `L_bar = (M_bar + M_bar^T) L`; softplus' derivative is the
+//!   logistic function;
+//! * the potential `g = d |h_task|_e / d x1` by [`Mlp::norm_gradient_backward`];
+//! * the task map by [`PointChain::backward`] (palm) and the constant hand rows.
+
+use faer::dyn_stack::{MemBuffer, MemStack};
+use faer::linalg::cholesky::llt;
+use faer::{MatMut, MatRef, Par};
+use nalgebra::Vector3;
+
+use crate::kinematics_grad::{PointChain, PointChainScratch};
+use crate::metric::tril_len;
+use crate::mlp_grad::MlpGradScratch;
+use crate::policy::{Policy, PolicyData};
+use crate::policy_file::PolicyKind;
+
+/// Where each network's parameters sit in a flat parameter (or gradient) vector: the kind's
+/// networks in file order, per layer `weight` (outputs x inputs) then `bias`.
+#[derive(Debug, Clone)]
+pub struct ParameterLayout {
+    /// Start of each network's slice, in the kind's network order.
+    pub offsets: Vec<usize>,
+    /// Total number of parameters.
+    pub len: usize,
+}
+
+impl ParameterLayout {
+    /// The layout of `policy`'s networks.
+    pub fn of(policy: &Policy) -> Self {
+        let mut offsets = Vec::new();
+        let mut len = 0;
+        for slot in 0..policy.net_names().len() {
+            offsets.push(len);
+            len += policy.net(slot).parameter_count();
+        }
+        ParameterLayout { offsets, len }
+    }
+
+    /// The slice range of network `slot`.
+    pub fn range(&self, slot: usize) -> std::ops::Range<usize> {
+        let end = self.offsets.get(slot + 1).copied().unwrap_or(self.len);
+        self.offsets[slot]..end
+    }
+}
+
+/// Every buffer of one reverse step (allocated once; the step allocates nothing).
+pub struct PolicyGradScratch {
+    nets: Vec<MlpGradScratch>,
+    chain: Option<(PointChain, PointChainScratch)>,
+    /// Input adjoints per network (its input width).
+    u_bar: Vec<Vec<f64>>,
+    x1_bar: Vec<f64>,
+    xd1_bar: Vec<f64>,
+    jd1_bar: Vec<f64>,
+    j1_bar: Vec<f64>,
+    m1_bar: Vec<f64>,
+    m2_bar: Vec<f64>,
+    mt_bar: Vec<f64>,
+    j1_mt: Vec<f64>,
+    raw1_bar: Vec<f64>,
+    raw2_bar: Vec<f64>,
+    /// `[X_bar | ...]` then, solved in place, `F_bar`, column-major n x 2.
+    f_bar: Vec<f64>,
+    w_bar: Vec<f64>,
+    wf_bar: Vec<f64>,
+    v: Vec<f64>,
+    v_bar: Vec<f64>,
+    vf_bar: Vec<f64>,
+    a2: Vec<f64>,
+    a2_bar: Vec<f64>,
+    h_bar: Vec<f64>,
+    stack: MemBuffer,
+}
+
+impl Policy {
+    /// A scratch for [`Policy::acceleration_backward`]. Errors where the engine cannot
+    /// differentiate this robot's task map (a prismatic joint on the palm's path).
+    pub fn grad_scratch(&self) -> Result<PolicyGradScratch, String> {
+        let (n, d1) = (self.n, self.d1);
+        let chain = match self.file.kind {
+            PolicyKind::Nn => None,
+            _ => {
+                let c = PointChain::new(&self.model, self.palm)?;
+                let s = c.scratch();
+                Some((c, s))
+            }
+        };
+        let nets = (0..self.net_names().len())
+            .map(|s| self.net(s))
+            .collect::<Vec<_>>();
+        Ok(PolicyGradScratch {
+            nets: nets.iter().map(|m| m.grad_scratch()).collect(),
+            chain,
+            u_bar: nets.iter().map(|m| vec![0.0; m.inputs()]).collect(),
+            x1_bar: vec![0.0; d1],
+            xd1_bar: vec![0.0; d1],
+            jd1_bar: vec![0.0; d1],
+            j1_bar: vec![0.0; d1 * n],
+            m1_bar: vec![0.0; d1 * d1],
+            m2_bar: vec![0.0; n * n],
+            mt_bar: vec![0.0; n * n],
+            j1_mt: vec![0.0; d1 * n],
+            raw1_bar: vec![0.0; tril_len(d1)],
+            raw2_bar: vec![0.0; tril_len(n)],
+            f_bar: vec![0.0; 2 * n],
+            w_bar: vec![0.0; d1],
+            wf_bar: vec![0.0; d1],
+            v: vec![0.0; d1],
+            v_bar: vec![0.0; d1],
+            vf_bar: vec![0.0; d1],
+            a2: vec![0.0; n],
+            a2_bar: vec![0.0; n],
+            h_bar: vec![0.0; d1.max(n)],
+            stack: MemBuffer::new(llt::solve::solve_in_place_scratch::<f64>(n, 2, Par::Seq)),
+        })
+    }
+
+    /// Reverse mode of the last [`Policy::acceleration`] at `(q, qd)` (whose intermediates
+    /// are in `d`): given `a_bar`, the adjoint of `qdd`, *writes* the adjoints of `q` and `qd`
+    /// into `q_bar`, `qd_bar` and *adds* the parameter gradient to `grad` (laid out by
+    /// [`ParameterLayout`], weights transposed as in [`crate::mlp_grad`]). Allocation-free.
+    #[allow(clippy::too_many_arguments)]
+    pub fn acceleration_backward(
+        &self,
+        d: &PolicyData,
+        q: &[f64],
+        qd: &[f64],
+        a_bar: &[f64],
+        layout: &ParameterLayout,
+        grad: &mut [f64],
+        q_bar: &mut [f64],
+        qd_bar: &mut [f64],
+        s: &mut PolicyGradScratch,
+    ) {
+        let n = self.n;
+        q_bar.fill(0.0);
+        qd_bar.fill(0.0);
+        if self.file.kind == PolicyKind::Nn {
+            let u = &mut s.u_bar[0];
+            self.net(0).backward(
+                &d.scratch[0],
+                a_bar,
+                &mut grad[layout.range(0)],
+                u,
+                &mut s.nets[0],
+            );
+            q_bar.copy_from_slice(&u[..n]);
+            qd_bar.copy_from_slice(&u[n..2 * n]);
+            return;
+        }
+        self.fabric_backward(d, q, qd, a_bar, layout, grad, q_bar, qd_bar, s);
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn fabric_backward(
+        &self,
+        d: &PolicyData,
+        q: &[f64],
+        qd: &[f64],
+        a_bar: &[f64],
+        layout: &ParameterLayout,
+        grad: &mut [f64],
+        q_bar: &mut [f64],
+        qd_bar: &mut [f64],
+        s: &mut PolicyGradScratch,
+    ) {
+        let _ = q;
+        let (n, d1, k) = (self.n, self.d1, self.k);
+        let ngf = self.file.kind == PolicyKind::Ngf;
+        let (x0, x1) = d.rhs.split_at(n);
+        let qq = dot(qd, qd);
+
+        // qdd = -P_e a_geo - a_f - b qd (NGF) or -a (RMP): adjoints of the two solutions.
+        if ngf {
+            let moving = qq > 1e-12;
+            let c = dot(a_bar, qd);
+            let b = d.damping;
+            for i in 0..n {
+                s.f_bar[i] = -a_bar[i] + if moving { qd[i] * c / qq } else { 0.0 };
+                s.f_bar[n + i] = -a_bar[i];
+                qd_bar[i] -= b * a_bar[i];
+            }
+            if moving {
+                let proj = dot(qd, x0) / qq;
+                for i in 0..n {
+                    qd_bar[i] += a_bar[i] * proj + c * (x0[i] - 2.0 * proj * qd[i]) / qq;
+                }
+            }
+            // b = softplus(raw): d b / d raw = logistic(raw)
+            let raw = d.scratch[4].output()[0];
+            let raw_bar = -c / (1.0 + (-raw).exp());
+            let u = &mut s.u_bar[4];
+            self.net(4).backward(
+                &d.scratch[4],
+                &[raw_bar],
+                &mut grad[layout.range(4)],
+                u,
+                &mut s.nets[4],
+            );
+            for i in 0..n {
+                q_bar[i] += u[i];
+                qd_bar[i] += u[n + i];
+            }
+        } else {
+            for i in 0..n {
+                s.f_bar[i] = -a_bar[i];
+                s.f_bar[n + i] = 0.0;
+            }
+        }
+
+        // Solve: F_bar = Mt^-1 X_bar (same factor), Mt_bar = -(F_bar_0 X_0^T + F_bar_1 X_1^T).
+        {
+            let stack = MemStack::new(&mut s.stack);
+            let l = MatRef::from_column_major_slice(&d.mt, n, n);
+            let rhs = MatMut::from_column_major_slice_mut(&mut s.f_bar, n, 2);
+            llt::solve::solve_in_place(l, rhs, Par::Seq, stack);
+        }
+        let (ft_bar, ftf_bar) = s.f_bar.split_at(n);
+        for i in 0..n {
+            let (a, b) = (ft_bar[i], ftf_bar[i]);
+            let row = &mut s.mt_bar[i * n..(i + 1) * n];
+            for j in 0..n {
+                row[j] = -(a * x0[j] + b * x1[j]);
+            }
+        }
+
+        // ft = J1^T w + M2 a2, ft_f = J1^T w_f, w = M1 v, w_f = M1 v_f.
+        let j1 = &d.j1;
+        s.j1_bar.fill(0.0);
+        for r in 0..d1 {
+            let (wr, wfr) = (d.w[r], if ngf { d.wf[r] } else { 0.0 });
+            let row = &mut s.j1_bar[r * n..(r + 1) * n];
+            for i in 0..n {
+                row[i] = wr * ft_bar[i] + wfr * ftf_bar[i];
+            }
+            s.w_bar[r] = dot(&j1[r * n..(r + 1) * n], ft_bar);
+            s.wf_bar[r] = if ngf {
+                dot(&j1[r * n..(r + 1) * n], ftf_bar)
+            } else {
+                0.0
+            };
+        }
+        let speed1 = dot(&d.xd1, &d.xd1);
+        let h1 = d.scratch[0].output();
+        for r in 0..d1 {
+            s.v[r] = if ngf { h1[r] * speed1 } else { h1[r] } + d.jd1[r];
+        }
+        let a2_net = d.scratch[1].output();
+        for i in 0..n {
+            s.a2[i] = if ngf { a2_net[i] * qq } else { a2_net[i] };
+        }
+        for i in 0..n {
+            let fi = ft_bar[i];
+            let row = &mut s.m2_bar[i * n..(i + 1) * n];
+            for j in 0..n {
+                row[j] = fi * s.a2[j] + s.mt_bar[i * n + j]; // and Mt = ... + M2
+            }
+        }
+        matvec(&d.m2, n, ft_bar, &mut s.a2_bar);
+        let vf = &d.grad; // NGF: g + Jd1 qd (unused for RMP)
+        for r in 0..d1 {
+            for c in 0..d1 {
+                s.m1_bar[r * d1 + c] =
+                    s.w_bar[r] * s.v[c] + if ngf { s.wf_bar[r] * vf[c] } else { 0.0 };
+            }
+        }
+        matvec(&d.m1, d1, &s.w_bar, &mut s.v_bar);
+        if ngf {
+            matvec(&d.m1, d1, &s.wf_bar, &mut s.vf_bar);
+        } else {
+            s.vf_bar.fill(0.0);
+        }
+        for r in 0..d1 {
+            s.jd1_bar[r] = s.v_bar[r] + s.vf_bar[r];
+        }
+
+        // Mt = c J1^T M1 J1 + M2: M1_bar += c J1 Mt_bar J1^T, J1_bar += c M1 J1 (Mt_bar + Mt_bar^T).
+        let scale = if ngf { 2.0 } else { 1.0 };
+        for r in 0..d1 {
+            let out = &mut s.j1_mt[r * n..(r + 1) * n];
+            out.fill(0.0);
+            for i in 0..n {
+                let jr = j1[r * n + i];
+                if jr != 0.0 {
+                    for (o, &m) in out.iter_mut().zip(&s.mt_bar[i * n..(i + 1) * n]) {
+                        *o += jr * m;
+                    }
+                }
+            }
+        }
+        for r in 0..d1 {
+            for c in 0..d1 {
+                s.m1_bar[r * d1 + c] +=
+                    scale * dot(&s.j1_mt[r * n..(r + 1) * n], &j1[c * n..(c + 1) * n]);
+            }
+        }
+        for r in 0..d1 {
+            let a = &d.m1j1[r * n..(r + 1) * n]; // row r of M1 J1
+            let row = &mut s.j1_bar[r * n..(r + 1) * n];
+            for i in 0..n {
+                let ai = a[i];
+                if ai != 0.0 {
+                    let c = scale * ai;
+                    for j in 0..n {
+                        row[j] += c * (s.mt_bar[i * n + j] + s.mt_bar[j * n + i]);
+                    }
+                }
+            }
+        }
+
+        // Metrics -> raw network outputs -> the metric networks.
+        s.x1_bar.fill(0.0);
+        s.xd1_bar.fill(0.0);
+        raw_adjoint(&s.m1_bar, &d.l1, d.scratch[2].output(), d1, &mut s.raw1_bar);
+        {
+            let u = &mut s.u_bar[2];
+            self.net(2).backward(
+                &d.scratch[2],
+                &s.raw1_bar,
+                &mut grad[layout.range(2)],
+                u,
+                &mut s.nets[2],
+            );
+            for r in 0..d1 {
+                s.x1_bar[r] += u[r];
+                s.xd1_bar[r] += u[d1 + r];
+            }
+        }
+        raw_adjoint(&s.m2_bar, &d.l2, d.scratch[3].output(), n, &mut s.raw2_bar);
+        {
+            let u = &mut s.u_bar[3];
+            self.net(3).backward(
+                &d.scratch[3],
+                &s.raw2_bar,
+                &mut grad[layout.range(3)],
+                u,
+                &mut s.nets[3],
+            );
+            for i in 0..n {
+                q_bar[i] += u[i];
+                qd_bar[i] += u[n + i];
+            }
+        }
+
+        // Geometries (NGF) or task / configuration accelerations (RMP).
+        if ngf {
+            // pi1 = h1 |xd1|^2 (adjoint v_bar), g = potential (adjoint vf_bar)
+            let hb = &mut s.h_bar[..d1];
+            for r in 0..d1 {
+                hb[r] = s.v_bar[r] * speed1;
+            }
+            let c1 = 2.0 * dot(&s.v_bar, h1);
+            for r in 0..d1 {
+                s.xd1_bar[r] += c1 * d.xd1[r];
+            }
+            let range = layout.range(0);
+            self.net(0).norm_gradient_backward(
+                &d.scratch[0],
+                0,
+                &s.vf_bar,
+                &mut grad[range.clone()],
+                hb,
+                &mut s.nets[0],
+            );
+            let u = &mut s.u_bar[0];
+            self.net(0)
+                .backward(&d.scratch[0], hb, &mut grad[range], u, &mut s.nets[0]);
+            for r in 0..d1 {
+                s.x1_bar[r] += u[r];
+            }
+            // pi2 = h2 |qd|^2
+            let hb = &mut s.h_bar[..n];
+            for i in 0..n {
+                hb[i] = s.a2_bar[i] * qq;
+            }
+            let c2 = 2.0 * dot(&s.a2_bar, a2_net);
+            for i in 0..n {
+                qd_bar[i] += c2 * qd[i];
+            }
+            let u = &mut s.u_bar[1];
+            self.net(1).backward(
+                &d.scratch[1],
+                hb,
+                &mut grad[layout.range(1)],
+                u,
+                &mut s.nets[1],
+            );
+            for i in 0..n {
+                q_bar[i] += u[i];
+            }
+        } else {
+            let u = &mut s.u_bar[0];
+            self.net(0).backward(
+                &d.scratch[0],
+                &s.v_bar,
+                &mut grad[layout.range(0)],
+                u,
+                &mut s.nets[0],
+            );
+            for r in 0..d1 {
+                s.x1_bar[r] += u[r];
+                s.xd1_bar[r] += u[d1 + r];
+            }
+            let u = &mut s.u_bar[1];
+            self.net(1).backward(
+                &d.scratch[1],
+                &s.a2_bar,
+                &mut grad[layout.range(1)],
+                u,
+                &mut s.nets[1],
+            );
+            for i in 0..n {
+                q_bar[i] += u[i];
+                qd_bar[i] += u[n + i];
+            }
+        }
+
+        // xd1 = J1 qd
+        for r in 0..d1 {
+            let xb = s.xd1_bar[r];
+            if xb != 0.0 {
+                let row = &mut s.j1_bar[r * n..(r + 1) * n];
+                for i in 0..n {
+                    row[i] += xb * qd[i];
+                    qd_bar[i] += j1[r * n + i] * xb;
+                }
+            }
+        }
+
+        // Task map: the hand eigenspace rows are constant; the palm rows go through the chain.
+        let basis = &self.file.pca_basis;
+        for (i, &h) in self.hand_idx.iter().enumerate() {
+            let mut acc = 0.0;
+            for r in 0..k {
+                acc += basis[i * k + r] * s.x1_bar[3 + r];
+            }
+            q_bar[h] += acc;
+        }
+        let (chain, cs) = s
+            .chain
+            .as_mut()
+            .expect("task-space policies have a palm chain");
+        chain.backward(
+            &d.kin,
+            qd,
+            Vector3::new(s.x1_bar[0], s.x1_bar[1], s.x1_bar[2]),
+            &s.j1_bar[..3 * n],
+            Vector3::new(s.jd1_bar[0], s.jd1_bar[1], s.jd1_bar[2]),
+            q_bar,
+            qd_bar,
+            cs,
+        );
+    }
+}
+
+/// Adjoint of the raw metric outputs from the adjoint of `M = L L^T`: `L_bar = (M_bar +
+/// M_bar^T) L` on the lower triangle, times softplus' derivative on the diagonal. `lt` holds
+/// `L^T` row-major (as [`crate::metric::metric_from_raw`] leaves it).
+fn raw_adjoint(m_bar: &[f64], lt: &[f64], raw: &[f64], d: usize, raw_bar: &mut [f64]) {
+    let mut idx = 0;
+    for i in 0..d {
+        for j in 0..=i {
+            // L_bar_ij = sum_{k >= j} S_ik L_kj, S = M_bar + M_bar^T, L_kj = lt[j * d + k]
+            let mut acc = 0.0;
+            for kk in j..d {
+                acc += (m_bar[i * d + kk] + m_bar[kk * d + i]) * lt[j * d + kk];
+            }
+            raw_bar[idx] = if i == j {
+                acc / (1.0 + (-raw[idx]).exp())
+            } else {
+                acc
+            };
+            idx += 1;
+        }
+    }
+}
+
+#[inline]
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
+/// `y = A x` for row-major square `A` (d x d).
+#[inline]
+fn matvec(a: &[f64], d: usize, x: &[f64], y: &mut [f64]) {
+    for r in 0..d {
+        y[r] = dot(&a[r * d..(r + 1) * d], x);
+    }
+}
