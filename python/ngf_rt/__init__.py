@@ -2,7 +2,8 @@
 
 The runtime (this package's top level) never imports torch: `Robot` gives URDF kinematics and
 gravity torques, `Policy` runs a policy file (Algorithms 1 and 2), `Controller` tracks it at
-1 kHz (PD + gravity, safety layer), all from the compiled core.
+1 kHz (PD + gravity, safety layer), and `loss_and_gradient` / `TrainingBatch` give the training
+loss and its exact gradient (the training engine), all from the compiled core.
 Training lives in `ngf_rt.train` (needs torch).
 """
 
@@ -20,6 +21,7 @@ from ngf_rt._core import (
     __version__,
     run_loop,
 )
+from ngf_rt.engine import TrainingBatch, loss_and_gradient
 
 __all__ = [
     "KUKA_ALLEGRO_FRAMES",
@@ -28,9 +30,11 @@ __all__ = [
     "Policy",
     "PolicyFileError",
     "Robot",
+    "TrainingBatch",
     "UrdfError",
     "__version__",
     "default_urdf",
+    "loss_and_gradient",
     "run_loop",
 ]
 

@@ -1,6 +1,6 @@
 //! Argument conversion and validation shared by every binding.
 
-use fabric_core::{EvalError, ModelError, PolicyError};
+use fabric_core::{EvalError, Model, ModelError, PolicyError, TrainError};
 use numpy::{PyArray1, PyArrayMethods, PyReadonlyArray1, PyUntypedArrayMethods};
 use pyo3::create_exception;
 use pyo3::exceptions::{PyFileNotFoundError, PyFloatingPointError, PyOSError, PyValueError};
@@ -109,4 +109,29 @@ fn convert<'py>(
     }
     let arr = np.call_method1("ascontiguousarray", (arr, "float64"))?;
     Ok(arr.cast_into::<PyArray1<f64>>()?)
+}
+
+/// The robot a binding is asked to work with: a `Robot`, a URDF path, or None for the bundled
+/// kuka_allegro.
+pub fn model_arg(py: Python<'_>, urdf: Option<&Bound<'_, PyAny>>) -> PyResult<Model> {
+    match urdf {
+        Some(obj) => match obj.cast::<crate::robot::Robot>() {
+            Ok(r) => Ok(r.get().model.clone()),
+            Err(_) => {
+                Model::from_urdf_file(obj.extract::<std::path::PathBuf>()?).map_err(model_err)
+            }
+        },
+        None => {
+            let default = py.import("ngf_rt")?.call_method0("default_urdf")?;
+            Model::from_urdf_file(default.extract::<std::path::PathBuf>()?).map_err(model_err)
+        }
+    }
+}
+
+/// Training-engine errors: bad input is a ValueError, a diverged rollout a FloatingPointError.
+pub fn train_err(e: TrainError) -> PyErr {
+    match e {
+        TrainError::Input(_) => PyValueError::new_err(e.to_string()),
+        TrainError::Diverged { .. } => PyFloatingPointError::new_err(e.to_string()),
+    }
 }

@@ -2,13 +2,12 @@
 
 use std::sync::Mutex;
 
-use fabric_core::{self as fc, Model, PolicyData};
+use fabric_core::{self as fc, PolicyData};
 use numpy::{PyArray1, PyArray2, PyArrayMethods};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 
-use crate::convert::{eval_err, model_err, policy_err, vector};
-use crate::robot::Robot;
+use crate::convert::{eval_err, model_arg, policy_err, vector};
 
 /// `(q, qd)`, each (steps + 1, n).
 type Trajectory<'py> = (Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>);
@@ -40,18 +39,7 @@ impl Policy {
         urdf: Option<&Bound<'_, PyAny>>,
         check_urdf: bool,
     ) -> PyResult<Self> {
-        let model: Model = match urdf {
-            Some(obj) => match obj.cast::<Robot>() {
-                Ok(r) => r.get().model.clone(),
-                Err(_) => Model::from_urdf_file(obj.extract::<std::path::PathBuf>()?)
-                    .map_err(model_err)?,
-            },
-            None => {
-                let default = py.import("ngf_rt")?.call_method0("default_urdf")?;
-                Model::from_urdf_file(default.extract::<std::path::PathBuf>()?)
-                    .map_err(model_err)?
-            }
-        };
+        let model = model_arg(py, urdf)?;
         let sha = check_urdf.then(|| model.urdf_sha256.clone());
         let policy = fc::Policy::from_file(&path, &model, sha.as_deref()).map_err(policy_err)?;
         let data = Mutex::new(policy.data());

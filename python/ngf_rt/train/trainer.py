@@ -57,6 +57,7 @@ from ngf_rt.train.rollouts import simulate
 
 __all__ = [
     "CHECKPOINT_FORMAT",
+    "ENGINES",
     "EXPORTABLE",
     "LAMBDA",
     "POLICY_BUILDERS",
@@ -72,6 +73,7 @@ __all__ = [
 LAMBDA = 0.1
 CHECKPOINT_FORMAT = "ngf_rt.checkpoint"
 EXPORTABLE = ("ngf", "rmp", "nn")
+ENGINES = ("rust", "torch")
 FK_FRAMES = tuple(ngf_rt.KUKA_ALLEGRO_FRAMES)
 
 # Table 2 (pick and push = tasks 1 and 2; tray = task 3). NDP: Appendix K's median size for the
@@ -110,8 +112,12 @@ class TrainConfig:
     init_scale: float = 0.1  # the last layer of every network starts scaled by this
     initial_velocity: str = "difference"
     dtype: str = "float64"
-    fast: bool = True  # the restructured evaluators (ngf_rt.train.fast): same math, faster
-    compile: bool = False  # torch.compile the policy step (first epoch compiles)
+    # "rust": loss and exact gradient from the Rust core's training engine (ngf, rmp, nn;
+    # float64); "torch": autograd through the torch policies (every kind). None: rust where
+    # it applies.
+    engine: str | None = None
+    fast: bool = True  # torch engine: the restructured evaluators (ngf_rt.train.fast)
+    compile: bool = False  # torch engine: torch.compile the policy step (first epoch compiles)
     hand_joints: list[str] | None = None  # None: the joints after the arm (bundled robot: 16)
     palm_frame: str = "palm"
     fk_frames: list[str] = field(default_factory=lambda: list(FK_FRAMES))
@@ -132,6 +138,22 @@ class TrainConfig:
             raise ValueError(f"demos must be >= 1, got {self.demos}")
         if self.hidden is None:
             self.hidden = default_hidden(self.policy, self.task)
+        if self.engine is None:
+            rust_ok = self.policy in EXPORTABLE and self.dtype == "float64" and not self.compile
+            self.engine = "rust" if rust_ok else "torch"
+        if self.engine not in ENGINES:
+            raise ValueError(f"engine must be one of {ENGINES}, got {self.engine!r}")
+        if self.engine == "rust":
+            if self.policy not in EXPORTABLE:
+                raise ValueError(
+                    f"the rust engine trains {EXPORTABLE}; {self.policy!r} trains with "
+                    "engine='torch'"
+                )
+            if self.dtype != "float64" or self.compile:
+                raise ValueError(
+                    "the rust engine computes in float64 without torch.compile; dtype="
+                    f"{self.dtype!r} and compile={self.compile} are torch-engine options"
+                )
 
     @property
     def torch_dtype(self) -> torch.dtype:
@@ -395,6 +417,60 @@ class FKFrames(nn.Module):
         return torch.cat(out, dim=-1)
 
 
+# -- the rust engine --------------------------------------------------------------------------
+
+
+def _rust_batch(trainer: Trainer, policy: Policy) -> ngf_rt.TrainingBatch:
+    """The engine's batch: the policy's structure (written to a policy file, float64), the
+    training demonstrations and the loss settings of `trainer.config`."""
+    import tempfile
+
+    from ngf_rt.engine import make_batch
+
+    cfg = trainer.config
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "structure.safetensors"
+        save_policy(
+            policy,
+            path,
+            dt=trainer.dt,
+            feature_names=trainer.feature_names,
+            urdf_sha256=trainer.robot.urdf_sha256,
+        )
+        return make_batch(
+            path,
+            [np.asarray(d.q, dtype=np.float64) for d in trainer.demos],
+            np.stack([np.asarray(d.features, dtype=np.float64).reshape(-1) for d in trainer.demos]),
+            lam=cfg.lam,
+            initial_velocity=cfg.initial_velocity,
+            frames=cfg.fk_frames,
+            urdf=trainer.robot,
+            threads=trainer.threads,
+        )
+
+
+class _EngineLoss(torch.autograd.Function):
+    """`(loss, delta)` of the rust engine as a torch function of the policy's parameters:
+    forward hands their values to the engine, backward returns the engine's exact gradient."""
+
+    @staticmethod
+    def forward(  # type: ignore[override]
+        ctx: Any, batch: ngf_rt.TrainingBatch, *params: Tensor
+    ) -> tuple[Tensor, Tensor]:
+        flat = torch.cat([p.detach().reshape(-1) for p in params]).to(torch.float64)
+        loss, delta, grad = batch.evaluate(flat.numpy())
+        ctx.grad = torch.from_numpy(grad)
+        ctx.shapes = [p.shape for p in params]
+        delta_t = torch.tensor(delta, dtype=torch.float64)
+        ctx.mark_non_differentiable(delta_t)
+        return torch.tensor(loss, dtype=torch.float64), delta_t
+
+    @staticmethod
+    def backward(ctx: Any, g_loss: Tensor, _g_delta: Tensor) -> tuple[Any, ...]:
+        pieces = torch.split(ctx.grad * g_loss, [s.numel() for s in ctx.shapes])
+        return (None, *(g.view(s) for g, s in zip(pieces, ctx.shapes)))
+
+
 # -- the trainer ------------------------------------------------------------------------------
 
 
@@ -417,10 +493,20 @@ class Trainer:
             `feature_names` and `train`, a list of demonstrations with `name`, `q`,
             `features`).
 
+        threads: worker threads of the rust engine (None: every core; the result does not
+            depend on it).
+
     Construction refuses bad input (TrainingDataError) before anything is built.
     """
 
-    def __init__(self, config: TrainConfig, robot: ngf_rt.Robot, demo_set: Any) -> None:
+    def __init__(
+        self,
+        config: TrainConfig,
+        robot: ngf_rt.Robot,
+        demo_set: Any,
+        *,
+        threads: int | None = None,
+    ) -> None:
         self.config = config
         self.robot = robot
         train = list(demo_set.train)
@@ -451,11 +537,32 @@ class Trainer:
         )
         self.epoch = 0
         self.history: list[EpochLog] = []
+        self.threads = threads
+        self._engine: ngf_rt.TrainingBatch | None = None  # built at first use (after resume)
+        self._engine_params: list[nn.Parameter] = []
 
     # -- one epoch ----------------------------------------------------------------------------
 
+    def engine_batch(self) -> ngf_rt.TrainingBatch:
+        """The rust engine's batch for this run (built once, on first use)."""
+        if self._engine is None:
+            self._engine = _rust_batch(self, cast(Policy, self.policy))
+            named = dict(self.policy.named_parameters())
+            names = list(self._engine.parameter_names)
+            if set(names) != set(named):
+                raise RuntimeError(
+                    f"the engine's parameters {sorted(set(names) ^ set(named))} do not match "
+                    "the policy's"
+                )
+            self._engine_params = [named[n] for n in names]
+        return self._engine
+
     def evaluate_loss(self) -> tuple[Tensor, Tensor]:
-        """Loss and training Delta of the current policy (with the autograd graph)."""
+        """Loss and training Delta of the current policy (differentiable in its parameters)."""
+        if self.config.engine == "rust":
+            batch = self.engine_batch()
+            loss, delta = _EngineLoss.apply(batch, *self._engine_params)
+            return loss, delta
         rollout_q = simulate(
             self.policy, self.batch, fast=self.config.fast, compile=self.config.compile
         )
@@ -465,7 +572,12 @@ class Trainer:
         """One epoch: rollout, loss, BPTT, clip, Adam step."""
         t0 = time.perf_counter()
         self.optimizer.zero_grad(set_to_none=True)
-        loss, delta = self.evaluate_loss()
+        try:
+            loss, delta = self.evaluate_loss()
+        except FloatingPointError as e:
+            raise FloatingPointError(
+                f"epoch {self.epoch + 1}: {e}; try a smaller learning rate"
+            ) from e
         if not torch.isfinite(loss):
             raise FloatingPointError(
                 f"epoch {self.epoch + 1}: the loss is {loss.item()} (the rollouts diverged); "
@@ -532,6 +644,7 @@ class Trainer:
         demo_set: Any,
         *,
         epochs: int | None = None,
+        threads: int | None = None,
     ) -> Trainer:
         """Rebuild a run from a checkpoint (same data required); `epochs` may extend it."""
         ckpt = torch.load(str(path), map_location="cpu", weights_only=True)
@@ -540,7 +653,7 @@ class Trainer:
         config = TrainConfig.from_json(ckpt["config"])
         if epochs is not None:
             config.epochs = int(epochs)
-        trainer = cls(config, robot, demo_set)
+        trainer = cls(config, robot, demo_set, threads=threads)
         names = [str(getattr(d, "name", i)) for i, d in enumerate(trainer.demos)]
         if names != ckpt["demo_names"]:
             raise ValueError(f"{path}: the checkpoint was trained on other demonstrations")

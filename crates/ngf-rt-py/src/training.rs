@@ -1,0 +1,193 @@
+//! `ngf_rt.TrainingBatch`: the training engine (loss and exact gradient by BPTT) from Python.
+
+use std::sync::Mutex;
+
+use fabric_core::{self as fc, InitialVelocity};
+use numpy::{PyArray1, PyArrayMethods, PyReadonlyArray2, PyUntypedArrayMethods};
+use pyo3::exceptions::PyValueError;
+use pyo3::prelude::*;
+
+use crate::convert::{model_arg, policy_err, train_err};
+
+/// Demonstrations bound to a policy file's structure: the multi-step imitation loss and its
+/// exact gradient with respect to every network parameter, for any parameter vector.
+///
+/// Parameters travel as one flat float64 vector: the tensors named by `parameter_names`
+/// (the policy file's names, torch layouts), flattened and concatenated in that order.
+/// Deterministic for any `threads`; the GIL is released while computing.
+#[pyclass(module = "ngf_rt", frozen)]
+pub struct TrainingBatch {
+    batch: Mutex<fc::TrainingBatch>,
+    names: Vec<(String, Vec<usize>)>,
+    threads: usize,
+}
+
+#[pymethods]
+impl TrainingBatch {
+    /// `policy_path`: a policy file (its networks' structure, normalisation and hand PCA;
+    /// its weights are the starting parameters). `demos_q`: (T_i + 1, n) float64 arrays,
+    /// `features`: (N, n_p). `frames`: the fk frames of the loss. `threads`: workers
+    /// (None: every core). Raises ValueError naming bad input, PolicyFileError for a bad or
+    /// mismatched file.
+    #[new]
+    #[pyo3(signature = (policy_path, demos_q, features, *, lam=0.1, initial_velocity="difference", frames=None, urdf=None, check_urdf=true, threads=None))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        py: Python<'_>,
+        policy_path: std::path::PathBuf,
+        demos_q: Vec<PyReadonlyArray2<'_, f64>>,
+        features: PyReadonlyArray2<'_, f64>,
+        lam: f64,
+        initial_velocity: &str,
+        frames: Option<Vec<String>>,
+        urdf: Option<&Bound<'_, PyAny>>,
+        check_urdf: bool,
+        threads: Option<usize>,
+    ) -> PyResult<Self> {
+        let model = model_arg(py, urdf)?;
+        let sha = check_urdf.then(|| model.urdf_sha256.clone());
+        let policy =
+            fc::Policy::from_file(&policy_path, &model, sha.as_deref()).map_err(policy_err)?;
+        let init = InitialVelocity::from_name(initial_velocity).ok_or_else(|| {
+            PyValueError::new_err(format!(
+                "initial_velocity must be 'difference' or 'zero', got {initial_velocity:?}"
+            ))
+        })?;
+        let n = policy.dof();
+        for (i, d) in demos_q.iter().enumerate() {
+            if d.shape()[1] != n {
+                return Err(PyValueError::new_err(format!(
+                    "demonstration {i}: q has shape {:?}, expected (T + 1, {n})",
+                    d.shape()
+                )));
+            }
+        }
+        let qs: Vec<&[f64]> = demos_q
+            .iter()
+            .map(|d| d.as_slice())
+            .collect::<Result<_, _>>()
+            .map_err(|_| PyValueError::new_err("demos_q arrays must be C-contiguous"))?;
+        let np = policy.n_features();
+        if features.shape() != [qs.len(), np] {
+            return Err(PyValueError::new_err(format!(
+                "features has shape {:?}, expected ({}, {np}): one row of the policy's {np} \
+                 features per demonstration",
+                features.shape(),
+                qs.len()
+            )));
+        }
+        let fs = features
+            .as_slice()
+            .map_err(|_| PyValueError::new_err("features must be C-contiguous"))?;
+        let ps: Vec<&[f64]> = if np == 0 {
+            vec![&[][..]; qs.len()]
+        } else {
+            fs.chunks(np).collect()
+        };
+        let frames = frames.unwrap_or_else(|| {
+            ["palm", "index_tip", "middle_tip", "ring_tip", "thumb_tip"]
+                .map(String::from)
+                .to_vec()
+        });
+        let frame_refs: Vec<&str> = frames.iter().map(String::as_str).collect();
+        let threads = match threads {
+            Some(0) => return Err(PyValueError::new_err("threads must be >= 1")),
+            Some(t) => t,
+            None => std::thread::available_parallelism().map_or(1, |v| v.get()),
+        };
+        let batch = py
+            .detach(|| fc::TrainingBatch::new(policy, &qs, &ps, lam, init, &frame_refs, threads))
+            .map_err(train_err)?;
+        let names = batch.parameter_names();
+        Ok(TrainingBatch {
+            batch: Mutex::new(batch),
+            names,
+            threads,
+        })
+    }
+
+    /// The parameter tensors' names, in flat-vector order.
+    #[getter]
+    fn parameter_names(&self) -> Vec<String> {
+        self.names.iter().map(|(n, _)| n.clone()).collect()
+    }
+
+    /// The parameter tensors' shapes (torch layout), in flat-vector order.
+    #[getter]
+    fn parameter_shapes(&self) -> Vec<Vec<usize>> {
+        self.names.iter().map(|(_, s)| s.clone()).collect()
+    }
+
+    /// Length of the flat parameter vector.
+    #[getter]
+    fn parameter_count(&self) -> usize {
+        self.lock().parameter_count()
+    }
+
+    /// `sum_i T_i`, the loss's normaliser.
+    #[getter]
+    fn total_steps(&self) -> usize {
+        self.lock().total_steps()
+    }
+
+    /// Worker threads.
+    #[getter]
+    fn threads(&self) -> usize {
+        self.threads
+    }
+
+    fn __len__(&self) -> usize {
+        self.lock().len()
+    }
+
+    /// The current parameters (the file's, or the last evaluated) as a flat vector.
+    fn parameters<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        let b = self.lock();
+        let out = PyArray1::<f64>::zeros(py, b.parameter_count(), false);
+        b.parameters(out.readwrite().as_slice_mut()?);
+        Ok(out)
+    }
+
+    /// `(loss, delta, gradient)` at the flat parameter vector `params`: the loss of eqs. (4)
+    /// and (9), the training Delta of eq. (12) and the loss's gradient (same layout).
+    /// Raises ValueError for a wrong length or non-finite parameters, FloatingPointError
+    /// when a rollout diverges (the message names the demonstration and step).
+    fn evaluate<'py>(
+        &self,
+        py: Python<'py>,
+        params: &Bound<'py, PyAny>,
+    ) -> PyResult<(f64, f64, Bound<'py, PyArray1<f64>>)> {
+        let len = self.lock().parameter_count();
+        let params = crate::convert::vector(params, "params", len)?;
+        let params = params.as_slice()?;
+        let grad = PyArray1::<f64>::zeros(py, len, false);
+        let value = {
+            let mut w = grad.readwrite();
+            let g = w.as_slice_mut()?;
+            py.detach(|| {
+                let mut b = self.lock();
+                b.evaluate(params, g)
+            })
+            .map_err(train_err)?
+        };
+        Ok((value.loss, value.delta, grad))
+    }
+
+    fn __repr__(&self) -> String {
+        let b = self.lock();
+        format!(
+            "TrainingBatch(kind={:?}, demos={}, total_steps={}, parameters={}, threads={})",
+            b.policy().kind().as_str(),
+            b.len(),
+            b.total_steps(),
+            b.parameter_count(),
+            self.threads
+        )
+    }
+}
+
+impl TrainingBatch {
+    fn lock(&self) -> std::sync::MutexGuard<'_, fc::TrainingBatch> {
+        self.batch.lock().unwrap_or_else(|e| e.into_inner())
+    }
+}
