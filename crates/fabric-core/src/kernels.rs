@@ -1,9 +1,10 @@
 //! The dense kernels behind every network evaluation and its gradient, shared by the runtime
 //! (Algorithm 1) and the training engine (its reverse mode): one kernel set, not two.
 //!
-//! Each kernel is compiled twice, for the baseline target and, chosen at run time, for AVX2.
-//! No FMA, so both give the same bits (the same multiplications and additions in the same
-//! order); AVX2 only widens the vectors. Sums over inputs run in index order.
+//! Each kernel is compiled three times, for the baseline target and, chosen at run time, for
+//! AVX2 and AVX-512. No FMA, and every vector lane is one output, so all three give the same
+//! bits (the same multiplications and additions in the same order): dispatch only widens the
+//! vectors, and results do not change across CPUs. Sums over inputs run in index order.
 
 /// Writes the indices of the non-zero entries of `x` to the front of `out`; returns how many.
 /// Branch-free: which ReLU units are active is data-dependent, so a branch would mispredict
@@ -66,6 +67,69 @@ fn outer_accumulate_generic(
     }
 }
 
+/// `sum_k a[k] b[k]` with eight fixed lanes and a fixed reduction tree: the compiler
+/// vectorises the lanes without reordering any addition, so every dispatch path gives the
+/// same bits.
+#[inline(always)]
+fn dot8(a: &[f64], b: &[f64]) -> f64 {
+    let mut acc = [0.0f64; 8];
+    let (ca, ta) = a.split_at(a.len() / 8 * 8);
+    let (cb, tb) = b[..a.len()].split_at(ca.len());
+    for (x, y) in ca.chunks_exact(8).zip(cb.chunks_exact(8)) {
+        for k in 0..8 {
+            acc[k] += x[k] * y[k];
+        }
+    }
+    let mut tail = 0.0;
+    for (x, y) in ta.iter().zip(tb) {
+        tail += x * y;
+    }
+    ((acc[0] + acc[1]) + (acc[2] + acc[3])) + ((acc[4] + acc[5]) + (acc[6] + acc[7])) + tail
+}
+
+#[inline(always)]
+fn transposed_generic(w_t: &[f64], outputs: usize, d: &[f64], active: &[usize], out: &mut [f64]) {
+    out.fill(0.0);
+    for &j in active {
+        out[j] = dot8(&w_t[j * outputs..(j + 1) * outputs], d);
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn transposed_avx2(w_t: &[f64], outputs: usize, d: &[f64], active: &[usize], out: &mut [f64]) {
+    transposed_generic(w_t, outputs, d, active, out)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn transposed_avx512(w_t: &[f64], outputs: usize, d: &[f64], active: &[usize], out: &mut [f64]) {
+    transposed_generic(w_t, outputs, d, active, out)
+}
+
+/// `out[j] = sum_o w_t[j, o] d[o]` for `j` in `active`, 0 elsewhere: `W^T d` on the listed
+/// inputs only, from the forward layout (what back-propagation needs where the layer below
+/// is a ReLU: its inactive units get no gradient anyway).
+#[inline]
+pub(crate) fn transposed_product(
+    w_t: &[f64],
+    outputs: usize,
+    d: &[f64],
+    active: &[usize],
+    out: &mut [f64],
+) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        // SAFETY: `simd()` reports only extensions this CPU has.
+        match simd() {
+            Simd::Avx512 => return unsafe { transposed_avx512(w_t, outputs, d, active, out) },
+            Simd::Avx2 => return unsafe { transposed_avx2(w_t, outputs, d, active, out) },
+            Simd::Portable => {}
+        }
+    }
+    transposed_generic(w_t, outputs, d, active, out)
+}
+
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 unsafe fn affine_avx2(
@@ -91,16 +155,65 @@ unsafe fn outer_accumulate_avx2(
     outer_accumulate_generic(g_t, outputs, x, active, d)
 }
 
-#[inline]
-fn has_avx2() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        std::arch::is_x86_feature_detected!("avx2")
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
-    }
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn affine_avx512(
+    w_t: &[f64],
+    outputs: usize,
+    x: &[f64],
+    active: &[usize],
+    bias: &[f64],
+    y: &mut [f64],
+) {
+    affine_generic(w_t, outputs, x, active, bias, y)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn outer_accumulate_avx512(
+    g_t: &mut [f64],
+    outputs: usize,
+    x: &[f64],
+    active: &[usize],
+    d: &[f64],
+) {
+    outer_accumulate_generic(g_t, outputs, x, active, d)
+}
+
+/// The widest vector extension of this CPU that the kernels use.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Simd {
+    Portable,
+    Avx2,
+    Avx512,
+}
+
+/// Detected once (`is_x86_feature_detected` caches too, but this also honours
+/// `NGF_RT_SIMD=portable|avx2` to force a narrower path, which tests use).
+pub(crate) fn simd() -> Simd {
+    use std::sync::OnceLock;
+    static LEVEL: OnceLock<Simd> = OnceLock::new();
+    *LEVEL.get_or_init(|| {
+        #[cfg(target_arch = "x86_64")]
+        {
+            let cap = match std::env::var("NGF_RT_SIMD").as_deref() {
+                Ok("portable") => Simd::Portable,
+                Ok("avx2") => Simd::Avx2,
+                _ => Simd::Avx512,
+            };
+            if cap == Simd::Avx512 && std::arch::is_x86_feature_detected!("avx512f") {
+                Simd::Avx512
+            } else if cap != Simd::Portable && std::arch::is_x86_feature_detected!("avx2") {
+                Simd::Avx2
+            } else {
+                Simd::Portable
+            }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            Simd::Portable
+        }
+    })
 }
 
 /// `y = bias + sum_{j in active} x[j] * w_t[j, :]` for `w_t` row-major (inputs x outputs):
@@ -116,9 +229,11 @@ pub(crate) fn affine(
 ) {
     #[cfg(target_arch = "x86_64")]
     {
-        if has_avx2() {
-            // SAFETY: the CPU supports AVX2 (checked just above).
-            return unsafe { affine_avx2(w_t, outputs, x, active, bias, y) };
+        // SAFETY: `simd()` reports only extensions this CPU has.
+        match simd() {
+            Simd::Avx512 => return unsafe { affine_avx512(w_t, outputs, x, active, bias, y) },
+            Simd::Avx2 => return unsafe { affine_avx2(w_t, outputs, x, active, bias, y) },
+            Simd::Portable => {}
         }
     }
     affine_generic(w_t, outputs, x, active, bias, y)
@@ -136,9 +251,11 @@ pub(crate) fn outer_accumulate(
 ) {
     #[cfg(target_arch = "x86_64")]
     {
-        if has_avx2() {
-            // SAFETY: the CPU supports AVX2 (checked just above).
-            return unsafe { outer_accumulate_avx2(g_t, outputs, x, active, d) };
+        // SAFETY: `simd()` reports only extensions this CPU has.
+        match simd() {
+            Simd::Avx512 => return unsafe { outer_accumulate_avx512(g_t, outputs, x, active, d) },
+            Simd::Avx2 => return unsafe { outer_accumulate_avx2(g_t, outputs, x, active, d) },
+            Simd::Portable => {}
         }
     }
     outer_accumulate_generic(g_t, outputs, x, active, d)
@@ -175,6 +292,50 @@ mod tests {
             outer_accumulate(&mut g0, outputs, &x, &active[..m], &b);
             outer_accumulate_generic(&mut g1, outputs, &x, &active[..m], &b);
             assert_eq!(g0, g1);
+            let (mut t0, mut t1) = (vec![0.0; inputs], vec![0.0; inputs]);
+            let d: Vec<f64> = (0..outputs).map(|o| 0.3 - o as f64 * 0.07).collect();
+            transposed_product(&w, outputs, &d, &active[..m], &mut t0);
+            transposed_generic(&w, outputs, &d, &active[..m], &mut t1);
+            assert_eq!(t0, t1);
+            for j in 0..inputs {
+                let want: f64 = if x[j] != 0.0 {
+                    (0..outputs).map(|o| w[j * outputs + o] * d[o]).sum()
+                } else {
+                    0.0
+                };
+                assert!((t0[j] - want).abs() < 1e-12);
+            }
+            #[cfg(target_arch = "x86_64")]
+            {
+                let mut t2 = vec![0.0; inputs];
+                if std::arch::is_x86_feature_detected!("avx2") {
+                    unsafe { transposed_avx2(&w, outputs, &d, &active[..m], &mut t2) };
+                    assert_eq!(t2, t1);
+                }
+                if std::arch::is_x86_feature_detected!("avx512f") {
+                    unsafe { transposed_avx512(&w, outputs, &d, &active[..m], &mut t2) };
+                    assert_eq!(t2, t1);
+                }
+            }
+            #[cfg(target_arch = "x86_64")]
+            {
+                // every compiled variant this CPU can run, not only the dispatched one
+                let mut y2 = vec![0.0; outputs];
+                let mut g2 = w.clone();
+                if std::arch::is_x86_feature_detected!("avx2") {
+                    unsafe { affine_avx2(&w, outputs, &x, &active[..m], &b, &mut y2) };
+                    unsafe { outer_accumulate_avx2(&mut g2, outputs, &x, &active[..m], &b) };
+                    assert_eq!(y2, y1);
+                    assert_eq!(g2, g1);
+                }
+                if std::arch::is_x86_feature_detected!("avx512f") {
+                    let mut g3 = w.clone();
+                    unsafe { affine_avx512(&w, outputs, &x, &active[..m], &b, &mut y2) };
+                    unsafe { outer_accumulate_avx512(&mut g3, outputs, &x, &active[..m], &b) };
+                    assert_eq!(y2, y1);
+                    assert_eq!(g3, g1);
+                }
+            }
             // and both are the plain formulas
             for o in 0..outputs {
                 let want: f64 = b[o] + (0..inputs).map(|j| w[j * outputs + o] * x[j]).sum::<f64>();

@@ -82,8 +82,23 @@ pub(crate) fn sweep(
     qdd: Option<&[f64]>,
     base_acc: Vector3<f64>,
 ) {
+    sweep_links(model, data, model.links.len(), q, qd, qdd, base_acc)
+}
+
+/// [`sweep`] over the first `count` links only: links are in topological order, so every
+/// ancestor of link `count - 1` is among them (what a task map that needs one frame uses).
+#[inline]
+pub(crate) fn sweep_links(
+    model: &Model,
+    data: &mut Data,
+    count: usize,
+    q: &[f64],
+    qd: Option<&[f64]>,
+    qdd: Option<&[f64]>,
+    base_acc: Vector3<f64>,
+) {
     let with_motion = qd.is_some() || qdd.is_some();
-    for (i, link) in model.links.iter().enumerate() {
+    for (i, link) in model.links[..count].iter().enumerate() {
         let Some(p) = link.parent else {
             data.rot[i] = Matrix3::identity();
             data.pos[i] = Vector3::zeros();
@@ -167,6 +182,23 @@ pub fn forward_velocities(
     check_len("q", q, model.dof())?;
     check_len("qd", qd, model.dof())?;
     sweep(model, data, q, Some(qd), None, Vector3::zeros());
+    Ok(())
+}
+
+/// [`forward_velocities`] for the links up to and including `frame` in topological order
+/// (its whole path from the root among them); the other links' entries are left as they
+/// were. Valid for `frame` and its ancestors.
+pub fn forward_velocities_to(
+    model: &Model,
+    data: &mut Data,
+    frame: FrameId,
+    q: &[f64],
+    qd: &[f64],
+) -> Result<(), EvalError> {
+    check_len("q", q, model.dof())?;
+    check_len("qd", qd, model.dof())?;
+    let f = check_frame(model, frame)?;
+    sweep_links(model, data, f + 1, q, Some(qd), None, Vector3::zeros());
     Ok(())
 }
 

@@ -4,12 +4,29 @@
 //! because the NGF potential is the gradient of `|h_task|_e`).
 //!
 //! Gradient layout (one network's slice of a flat gradient vector): for each layer, the weight
-//! gradient *transposed* (inputs x outputs, like the forward weights `w_t`, so accumulating
-//! `dW += d x^T` skips the inputs that a ReLU zeroed), then the bias gradient. ReLU masks are
-//! constants (the derivative of ReLU at 0 is taken as 0, as torch does).
+//! gradient *transposed* (inputs x outputs, like the forward weights `w_t`), then the bias
+//! gradient. ReLU masks are constants (the derivative of ReLU at 0 is taken as 0, as torch
+//! does).
+//!
+//! Weight gradients `dW += d x^T` are either added at once (a scratch without row capacity)
+//! or, over a rollout, recorded as rows `(x, d)` and added by one matrix product per layer at
+//! [`Mlp::flush_gradient`]: the per-step work then touches only the network's weights, not a
+//! gradient buffer as large as they are, and the product runs at matrix-multiply speed.
+
+use faer::linalg::matmul::matmul;
+use faer::{Accum, MatMut, MatRef, Par};
 
 use crate::kernels::{self, nonzero_indices};
 use crate::mlp::{Mlp, MlpScratch};
+
+/// Recorded `(input, output adjoint)` rows of one layer.
+#[derive(Debug, Clone)]
+struct LayerRows {
+    x: Vec<f64>,
+    d: Vec<f64>,
+    count: usize,
+    capacity: usize,
+}
 
 /// Adjoints of one network's activations (sizes fixed at construction).
 #[derive(Debug, Clone)]
@@ -18,6 +35,7 @@ pub struct MlpGradScratch {
     d: Vec<Vec<f64>>,
     active: Vec<usize>,
     zeros: Vec<f64>,
+    rows: Vec<LayerRows>,
 }
 
 impl Mlp {
@@ -29,8 +47,14 @@ impl Mlp {
             .sum()
     }
 
-    /// A gradient scratch sized for this network.
+    /// A gradient scratch sized for this network that adds weight gradients at once.
     pub fn grad_scratch(&self) -> MlpGradScratch {
+        self.grad_scratch_batched(0)
+    }
+
+    /// A gradient scratch that records up to `rows` weight-gradient rows per layer before
+    /// they must be flushed ([`Mlp::flush_gradient`]; a full buffer flushes itself).
+    pub fn grad_scratch_batched(&self, rows: usize) -> MlpGradScratch {
         let mut widths = vec![self.inputs()];
         widths.extend(self.layers.iter().map(|l| l.outputs));
         let widest = widths.iter().copied().max().unwrap_or(0);
@@ -38,6 +62,26 @@ impl Mlp {
             d: widths.iter().map(|&w| vec![0.0; w]).collect(),
             active: vec![0; widest],
             zeros: vec![0.0; widest],
+            rows: self
+                .layers
+                .iter()
+                .map(|l| LayerRows {
+                    x: vec![0.0; rows * l.inputs],
+                    d: vec![0.0; rows * l.outputs],
+                    count: 0,
+                    capacity: rows,
+                })
+                .collect(),
+        }
+    }
+
+    /// Adds the recorded weight-gradient rows of every layer to `g` (this network's slice).
+    pub fn flush_gradient(&self, g: &mut [f64], b: &mut MlpGradScratch) {
+        let mut off = 0;
+        for (l, layer) in self.layers.iter().enumerate() {
+            let (i, o) = (layer.inputs, layer.outputs);
+            flush_rows(&mut b.rows[l], &mut g[off..off + i * o], i, o);
+            off += i * o + o;
         }
     }
 
@@ -65,23 +109,21 @@ impl Mlp {
             for (gv, &dv) in gb.iter_mut().zip(delta.iter()) {
                 *gv += dv;
             }
-            let x = &s.acts[l];
-            let m = nonzero_indices(x, &mut b.active);
-            kernels::outer_accumulate(gw, o, x, &b.active[..m], delta);
-            // adjoint of this layer's input: W^T delta, masked by the ReLU below it
-            let m = nonzero_indices(delta, &mut b.active);
-            kernels::affine(
-                &layer.w,
-                i,
-                delta,
-                &b.active[..m],
-                &b.zeros[..i],
-                &mut below[l],
-            );
-            if l > 0 {
-                for (dv, &a) in below[l].iter_mut().zip(&s.acts[l]) {
-                    if a <= 0.0 {
-                        *dv = 0.0;
+            weight_gradient(&mut b.rows[l], gw, &s.acts[l], delta, &mut b.active);
+            // adjoint of this layer's input: W^T delta, masked by the ReLU below it. The
+            // output layer's delta is dense: dot products over the active inputs only (half
+            // the work); hidden deltas are sparse: sums of the rows their non-zeros select.
+            if l > 0 && l + 1 == nl {
+                let m = nonzero_indices(&s.acts[l], &mut b.active);
+                kernels::transposed_product(&layer.w_t, o, delta, &b.active[..m], &mut below[l]);
+            } else {
+                let m = nonzero_indices(delta, &mut b.active);
+                kernels::affine(&layer.w, i, delta, &b.active[..m], &b.zeros[..i], &mut below[l]);
+                if l > 0 {
+                    for (dv, &a) in below[l].iter_mut().zip(&s.acts[l]) {
+                        if a <= 0.0 {
+                            *dv = 0.0;
+                        }
                     }
                 }
             }
@@ -126,8 +168,8 @@ impl Mlp {
                     }
                 }
             }
+            weight_gradient(&mut b.rows[l], gw, xi, &s.grad[l + 1], &mut b.active);
             let m = nonzero_indices(xi, &mut b.active);
-            kernels::outer_accumulate(gw, o, xi, &b.active[..m], &s.grad[l + 1]);
             kernels::affine(
                 &layer.w_t,
                 o,
@@ -147,6 +189,45 @@ impl Mlp {
             *hg += (z - vv * vz) / norm;
         }
     }
+}
+
+/// `gw += d x^T` (gw transposed, inputs x outputs): at once, or recorded as a row.
+fn weight_gradient(
+    rows: &mut LayerRows,
+    gw: &mut [f64],
+    x: &[f64],
+    d: &[f64],
+    active: &mut [usize],
+) {
+    let (i, o) = (x.len(), d.len());
+    if rows.capacity == 0 {
+        let m = nonzero_indices(x, active);
+        kernels::outer_accumulate(gw, o, x, &active[..m], d);
+        return;
+    }
+    if rows.count == rows.capacity {
+        flush_rows(rows, gw, i, o);
+    }
+    let c = rows.count;
+    rows.x[c * i..(c + 1) * i].copy_from_slice(x);
+    rows.d[c * o..(c + 1) * o].copy_from_slice(d);
+    rows.count += 1;
+}
+
+/// `gw += sum_r d_r x_r^T` over the recorded rows, as one product: with `gw` read as the
+/// column-major outputs x inputs matrix `G`, `G += D X^T` where `D` (outputs x rows) and
+/// `X` (inputs x rows) are the recorded rows. Sequential, so the same inputs give the same
+/// bits (faer's kernels depend only on the CPU and the sizes).
+fn flush_rows(rows: &mut LayerRows, gw: &mut [f64], i: usize, o: usize) {
+    let c = rows.count;
+    if c == 0 {
+        return;
+    }
+    let d = MatRef::from_column_major_slice(&rows.d[..c * o], o, c);
+    let x = MatRef::from_column_major_slice(&rows.x[..c * i], i, c);
+    let g = MatMut::from_column_major_slice_mut(gw, o, i);
+    matmul(g, Accum::Add, d, x.transpose(), 1.0, Par::Seq);
+    rows.count = 0;
 }
 
 /// Copies a network's gradient from the internal layout (weights transposed) to torch's
@@ -216,6 +297,16 @@ mod tests {
         base.norm_gradient_backward(&s, 0, &e, &mut g, &mut hbar, &mut b);
         let mut ubar = [0.0; 3];
         base.backward(&s, &hbar, &mut g, &mut ubar, &mut b);
+        // the batched weight gradients (rows, one product at the flush) agree to rounding
+        let mut bb = base.grad_scratch_batched(1);
+        let mut gb = vec![0.0; g.len()];
+        let mut hb2 = c.to_vec();
+        base.norm_gradient_backward(&s, 0, &e, &mut gb, &mut hb2, &mut bb);
+        base.backward(&s, &hb2, &mut gb, &mut [0.0; 3], &mut bb);
+        base.flush_gradient(&mut gb, &mut bb);
+        for (a, b) in g.iter().zip(&gb) {
+            assert!((a - b).abs() < 1e-14 * (1.0 + a.abs()), "{a} vs {b}");
+        }
         let h = 1e-6;
         for k in 0..3 {
             let (mut up, mut um) = (u, u);

@@ -14,7 +14,7 @@ use nalgebra::DMatrix;
 use crate::data::Data;
 use crate::error::{EvalError, PolicyError};
 use crate::jacobian::point_jacobian;
-use crate::kinematics::{check_len, forward_velocities};
+use crate::kinematics::{check_len, forward_velocities_to};
 use crate::metric::{metric_from_raw, softplus};
 use crate::mlp::{Mlp, MlpScratch};
 use crate::model::{FrameId, Model};
@@ -228,7 +228,8 @@ impl Policy {
     /// The task map: x1, J1 (row-major d1 x n), Jd1 qd, xd1.
     fn task_space(&self, d: &mut PolicyData, q: &[f64], qd: &[f64]) -> Result<(), EvalError> {
         let (n, k) = (self.n, self.k);
-        forward_velocities(&self.model, &mut d.kin, q, qd)?;
+        // only the palm's path: the hand's links come after it in topological order
+        forward_velocities_to(&self.model, &mut d.kin, self.palm, q, qd)?;
         point_jacobian(&self.model, &d.kin, self.palm, &mut d.jpalm)?;
         let (basis, mean) = (&self.file.pca_basis, &self.file.pca_mean);
         let palm = d.kin.pos[self.palm.0];

@@ -64,29 +64,40 @@ pub struct PolicyGradScratch {
     xd1_bar: Vec<f64>,
     jd1_bar: Vec<f64>,
     j1_bar: Vec<f64>,
-    m1_bar: Vec<f64>,
-    m2_bar: Vec<f64>,
-    mt_bar: Vec<f64>,
-    j1_mt: Vec<f64>,
     raw1_bar: Vec<f64>,
     raw2_bar: Vec<f64>,
     /// `[X_bar | ...]` then, solved in place, `F_bar`, column-major n x 2.
     f_bar: Vec<f64>,
     w_bar: Vec<f64>,
     wf_bar: Vec<f64>,
-    v: Vec<f64>,
+    y0: Vec<f64>,
+    y1: Vec<f64>,
+    z0: Vec<f64>,
+    z1: Vec<f64>,
+    v1: Vec<f64>,
+    vf1: Vec<f64>,
     v_bar: Vec<f64>,
     vf_bar: Vec<f64>,
     a2: Vec<f64>,
+    a2_x0: Vec<f64>,
+    neg_x1: Vec<f64>,
     a2_bar: Vec<f64>,
+    lt_u: Vec<f64>,
     h_bar: Vec<f64>,
     stack: MemBuffer,
 }
 
 impl Policy {
-    /// A scratch for [`Policy::acceleration_backward`]. Errors where the engine cannot
-    /// differentiate this robot's task map (a prismatic joint on the palm's path).
+    /// A scratch for [`Policy::acceleration_backward`] that adds weight gradients at once.
+    /// Errors where the engine cannot differentiate this robot's task map (a prismatic joint
+    /// on the palm's path).
     pub fn grad_scratch(&self) -> Result<PolicyGradScratch, String> {
+        self.grad_scratch_for(0)
+    }
+
+    /// A scratch that records the weight gradients of up to `steps` reverse steps and adds
+    /// them at [`Policy::flush_gradient`] (one matrix product per layer).
+    pub fn grad_scratch_for(&self, steps: usize) -> Result<PolicyGradScratch, String> {
         let (n, d1) = (self.n, self.d1);
         let chain = match self.file.kind {
             PolicyKind::Nn => None,
@@ -100,30 +111,55 @@ impl Policy {
             .map(|s| self.net(s))
             .collect::<Vec<_>>();
         Ok(PolicyGradScratch {
-            nets: nets.iter().map(|m| m.grad_scratch()).collect(),
+            // h_task records two rows per step (its potential is a second derivative)
+            nets: nets
+                .iter()
+                .enumerate()
+                .map(|(slot, m)| {
+                    let twice = slot == 0 && self.file.kind == PolicyKind::Ngf;
+                    m.grad_scratch_batched(if twice { 2 * steps } else { steps })
+                })
+                .collect(),
             chain,
             u_bar: nets.iter().map(|m| vec![0.0; m.inputs()]).collect(),
             x1_bar: vec![0.0; d1],
             xd1_bar: vec![0.0; d1],
             jd1_bar: vec![0.0; d1],
             j1_bar: vec![0.0; d1 * n],
-            m1_bar: vec![0.0; d1 * d1],
-            m2_bar: vec![0.0; n * n],
-            mt_bar: vec![0.0; n * n],
-            j1_mt: vec![0.0; d1 * n],
             raw1_bar: vec![0.0; tril_len(d1)],
             raw2_bar: vec![0.0; tril_len(n)],
             f_bar: vec![0.0; 2 * n],
             w_bar: vec![0.0; d1],
             wf_bar: vec![0.0; d1],
-            v: vec![0.0; d1],
+            y0: vec![0.0; d1],
+            y1: vec![0.0; d1],
+            z0: vec![0.0; d1],
+            z1: vec![0.0; d1],
+            v1: vec![0.0; d1],
+            vf1: vec![0.0; d1],
             v_bar: vec![0.0; d1],
             vf_bar: vec![0.0; d1],
             a2: vec![0.0; n],
+            a2_x0: vec![0.0; n],
+            neg_x1: vec![0.0; n],
             a2_bar: vec![0.0; n],
+            lt_u: vec![0.0; 4 * n.max(d1)],
             h_bar: vec![0.0; d1.max(n)],
             stack: MemBuffer::new(llt::solve::solve_in_place_scratch::<f64>(n, 2, Par::Seq)),
         })
+    }
+
+    /// Adds the weight-gradient rows recorded in `s` to `grad`.
+    pub fn flush_gradient(
+        &self,
+        layout: &ParameterLayout,
+        grad: &mut [f64],
+        s: &mut PolicyGradScratch,
+    ) {
+        for slot in 0..self.net_names().len() {
+            self.net(slot)
+                .flush_gradient(&mut grad[layout.range(slot)], &mut s.nets[slot]);
+        }
     }
 
     /// Reverse mode of the last [`Policy::acceleration`] at `(q, qd)` (whose intermediates
@@ -227,102 +263,73 @@ impl Policy {
             llt::solve::solve_in_place(l, rhs, Par::Seq, stack);
         }
         let (ft_bar, ftf_bar) = s.f_bar.split_at(n);
-        for i in 0..n {
-            let (a, b) = (ft_bar[i], ftf_bar[i]);
-            let row = &mut s.mt_bar[i * n..(i + 1) * n];
-            for j in 0..n {
-                row[j] = -(a * x0[j] + b * x1[j]);
-            }
-        }
 
-        // ft = J1^T w + M2 a2, ft_f = J1^T w_f, w = M1 v, w_f = M1 v_f.
+        // Mt_bar = -(F_bar_0 X_0^T + F_bar_1 X_1^T) has rank 2, and so has every adjoint
+        // below it: nothing n x n is formed. With c the pullback's scale:
+        //   ft = J1^T w + M2 a2, ft_f = J1^T w_f, w = M1 v, w_f = M1 v_f,
+        //   Mt = c J1^T M1 J1 + M2;
+        //   M2_bar = F_bar_0 a2^T + Mt_bar = F_bar_0 (a2 - X_0)^T - F_bar_1 X_1^T,
+        //   M1_bar = w_bar v^T + w_f_bar v_f^T + c J1 Mt_bar J1^T
+        //          = w_bar (v - c J1 X_0)^T + w_f_bar (v_f - c J1 X_1)^T,
+        //   J1_bar = w ft_bar^T + w_f ftf_bar^T + c M1 J1 (Mt_bar + Mt_bar^T),
+        // with w_bar = J1 F_bar_0, w_f_bar = J1 F_bar_1, and M1 J1 F_bar_k = M1 w(_f)_bar.
         let j1 = &d.j1;
-        s.j1_bar.fill(0.0);
+        let scale = if ngf { 2.0 } else { 1.0 };
         for r in 0..d1 {
-            let (wr, wfr) = (d.w[r], if ngf { d.wf[r] } else { 0.0 });
-            let row = &mut s.j1_bar[r * n..(r + 1) * n];
-            for i in 0..n {
-                row[i] = wr * ft_bar[i] + wfr * ftf_bar[i];
-            }
-            s.w_bar[r] = dot(&j1[r * n..(r + 1) * n], ft_bar);
-            s.wf_bar[r] = if ngf {
-                dot(&j1[r * n..(r + 1) * n], ftf_bar)
-            } else {
-                0.0
-            };
+            let row = &j1[r * n..(r + 1) * n];
+            s.w_bar[r] = dot(row, ft_bar);
+            s.wf_bar[r] = if ngf { dot(row, ftf_bar) } else { 0.0 };
+            s.y0[r] = dot(row, x0);
+            s.y1[r] = if ngf { dot(row, x1) } else { 0.0 };
         }
         let speed1 = dot(&d.xd1, &d.xd1);
         let h1 = d.scratch[0].output();
-        for r in 0..d1 {
-            s.v[r] = if ngf { h1[r] * speed1 } else { h1[r] } + d.jd1[r];
-        }
-        let a2_net = d.scratch[1].output();
-        for i in 0..n {
-            s.a2[i] = if ngf { a2_net[i] * qq } else { a2_net[i] };
-        }
-        for i in 0..n {
-            let fi = ft_bar[i];
-            let row = &mut s.m2_bar[i * n..(i + 1) * n];
-            for j in 0..n {
-                row[j] = fi * s.a2[j] + s.mt_bar[i * n + j]; // and Mt = ... + M2
-            }
-        }
-        matvec(&d.m2, n, ft_bar, &mut s.a2_bar);
         let vf = &d.grad; // NGF: g + Jd1 qd (unused for RMP)
         for r in 0..d1 {
-            for c in 0..d1 {
-                s.m1_bar[r * d1 + c] =
-                    s.w_bar[r] * s.v[c] + if ngf { s.wf_bar[r] * vf[c] } else { 0.0 };
-            }
+            let v = if ngf { h1[r] * speed1 } else { h1[r] } + d.jd1[r];
+            s.v1[r] = v - scale * s.y0[r];
+            s.vf1[r] = if ngf { vf[r] - scale * s.y1[r] } else { 0.0 };
         }
         matvec(&d.m1, d1, &s.w_bar, &mut s.v_bar);
-        if ngf {
-            matvec(&d.m1, d1, &s.wf_bar, &mut s.vf_bar);
-        } else {
-            s.vf_bar.fill(0.0);
+        matvec(&d.m1, d1, &s.wf_bar, &mut s.vf_bar);
+        matvec(&d.m1, d1, &s.y0, &mut s.z0);
+        matvec(&d.m1, d1, &s.y1, &mut s.z1);
+        for r in 0..d1 {
+            let (wr, wfr) = (d.w[r], if ngf { d.wf[r] } else { 0.0 });
+            let (a, b) = (-scale * s.v_bar[r], -scale * s.z0[r]);
+            let (c, e) = (-scale * s.vf_bar[r], -scale * s.z1[r]);
+            let row = &mut s.j1_bar[r * n..(r + 1) * n];
+            for i in 0..n {
+                row[i] = wr * ft_bar[i]
+                    + wfr * ftf_bar[i]
+                    + a * x0[i]
+                    + b * ft_bar[i]
+                    + c * x1[i]
+                    + e * ftf_bar[i];
+            }
         }
         for r in 0..d1 {
             s.jd1_bar[r] = s.v_bar[r] + s.vf_bar[r];
         }
-
-        // Mt = c J1^T M1 J1 + M2: M1_bar += c J1 Mt_bar J1^T, J1_bar += c M1 J1 (Mt_bar + Mt_bar^T).
-        let scale = if ngf { 2.0 } else { 1.0 };
-        for r in 0..d1 {
-            let out = &mut s.j1_mt[r * n..(r + 1) * n];
-            out.fill(0.0);
-            for i in 0..n {
-                let jr = j1[r * n + i];
-                if jr != 0.0 {
-                    for (o, &m) in out.iter_mut().zip(&s.mt_bar[i * n..(i + 1) * n]) {
-                        *o += jr * m;
-                    }
-                }
-            }
+        let a2_net = d.scratch[1].output();
+        for i in 0..n {
+            s.a2[i] = if ngf { a2_net[i] * qq } else { a2_net[i] };
+            s.a2_x0[i] = s.a2[i] - x0[i];
+            s.neg_x1[i] = -x1[i];
         }
-        for r in 0..d1 {
-            for c in 0..d1 {
-                s.m1_bar[r * d1 + c] +=
-                    scale * dot(&s.j1_mt[r * n..(r + 1) * n], &j1[c * n..(c + 1) * n]);
-            }
-        }
-        for r in 0..d1 {
-            let a = &d.m1j1[r * n..(r + 1) * n]; // row r of M1 J1
-            let row = &mut s.j1_bar[r * n..(r + 1) * n];
-            for i in 0..n {
-                let ai = a[i];
-                if ai != 0.0 {
-                    let c = scale * ai;
-                    for j in 0..n {
-                        row[j] += c * (s.mt_bar[i * n + j] + s.mt_bar[j * n + i]);
-                    }
-                }
-            }
-        }
+        matvec(&d.m2, n, ft_bar, &mut s.a2_bar);
 
         // Metrics -> raw network outputs -> the metric networks.
         s.x1_bar.fill(0.0);
         s.xd1_bar.fill(0.0);
-        raw_adjoint(&s.m1_bar, &d.l1, d.scratch[2].output(), d1, &mut s.raw1_bar);
+        raw_adjoint_rank2(
+            [(&s.w_bar, &s.v1), (&s.wf_bar, &s.vf1)],
+            &d.l1,
+            d.scratch[2].output(),
+            d1,
+            &mut s.raw1_bar,
+            &mut s.lt_u,
+        );
         {
             let u = &mut s.u_bar[2];
             self.net(2).backward(
@@ -337,7 +344,14 @@ impl Policy {
                 s.xd1_bar[r] += u[d1 + r];
             }
         }
-        raw_adjoint(&s.m2_bar, &d.l2, d.scratch[3].output(), n, &mut s.raw2_bar);
+        raw_adjoint_rank2(
+            [(ft_bar, &s.a2_x0), (ftf_bar, &s.neg_x1)],
+            &d.l2,
+            d.scratch[3].output(),
+            n,
+            &mut s.raw2_bar,
+            &mut s.lt_u,
+        );
         {
             let u = &mut s.u_bar[3];
             self.net(3).backward(
@@ -464,18 +478,36 @@ impl Policy {
     }
 }
 
-/// Adjoint of the raw metric outputs from the adjoint of `M = L L^T`: `L_bar = (M_bar +
-/// M_bar^T) L` on the lower triangle, times softplus' derivative on the diagonal. `lt` holds
-/// `L^T` row-major (as [`crate::metric::metric_from_raw`] leaves it).
-fn raw_adjoint(m_bar: &[f64], lt: &[f64], raw: &[f64], d: usize, raw_bar: &mut [f64]) {
+/// Adjoint of the raw metric outputs from a rank-2 adjoint of `M = L L^T`,
+/// `M_bar = u0 v0^T + u1 v1^T`: `L_bar = (M_bar + M_bar^T) L`, i.e.
+/// `L_bar_ij = sum_k u_k[i] (L^T v_k)[j] + v_k[i] (L^T u_k)[j]` on the lower triangle, times
+/// softplus' derivative (the logistic function) on the diagonal. `lt` holds `L^T` row-major
+/// (as [`crate::metric::metric_from_raw`] leaves it); `tmp` has room for 4 d values.
+fn raw_adjoint_rank2(
+    pairs: [(&[f64], &[f64]); 2],
+    lt: &[f64],
+    raw: &[f64],
+    d: usize,
+    raw_bar: &mut [f64],
+    tmp: &mut [f64],
+) {
+    let (ltu, rest) = tmp.split_at_mut(2 * d);
+    let ltv = &mut rest[..2 * d];
+    for (k, (u, v)) in pairs.iter().enumerate() {
+        for j in 0..d {
+            // (L^T x)[j] = sum_{m >= j} L_mj x_m, and row j of lt is column j of L
+            let col = &lt[j * d + j..(j + 1) * d];
+            ltu[k * d + j] = dot(col, &u[j..d]);
+            ltv[k * d + j] = dot(col, &v[j..d]);
+        }
+    }
+    let (u0, v0) = pairs[0];
+    let (u1, v1) = pairs[1];
     let mut idx = 0;
     for i in 0..d {
+        let (a0, b0, a1, b1) = (u0[i], v0[i], u1[i], v1[i]);
         for j in 0..=i {
-            // L_bar_ij = sum_{k >= j} S_ik L_kj, S = M_bar + M_bar^T, L_kj = lt[j * d + k]
-            let mut acc = 0.0;
-            for kk in j..d {
-                acc += (m_bar[i * d + kk] + m_bar[kk * d + i]) * lt[j * d + kk];
-            }
+            let acc = a0 * ltv[j] + b0 * ltu[j] + a1 * ltv[d + j] + b1 * ltu[d + j];
             raw_bar[idx] = if i == j {
                 acc / (1.0 + (-raw[idx]).exp())
             } else {

@@ -241,7 +241,9 @@ impl TrainingBatch {
                     q_bar: vec![0.0; n],
                     qd_bar: vec![0.0; n],
                     a_bar: vec![0.0; n],
-                    grad_scratch: policy.grad_scratch().map_err(TrainError::Input)?,
+                    grad_scratch: policy
+                        .grad_scratch_for(t_max)
+                        .map_err(TrainError::Input)?,
                     kin: Data::new(&model),
                     jf: DMatrix::zeros(3, n),
                 }))
@@ -508,5 +510,6 @@ impl TrainingBatch {
                 }
             }
         }
+        policy.flush_gradient(&self.layout, &mut r.grad, &mut w.grad_scratch);
     }
 }
