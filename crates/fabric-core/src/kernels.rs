@@ -97,13 +97,25 @@ fn transposed_generic(w_t: &[f64], outputs: usize, d: &[f64], active: &[usize], 
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn transposed_avx2(w_t: &[f64], outputs: usize, d: &[f64], active: &[usize], out: &mut [f64]) {
+unsafe fn transposed_avx2(
+    w_t: &[f64],
+    outputs: usize,
+    d: &[f64],
+    active: &[usize],
+    out: &mut [f64],
+) {
     transposed_generic(w_t, outputs, d, active, out)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
-unsafe fn transposed_avx512(w_t: &[f64], outputs: usize, d: &[f64], active: &[usize], out: &mut [f64]) {
+unsafe fn transposed_avx512(
+    w_t: &[f64],
+    outputs: usize,
+    d: &[f64],
+    active: &[usize],
+    out: &mut [f64],
+) {
     transposed_generic(w_t, outputs, d, active, out)
 }
 
@@ -188,32 +200,20 @@ pub(crate) enum Simd {
     Avx512,
 }
 
-/// Detected once (`is_x86_feature_detected` caches too, but this also honours
-/// `NGF_RT_SIMD=portable|avx2` to force a narrower path, which tests use).
+/// The widest extension this CPU has (`is_x86_feature_detected` caches its answer in an
+/// atomic: no lock, no allocation). Tests run every compiled variant directly.
+#[inline]
 pub(crate) fn simd() -> Simd {
-    use std::sync::OnceLock;
-    static LEVEL: OnceLock<Simd> = OnceLock::new();
-    *LEVEL.get_or_init(|| {
-        #[cfg(target_arch = "x86_64")]
-        {
-            let cap = match std::env::var("NGF_RT_SIMD").as_deref() {
-                Ok("portable") => Simd::Portable,
-                Ok("avx2") => Simd::Avx2,
-                _ => Simd::Avx512,
-            };
-            if cap == Simd::Avx512 && std::arch::is_x86_feature_detected!("avx512f") {
-                Simd::Avx512
-            } else if cap != Simd::Portable && std::arch::is_x86_feature_detected!("avx2") {
-                Simd::Avx2
-            } else {
-                Simd::Portable
-            }
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            return Simd::Avx512;
         }
-        #[cfg(not(target_arch = "x86_64"))]
-        {
-            Simd::Portable
+        if std::arch::is_x86_feature_detected!("avx2") {
+            return Simd::Avx2;
         }
-    })
+    }
+    Simd::Portable
 }
 
 /// `y = bias + sum_{j in active} x[j] * w_t[j, :]` for `w_t` row-major (inputs x outputs):

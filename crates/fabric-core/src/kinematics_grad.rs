@@ -1,6 +1,7 @@
 //! Reverse mode of a point's kinematics (training engine): the adjoints of its position
 //! `x(q)`, point Jacobian `J(q)` and curvature term `Jd(q, qd) qd`, pulled back to `q` and `qd`.
-//! Exact, in closed form, from the quantities one forward sweep leaves in [`Data`].
+//! Exact, in closed form, from a few vectors of one forward sweep ([`PointChain::record`]:
+//! the world axes and origins of the joints on the point's path, and the point).
 //!
 //! For the revolute joints `s = 1..m` on the path to the point (root first) with world axes
 //! `e_s` (scaled by the mimic multiplier), origins `p_s`, rates `rho_s = qd[coord_s]` and
@@ -26,12 +27,13 @@ use crate::model::{FrameId, JointKind, Model};
 
 type V3 = Vector3<f64>;
 
-/// One revolute joint on the path to the point.
+/// One joint on the path to the point.
 #[derive(Debug, Clone, Copy)]
 struct Entry {
     link: usize,
     coord: usize,
     multiplier: f64,
+    revolute: bool,
 }
 
 /// The joints that move a frame's origin, resolved once.
@@ -58,28 +60,51 @@ pub struct PointChainScratch {
 }
 
 impl PointChain {
-    /// The chain of `frame`; refuses a prismatic joint on it (message names the joint).
-    pub fn new(model: &Model, frame: FrameId) -> Result<Self, String> {
+    /// The chain of `frame`.
+    pub fn new(model: &Model, frame: FrameId) -> Self {
         let entries = model
             .support_of(frame.0)
             .iter()
-            .map(|s| match model.links[s.link].kind {
-                JointKind::Revolute => Ok(Entry {
-                    link: s.link,
-                    coord: s.coord,
-                    multiplier: s.multiplier,
-                }),
-                _ => Err(format!(
-                    "joint {:?} on the path to frame {:?} is prismatic: the training engine's \
-                     task-space kinematics support revolute joints only",
-                    model.links[s.link].joint_name, model.links[frame.0].name
-                )),
+            .map(|s| Entry {
+                link: s.link,
+                coord: s.coord,
+                multiplier: s.multiplier,
+                revolute: model.links[s.link].kind == JointKind::Revolute,
             })
-            .collect::<Result<Vec<_>, _>>()?;
-        Ok(PointChain {
+            .collect();
+        PointChain {
             frame: frame.0,
             entries,
-        })
+        }
+    }
+
+    /// Whether [`PointChain::backward`] applies: every joint on the path is revolute (the
+    /// message names the first that is not).
+    pub fn check_revolute(&self, model: &Model) -> Result<(), String> {
+        match self.entries.iter().find(|e| !e.revolute) {
+            None => Ok(()),
+            Some(e) => Err(format!(
+                "joint {:?} on the path to frame {:?} is prismatic: the training engine's \
+                 task-space kinematics support revolute joints only",
+                model.links[e.link].joint_name, model.links[self.frame].name
+            )),
+        }
+    }
+
+    /// Length of a recorded state: `2 m + 1` vectors for `m` joints.
+    pub fn state_len(&self) -> usize {
+        2 * self.entries.len() + 1
+    }
+
+    /// Copies what the reverse mode needs from a forward sweep: the joints' world axes, their
+    /// origins, then the point (`out` has [`PointChain::state_len`] entries).
+    pub fn record(&self, data: &Data, out: &mut [V3]) {
+        let m = self.entries.len();
+        for (i, e) in self.entries.iter().enumerate() {
+            out[i] = data.axis[e.link];
+            out[m + i] = data.pos[e.link];
+        }
+        out[2 * m] = data.pos[self.frame];
     }
 
     /// A scratch for [`PointChain::backward`].
@@ -101,13 +126,13 @@ impl PointChain {
         }
     }
 
-    fn prepare(&self, data: &Data, qd: &[f64], s: &mut PointChainScratch) {
-        let x = data.pos[self.frame];
+    fn prepare(&self, state: &[V3], qd: &[f64], s: &mut PointChainScratch) {
         let m = self.entries.len();
+        let x = state[2 * m];
         let mut w = V3::zeros();
         for (i, en) in self.entries.iter().enumerate() {
-            s.e[i] = data.axis[en.link] * en.multiplier;
-            s.r[i] = x - data.pos[en.link];
+            s.e[i] = state[i] * en.multiplier;
+            s.r[i] = x - state[m + i];
             s.t[i] = s.e[i].cross(&s.r[i]);
             s.w_minus[i] = w;
             w += s.e[i] * qd[en.coord];
@@ -119,9 +144,10 @@ impl PointChain {
         }
     }
 
-    /// `Jd qd` of the point in closed form (equals the sweep's `data.acc[frame]`; for tests).
-    pub fn jdot_qdot(&self, data: &Data, qd: &[f64], s: &mut PointChainScratch) -> V3 {
-        self.prepare(data, qd, s);
+    /// `Jd qd` of the point in closed form from a recorded state (equals the sweep's
+    /// `data.acc[frame]`; for tests). Revolute chains only.
+    pub fn jdot_qdot(&self, state: &[V3], qd: &[f64], s: &mut PointChainScratch) -> V3 {
+        self.prepare(state, qd, s);
         let mut out = V3::zeros();
         for (i, en) in self.entries.iter().enumerate() {
             let a = s.w_minus[i].cross(&s.e[i]);
@@ -132,12 +158,13 @@ impl PointChain {
     }
 
     /// Adds to `q_bar` and `qd_bar` the pull-back of the adjoints `x_bar` (of the position),
-    /// `j_bar` (of the 3 x n point Jacobian, row-major) and `jd_bar` (of `Jd qd`). `data` holds
-    /// a forward sweep at `(q, qd)` ([`crate::forward_velocities`]).
+    /// `j_bar` (of the 3 x n point Jacobian, row-major) and `jd_bar` (of `Jd qd`). `state` is
+    /// [`PointChain::record`] of a forward sweep at `(q, qd)`. Revolute chains only
+    /// ([`PointChain::check_revolute`]).
     #[allow(clippy::too_many_arguments)]
     pub fn backward(
         &self,
-        data: &Data,
+        state: &[V3],
         qd: &[f64],
         x_bar: V3,
         j_bar: &[f64],
@@ -148,7 +175,7 @@ impl PointChain {
     ) {
         let n = qd.len();
         let m = self.entries.len();
-        self.prepare(data, qd, s);
+        self.prepare(state, qd, s);
         let mut x_bar = x_bar;
         for (i, en) in self.entries.iter().enumerate() {
             let rho = qd[en.coord];
@@ -194,12 +221,12 @@ impl PointChain {
             qd_bar[self.entries[i].coord] += s.rho_bar[i];
         }
         // p_bar_i = -r_bar_i; rotation rule as a suffix sum from the point back to the root.
-        let x = data.pos[self.frame];
+        let x = state[2 * m];
         let mut sum_e = V3::zeros();
         let mut sum_p = x_bar;
         let mut sum_px = x.cross(&x_bar);
         for i in (0..m).rev() {
-            let p = data.pos[self.entries[i].link];
+            let p = state[m + i];
             let e = s.e[i];
             q_bar[self.entries[i].coord] += e.dot(&(sum_e + sum_px - p.cross(&sum_p)));
             let p_bar = -s.r_bar[i];

@@ -37,7 +37,9 @@ pub use controller::{Command, Controller, ControllerConfig, Integration};
 pub use data::Data;
 pub use error::{EvalError, ModelError, PolicyError};
 pub use jacobian::{frame_jacobian, point_jacobian};
-pub use kinematics::{forward_kinematics, forward_velocities, forward_velocities_to, point_jdot_qdot};
+pub use kinematics::{
+    forward_kinematics, forward_velocities, forward_velocities_to, point_jdot_qdot,
+};
 pub use model::{AxisKind, FrameId, JointKind, Link, Model, GRAVITY};
 pub use plant::{Plant, SimulatedPlant};
 pub use policy::{Policy, PolicyData};

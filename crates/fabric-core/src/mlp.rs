@@ -92,15 +92,29 @@ pub struct Mlp {
     pub layers: Vec<Layer>,
 }
 
-/// Activations of one [`Mlp`]: `acts[0]` is the normalised input, `acts[i + 1]` the output of
-/// layer i (after its ReLU, except for the last).
+/// What one evaluation of an [`Mlp`] leaves behind: `acts[0]` is the normalised input,
+/// `acts[i + 1]` the output of layer i (after its ReLU, except for the last); the training
+/// engine's reverse mode reads it.
 #[derive(Debug, Clone)]
-pub struct MlpScratch {
+pub struct MlpRecord {
     pub(crate) acts: Vec<Vec<f64>>,
     /// After [`Mlp::norm_gradient`]: `grad[L]` = h / |h|_e, `grad[i]` (0 < i < L) the
     /// back-propagated vector at the output of layer i - 1 (after its ReLU mask), `grad[0]`
-    /// the gradient with respect to the normalised input.
+    /// the gradient with respect to the normalised input. Empty where not asked for.
     pub(crate) grad: Vec<Vec<f64>>,
+}
+
+impl MlpRecord {
+    /// The output of the last forward pass.
+    pub fn output(&self) -> &[f64] {
+        self.acts.last().map_or(&[], |v| v.as_slice())
+    }
+}
+
+/// A record plus the index and zero buffers the kernels use: everything one evaluation needs.
+#[derive(Debug, Clone)]
+pub struct MlpScratch {
+    pub(crate) rec: MlpRecord,
     pub(crate) active: Vec<usize>,
     pub(crate) zeros: Vec<f64>,
 }
@@ -116,22 +130,49 @@ impl Mlp {
         self.layers.last().map_or(self.inputs(), |l| l.outputs)
     }
 
-    /// A scratch sized for this network.
-    pub fn scratch(&self) -> MlpScratch {
+    fn widths(&self) -> Vec<usize> {
         let mut widths = vec![self.inputs()];
         widths.extend(self.layers.iter().map(|l| l.outputs));
-        MlpScratch {
+        widths
+    }
+
+    /// The widest activation: the size of the `active` and `zeros` buffers the kernels use.
+    pub fn widest(&self) -> usize {
+        self.widths().into_iter().max().unwrap_or(0)
+    }
+
+    /// A record sized for this network (`with_grad`: room for [`Mlp::norm_gradient`]).
+    pub fn record(&self, with_grad: bool) -> MlpRecord {
+        let widths = self.widths();
+        MlpRecord {
             acts: widths.iter().map(|&w| vec![0.0; w]).collect(),
-            grad: widths.iter().map(|&w| vec![0.0; w]).collect(),
-            active: vec![0; widths.iter().copied().max().unwrap_or(0)],
-            zeros: vec![0.0; widths.iter().copied().max().unwrap_or(0)],
+            grad: if with_grad {
+                widths.iter().map(|&w| vec![0.0; w]).collect()
+            } else {
+                Vec::new()
+            },
+        }
+    }
+
+    /// A scratch sized for this network.
+    pub fn scratch(&self) -> MlpScratch {
+        MlpScratch {
+            rec: self.record(true),
+            active: vec![0; self.widest()],
+            zeros: vec![0.0; self.widest()],
         }
     }
 
     /// Evaluates the network on `u`; the output stays in the scratch (see [`MlpScratch::output`]).
     pub fn forward(&self, u: &[f64], s: &mut MlpScratch) {
+        self.forward_record(u, &mut s.rec, &mut s.active)
+    }
+
+    /// [`Mlp::forward`] into a record, with `active` (at least [`Mlp::widest`] long) as the
+    /// kernels' index buffer.
+    pub fn forward_record(&self, u: &[f64], rec: &mut MlpRecord, active: &mut [usize]) {
         debug_assert_eq!(u.len(), self.inputs());
-        for ((z, &x), (&m, &sd)) in s.acts[0]
+        for ((z, &x), (&m, &sd)) in rec.acts[0]
             .iter_mut()
             .zip(u)
             .zip(self.in_mean.iter().zip(&self.in_std))
@@ -140,9 +181,9 @@ impl Mlp {
         }
         let last = self.layers.len().saturating_sub(1);
         for (i, layer) in self.layers.iter().enumerate() {
-            let (done, rest) = s.acts.split_at_mut(i + 1);
+            let (done, rest) = rec.acts.split_at_mut(i + 1);
             let y = &mut rest[0];
-            layer.forward(&done[i], y, &mut s.active);
+            layer.forward(&done[i], y, active);
             if i < last {
                 for v in y.iter_mut() {
                     *v = v.max(0.0);
@@ -155,6 +196,18 @@ impl Mlp {
     /// to the raw inputs `u[start..start + out.len()]` (back-propagation through the ReLU masks
     /// and the input normalisation). Writes into `out`; returns `|h|_e`.
     pub fn norm_gradient(&self, s: &mut MlpScratch, start: usize, out: &mut [f64]) -> f64 {
+        self.norm_gradient_record(&mut s.rec, &mut s.active, &s.zeros, start, out)
+    }
+
+    /// [`Mlp::norm_gradient`] on a record (made `with_grad`), with the kernels' buffers.
+    pub fn norm_gradient_record(
+        &self,
+        s: &mut MlpRecord,
+        active: &mut [usize],
+        zeros: &[f64],
+        start: usize,
+        out: &mut [f64],
+    ) -> f64 {
         let nl = self.layers.len();
         let h = &s.acts[nl];
         let norm = (h.iter().map(|v| v * v).sum::<f64>() + 1e-12).sqrt();
@@ -163,7 +216,7 @@ impl Mlp {
         }
         for i in (0..nl).rev() {
             let (below, above) = s.grad.split_at_mut(i + 1);
-            self.layers[i].backward(&above[0], &mut below[i], &mut s.active, &s.zeros);
+            self.layers[i].backward(&above[0], &mut below[i], active, zeros);
             if i > 0 {
                 // ReLU of layer i-1: gradient passes where its output was positive.
                 for (g, &a) in below[i].iter_mut().zip(&s.acts[i]) {
@@ -183,7 +236,7 @@ impl Mlp {
 impl MlpScratch {
     /// The output of the last forward pass.
     pub fn output(&self) -> &[f64] {
-        self.acts.last().map_or(&[], |v| v.as_slice())
+        self.rec.output()
     }
 }
 

@@ -1,6 +1,6 @@
 //! Reverse mode of the MLP (training engine): the gradient of a scalar with respect to a
 //! network's parameters and inputs, from the activations its forward pass left in an
-//! [`MlpScratch`], and the reverse mode of [`Mlp::norm_gradient`] (a second derivative, needed
+//! [`MlpRecord`], and the reverse mode of [`Mlp::norm_gradient`] (a second derivative, needed
 //! because the NGF potential is the gradient of `|h_task|_e`).
 //!
 //! Gradient layout (one network's slice of a flat gradient vector): for each layer, the weight
@@ -17,7 +17,7 @@ use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
 
 use crate::kernels::{self, nonzero_indices};
-use crate::mlp::{Mlp, MlpScratch};
+use crate::mlp::{Mlp, MlpRecord};
 
 /// Recorded `(input, output adjoint)` rows of one layer.
 #[derive(Debug, Clone)]
@@ -90,7 +90,7 @@ impl Mlp {
     /// writes the adjoint of the raw inputs `u` into `u_grad`.
     pub fn backward(
         &self,
-        s: &MlpScratch,
+        s: &MlpRecord,
         out_grad: &[f64],
         g: &mut [f64],
         u_grad: &mut [f64],
@@ -118,7 +118,14 @@ impl Mlp {
                 kernels::transposed_product(&layer.w_t, o, delta, &b.active[..m], &mut below[l]);
             } else {
                 let m = nonzero_indices(delta, &mut b.active);
-                kernels::affine(&layer.w, i, delta, &b.active[..m], &b.zeros[..i], &mut below[l]);
+                kernels::affine(
+                    &layer.w,
+                    i,
+                    delta,
+                    &b.active[..m],
+                    &b.zeros[..i],
+                    &mut below[l],
+                );
                 if l > 0 {
                     for (dv, &a) in below[l].iter_mut().zip(&s.acts[l]) {
                         if a <= 0.0 {
@@ -141,7 +148,7 @@ impl Mlp {
     /// `grad[L] = h / |h|_e`; this walks it in the other direction (input to output).
     pub fn norm_gradient_backward(
         &self,
-        s: &MlpScratch,
+        s: &MlpRecord,
         start: usize,
         g_bar: &[f64],
         g: &mut [f64],
@@ -294,15 +301,15 @@ mod tests {
         let mut b = base.grad_scratch();
         let mut g = vec![0.0; base.parameter_count()];
         let mut hbar = c.to_vec();
-        base.norm_gradient_backward(&s, 0, &e, &mut g, &mut hbar, &mut b);
+        base.norm_gradient_backward(&s.rec, 0, &e, &mut g, &mut hbar, &mut b);
         let mut ubar = [0.0; 3];
-        base.backward(&s, &hbar, &mut g, &mut ubar, &mut b);
+        base.backward(&s.rec, &hbar, &mut g, &mut ubar, &mut b);
         // the batched weight gradients (rows, one product at the flush) agree to rounding
         let mut bb = base.grad_scratch_batched(1);
         let mut gb = vec![0.0; g.len()];
         let mut hb2 = c.to_vec();
-        base.norm_gradient_backward(&s, 0, &e, &mut gb, &mut hb2, &mut bb);
-        base.backward(&s, &hb2, &mut gb, &mut [0.0; 3], &mut bb);
+        base.norm_gradient_backward(&s.rec, 0, &e, &mut gb, &mut hb2, &mut bb);
+        base.backward(&s.rec, &hb2, &mut gb, &mut [0.0; 3], &mut bb);
         base.flush_gradient(&mut gb, &mut bb);
         for (a, b) in g.iter().zip(&gb) {
             assert!((a - b).abs() < 1e-14 * (1.0 + a.abs()), "{a} vs {b}");

@@ -5,6 +5,11 @@
 //! the configuration space `x2 = q`. Every step below writes into buffers sized at
 //! construction; the combined metric is factorised once (faer Cholesky) and solved for the
 //! geometric and the potential right-hand sides together.
+//!
+//! An evaluation's buffers come in two parts: a [`PolicyWork`] (scratch nobody reads later)
+//! and a [`PolicyTape`] (the intermediates the training engine's reverse mode reads, see
+//! [`crate::policy_grad`]). The runtime keeps one of each in a [`PolicyData`]; the engine
+//! keeps one work and a tape per rollout step, so a step writes only what it must keep.
 
 use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::linalg::cholesky::llt;
@@ -15,8 +20,9 @@ use crate::data::Data;
 use crate::error::{EvalError, PolicyError};
 use crate::jacobian::point_jacobian;
 use crate::kinematics::{check_len, forward_velocities_to};
+use crate::kinematics_grad::PointChain;
 use crate::metric::{metric_from_raw, softplus};
-use crate::mlp::{Mlp, MlpScratch};
+use crate::mlp::{Mlp, MlpRecord};
 use crate::model::{FrameId, Model};
 use crate::policy_file::{read_policy, PolicyFile, PolicyKind};
 
@@ -32,41 +38,63 @@ pub struct Policy {
     pub(crate) np: usize,
     pub(crate) k: usize,
     pub(crate) d1: usize,
+    /// The joints that move the palm (task-space kinds; empty for nn).
+    pub(crate) palm_chain: PointChain,
 }
 
-/// Every buffer one evaluation needs.
-pub struct PolicyData {
+/// Scratch of one evaluation that nothing reads afterwards.
+pub struct PolicyWork {
     pub(crate) kin: Data,
     pub(crate) jpalm: DMatrix<f64>,
     pub(crate) x1: Vec<f64>,
-    pub(crate) xd1: Vec<f64>,
-    pub(crate) jd1: Vec<f64>,
-    pub(crate) j1: Vec<f64>,
     pub(crate) u_task: Vec<f64>,
     pub(crate) u_task_vel: Vec<f64>,
     pub(crate) u_config: Vec<f64>,
     pub(crate) u_config_vel: Vec<f64>,
-    pub(crate) scratch: Vec<MlpScratch>,
+    pub(crate) active: Vec<usize>,
+    pub(crate) zeros: Vec<f64>,
+    pub(crate) m2: Vec<f64>,
+    pub(crate) m1j1: Vec<f64>,
+    pub(crate) stack: MemBuffer,
+}
+
+/// The intermediates of one evaluation that its reverse mode reads.
+pub struct PolicyTape {
+    /// Per network (kind order): activations (and, for `h_task`, the norm gradient's vectors).
+    pub(crate) nets: Vec<MlpRecord>,
+    /// [`PointChain::record`] of the palm's path.
+    pub(crate) chain: Vec<nalgebra::Vector3<f64>>,
+    pub(crate) xd1: Vec<f64>,
+    pub(crate) jd1: Vec<f64>,
+    /// J1, row-major d1 x n.
+    pub(crate) j1: Vec<f64>,
+    /// NGF: `g + Jd1 qd` (the potential's task acceleration); RMP: `a1 + Jd1 qd`.
     pub(crate) grad: Vec<f64>,
     pub(crate) l1: Vec<f64>,
     pub(crate) m1: Vec<f64>,
     pub(crate) l2: Vec<f64>,
-    pub(crate) m2: Vec<f64>,
-    pub(crate) m1j1: Vec<f64>,
     pub(crate) w: Vec<f64>,
     pub(crate) wf: Vec<f64>,
-    /// Mt, row-major n x n (symmetric, so also column-major for faer).
+    /// Mt, row-major n x n (symmetric, so also column-major for faer); after the evaluation,
+    /// its Cholesky factor.
     pub(crate) mt: Vec<f64>,
-    /// The two right-hand sides [ft | ft_f], column-major n x 2.
+    /// The two right-hand sides [ft | ft_f], column-major n x 2; after, the solutions.
     pub(crate) rhs: Vec<f64>,
-    pub(crate) stack: MemBuffer,
+    /// Damping `b` (NGF; 0 otherwise).
+    pub(crate) damping: f64,
+}
+
+/// Every buffer one evaluation needs (the runtime's workspace).
+pub struct PolicyData {
+    pub(crate) work: PolicyWork,
+    pub(crate) tape: PolicyTape,
     /// The last acceleration (also what [`crate::rollout`] integrates).
     pub qdd: Vec<f64>,
     /// Damping `b` of the last NGF evaluation (0 for other kinds).
     pub damping: f64,
 }
 
-/// Network slots in [`PolicyData::scratch`], in this order per kind.
+/// Network slots in [`PolicyTape::nets`], in this order per kind.
 const NGF_NETS: [&str; 5] = [
     "h_task",
     "h_config",
@@ -96,7 +124,9 @@ impl Policy {
             .map(|h| model.joint_index(h).expect("validated"))
             .collect();
         let (n, np, k) = (model.dof(), file.feature_names.len(), file.k);
+        let palm_chain = PointChain::new(model, palm);
         Ok(Policy {
+            palm_chain,
             model: model.clone(),
             palm,
             hand_idx,
@@ -157,35 +187,67 @@ impl Policy {
 
     /// A workspace for this policy (the only allocation; do it before the control loop).
     pub fn data(&self) -> PolicyData {
+        PolicyData {
+            work: self.work(),
+            tape: self.tape(),
+            qdd: vec![0.0; self.n],
+            damping: 0.0,
+        }
+    }
+
+    /// The scratch part of a workspace.
+    pub fn work(&self) -> PolicyWork {
         let (n, np, d1) = (self.n, self.np, self.d1);
         let req = llt::factor::cholesky_in_place_scratch::<f64>(n, Par::Seq, Default::default())
             .or(llt::solve::solve_in_place_scratch::<f64>(n, 2, Par::Seq));
-        PolicyData {
+        let widest = (0..self.net_names().len())
+            .map(|s| self.net(s).widest())
+            .max()
+            .unwrap_or(0);
+        PolicyWork {
             kin: Data::new(&self.model),
             jpalm: DMatrix::zeros(3, n),
             x1: vec![0.0; d1],
-            xd1: vec![0.0; d1],
-            jd1: vec![0.0; d1],
-            j1: vec![0.0; d1 * n],
             u_task: vec![0.0; d1 + np],
             u_task_vel: vec![0.0; 2 * d1 + np],
             u_config: vec![0.0; n + np],
             u_config_vel: vec![0.0; 2 * n + np],
-            scratch: (0..self.net_names().len())
-                .map(|s| self.net(s).scratch())
+            active: vec![0; widest],
+            zeros: vec![0.0; widest],
+            m2: vec![0.0; n * n],
+            m1j1: vec![0.0; d1 * n],
+            stack: MemBuffer::new(req),
+        }
+    }
+
+    /// The kept part of a workspace (one per rollout step in the training engine).
+    pub fn tape(&self) -> PolicyTape {
+        let (n, d1) = (self.n, self.d1);
+        let ngf = self.file.kind == PolicyKind::Ngf;
+        let fabric = self.file.kind != PolicyKind::Nn;
+        PolicyTape {
+            nets: (0..self.net_names().len())
+                .map(|s| self.net(s).record(ngf && s == 0))
                 .collect(),
+            chain: vec![
+                nalgebra::Vector3::zeros();
+                if fabric {
+                    self.palm_chain.state_len()
+                } else {
+                    0
+                }
+            ],
+            xd1: vec![0.0; d1],
+            jd1: vec![0.0; d1],
+            j1: vec![0.0; d1 * n],
             grad: vec![0.0; d1],
             l1: vec![0.0; d1 * d1],
             m1: vec![0.0; d1 * d1],
-            l2: vec![0.0; n * n],
-            m2: vec![0.0; n * n],
-            m1j1: vec![0.0; d1 * n],
+            l2: vec![0.0; if fabric { n * n } else { 0 }],
             w: vec![0.0; d1],
             wf: vec![0.0; d1],
-            mt: vec![0.0; n * n],
+            mt: vec![0.0; if fabric { n * n } else { 0 }],
             rhs: vec![0.0; 2 * n],
-            stack: MemBuffer::new(req),
-            qdd: vec![0.0; n],
             damping: 0.0,
         }
     }
@@ -198,19 +260,32 @@ impl Policy {
         qd: &[f64],
         p: &[f64],
     ) -> Result<(), EvalError> {
+        self.evaluate(&mut d.work, &mut d.tape, &mut d.qdd, q, qd, p)?;
+        d.damping = d.tape.damping;
+        Ok(())
+    }
+
+    /// [`Policy::acceleration`] with the workspace in its two parts: `qdd` receives the
+    /// acceleration, `tape` what the reverse mode needs. Allocation-free.
+    pub fn evaluate(
+        &self,
+        w: &mut PolicyWork,
+        t: &mut PolicyTape,
+        qdd: &mut [f64],
+        q: &[f64],
+        qd: &[f64],
+        p: &[f64],
+    ) -> Result<(), EvalError> {
         check_len("q", q, self.n)?;
         check_len("qd", qd, self.n)?;
         check_len("p", p, self.np)?;
+        check_len("qdd", qdd, self.n)?;
+        t.damping = 0.0;
         match self.file.kind {
-            PolicyKind::Nn => self.nn(d, q, qd, p),
-            PolicyKind::Ngf | PolicyKind::Rmp => self.fabric(d, q, qd, p)?,
+            PolicyKind::Nn => self.nn(w, t, qdd, q, qd, p),
+            PolicyKind::Ngf | PolicyKind::Rmp => self.fabric(w, t, qdd, q, qd, p)?,
         }
-        d.damping = if self.file.kind == PolicyKind::Ngf {
-            d.damping
-        } else {
-            0.0
-        };
-        if d.qdd.iter().all(|v| v.is_finite()) {
+        if qdd.iter().all(|v| v.is_finite()) {
             Ok(())
         } else {
             Err(EvalError::NonFinite {
@@ -219,27 +294,43 @@ impl Policy {
         }
     }
 
-    fn nn(&self, d: &mut PolicyData, q: &[f64], qd: &[f64], p: &[f64]) {
-        concat3(&mut d.u_config_vel, q, qd, p);
-        self.net(0).forward(&d.u_config_vel, &mut d.scratch[0]);
-        d.qdd.copy_from_slice(d.scratch[0].output());
+    fn nn(
+        &self,
+        w: &mut PolicyWork,
+        t: &mut PolicyTape,
+        qdd: &mut [f64],
+        q: &[f64],
+        qd: &[f64],
+        p: &[f64],
+    ) {
+        concat3(&mut w.u_config_vel, q, qd, p);
+        self.net(0)
+            .forward_record(&w.u_config_vel, &mut t.nets[0], &mut w.active);
+        qdd.copy_from_slice(t.nets[0].output());
     }
 
-    /// The task map: x1, J1 (row-major d1 x n), Jd1 qd, xd1.
-    fn task_space(&self, d: &mut PolicyData, q: &[f64], qd: &[f64]) -> Result<(), EvalError> {
+    /// The task map: x1, J1 (row-major d1 x n), Jd1 qd, xd1, and the palm chain's record.
+    fn task_space(
+        &self,
+        w: &mut PolicyWork,
+        t: &mut PolicyTape,
+        q: &[f64],
+        qd: &[f64],
+    ) -> Result<(), EvalError> {
         let (n, k) = (self.n, self.k);
         // only the palm's path: the hand's links come after it in topological order
-        forward_velocities_to(&self.model, &mut d.kin, self.palm, q, qd)?;
-        point_jacobian(&self.model, &d.kin, self.palm, &mut d.jpalm)?;
+        forward_velocities_to(&self.model, &mut w.kin, self.palm, q, qd)?;
+        point_jacobian(&self.model, &w.kin, self.palm, &mut w.jpalm)?;
+        self.palm_chain.record(&w.kin, &mut t.chain);
         let (basis, mean) = (&self.file.pca_basis, &self.file.pca_mean);
-        let palm = d.kin.pos[self.palm.0];
-        let acc = d.kin.acc[self.palm.0];
-        d.j1.fill(0.0);
+        let palm = w.kin.pos[self.palm.0];
+        let acc = w.kin.acc[self.palm.0];
+        t.j1.fill(0.0);
         for r in 0..3 {
-            d.x1[r] = palm[r];
-            d.jd1[r] = acc[r];
+            w.x1[r] = palm[r];
+            t.jd1[r] = acc[r];
             for c in 0..n {
-                d.j1[r * n + c] = d.jpalm[(r, c)];
+                t.j1[r * n + c] = w.jpalm[(r, c)];
             }
         }
         for r in 0..k {
@@ -247,114 +338,120 @@ impl Policy {
             for (i, &h) in self.hand_idx.iter().enumerate() {
                 let e = basis[i * k + r];
                 x += e * (q[h] - mean[i]);
-                d.j1[(3 + r) * n + h] = e;
+                t.j1[(3 + r) * n + h] = e;
             }
-            d.x1[3 + r] = x;
-            d.jd1[3 + r] = 0.0;
+            w.x1[3 + r] = x;
+            t.jd1[3 + r] = 0.0;
         }
         for r in 0..self.d1 {
-            d.xd1[r] = dot(&d.j1[r * n..(r + 1) * n], qd);
+            t.xd1[r] = dot(&t.j1[r * n..(r + 1) * n], qd);
         }
         Ok(())
     }
 
     fn fabric(
         &self,
-        d: &mut PolicyData,
+        w: &mut PolicyWork,
+        t: &mut PolicyTape,
+        qdd: &mut [f64],
         q: &[f64],
         qd: &[f64],
         p: &[f64],
     ) -> Result<(), EvalError> {
         let (n, d1) = (self.n, self.d1);
         let ngf = self.file.kind == PolicyKind::Ngf;
-        self.task_space(d, q, qd)?;
-        concat3(&mut d.u_task_vel, &d.x1, &d.xd1, p);
-        concat3(&mut d.u_config_vel, q, qd, p);
+        self.task_space(w, t, q, qd)?;
+        concat3(&mut w.u_task_vel, &w.x1, &t.xd1, p);
+        concat3(&mut w.u_config_vel, q, qd, p);
 
         // Task-space term (w = M1 (pi1 + Jd1 qd)) and, for NGF, the potential (wf).
-        self.net(2).forward(&d.u_task_vel, &mut d.scratch[2]);
-        metric_from_raw(d.scratch[2].output(), d1, &mut d.l1, &mut d.m1);
+        self.net(2)
+            .forward_record(&w.u_task_vel, &mut t.nets[2], &mut w.active);
+        metric_from_raw(t.nets[2].output(), d1, &mut t.l1, &mut t.m1);
         if ngf {
-            concat2(&mut d.u_task, &d.x1, p);
-            self.net(0).forward(&d.u_task, &mut d.scratch[0]);
-            self.net(0).norm_gradient(&mut d.scratch[0], 0, &mut d.grad);
-            let speed2 = dot(&d.xd1, &d.xd1);
+            concat2(&mut w.u_task, &w.x1, p);
+            let net = self.net(0);
+            net.forward_record(&w.u_task, &mut t.nets[0], &mut w.active);
+            net.norm_gradient_record(&mut t.nets[0], &mut w.active, &w.zeros, 0, &mut t.grad);
+            let speed2 = dot(&t.xd1, &t.xd1);
             for r in 0..d1 {
-                d.wf[r] = d.grad[r] + d.jd1[r];
-                d.grad[r] = d.scratch[0].output()[r] * speed2 + d.jd1[r];
+                t.wf[r] = t.grad[r] + t.jd1[r];
+                t.grad[r] = t.nets[0].output()[r] * speed2 + t.jd1[r];
             }
         } else {
-            self.net(0).forward(&d.u_task_vel, &mut d.scratch[0]);
+            self.net(0)
+                .forward_record(&w.u_task_vel, &mut t.nets[0], &mut w.active);
             for r in 0..d1 {
-                d.grad[r] = d.scratch[0].output()[r] + d.jd1[r];
+                t.grad[r] = t.nets[0].output()[r] + t.jd1[r];
             }
         }
-        matvec(&d.m1, d1, &d.grad, &mut d.w);
+        matvec(&t.m1, d1, &t.grad, &mut t.w);
         if ngf {
-            d.grad.copy_from_slice(&d.wf);
-            matvec(&d.m1, d1, &d.grad, &mut d.wf);
+            t.grad.copy_from_slice(&t.wf);
+            matvec(&t.m1, d1, &t.grad, &mut t.wf);
         }
 
         // Configuration-space term: ft2 = M2 pi2 (or M2 a2 for RMP); J2 = I, Jd2 qd = 0.
-        self.net(3).forward(&d.u_config_vel, &mut d.scratch[3]);
-        metric_from_raw(d.scratch[3].output(), n, &mut d.l2, &mut d.m2);
-        let accel2 = if ngf {
-            concat2(&mut d.u_config, q, p);
-            self.net(1).forward(&d.u_config, &mut d.scratch[1]);
+        self.net(3)
+            .forward_record(&w.u_config_vel, &mut t.nets[3], &mut w.active);
+        metric_from_raw(t.nets[3].output(), n, &mut t.l2, &mut w.m2);
+        if ngf {
+            concat2(&mut w.u_config, q, p);
+            self.net(1)
+                .forward_record(&w.u_config, &mut t.nets[1], &mut w.active);
             let speed2 = dot(qd, qd);
-            d.qdd
-                .iter_mut()
-                .zip(d.scratch[1].output())
+            qdd.iter_mut()
+                .zip(t.nets[1].output())
                 .for_each(|(a, h)| *a = h * speed2);
-            &d.qdd
         } else {
-            self.net(1).forward(&d.u_config_vel, &mut d.scratch[1]);
-            d.qdd.copy_from_slice(d.scratch[1].output());
-            &d.qdd
-        };
+            self.net(1)
+                .forward_record(&w.u_config_vel, &mut t.nets[1], &mut w.active);
+            qdd.copy_from_slice(t.nets[1].output());
+        }
+        let accel2 = &*qdd;
 
         // Pullback: Mt = c * J1^T M1 J1 + M2 (c = 2 for NGF: Mt_f = Mt_1), ft = J1^T w + M2 a2.
         // J1 is sparse (palm rows touch the arm, eigenspace rows the hand), so Mt is built
         // from rows of A = M1 J1 weighted by the non-zero entries of J1.
         for r in 0..d1 {
-            let a = &mut d.m1j1[r * n..(r + 1) * n];
+            let a = &mut w.m1j1[r * n..(r + 1) * n];
             a.fill(0.0);
             for s in 0..d1 {
-                let m = d.m1[r * d1 + s];
-                for (ac, &j) in a.iter_mut().zip(&d.j1[s * n..(s + 1) * n]) {
+                let m = t.m1[r * d1 + s];
+                for (ac, &j) in a.iter_mut().zip(&t.j1[s * n..(s + 1) * n]) {
                     *ac += m * j;
                 }
             }
         }
         let scale = if ngf { 2.0 } else { 1.0 };
-        d.mt.copy_from_slice(&d.m2);
+        t.mt.copy_from_slice(&w.m2);
         for r in 0..d1 {
-            let a = &d.m1j1[r * n..(r + 1) * n];
+            let a = &w.m1j1[r * n..(r + 1) * n];
             for i in 0..n {
-                let jri = d.j1[r * n + i];
+                let jri = t.j1[r * n + i];
                 if jri != 0.0 {
                     let c = scale * jri;
-                    for (mt, &av) in d.mt[i * n..(i + 1) * n].iter_mut().zip(a) {
+                    for (mt, &av) in t.mt[i * n..(i + 1) * n].iter_mut().zip(a) {
                         *mt += c * av;
                     }
                 }
             }
         }
         for i in 0..n {
-            let mut ft = dot(&d.m2[i * n..(i + 1) * n], accel2);
+            let mut ft = dot(&w.m2[i * n..(i + 1) * n], accel2);
             let mut ftf = 0.0;
             for r in 0..d1 {
-                ft += d.j1[r * n + i] * d.w[r];
-                ftf += d.j1[r * n + i] * d.wf[r];
+                ft += t.j1[r * n + i] * t.w[r];
+                ftf += t.j1[r * n + i] * t.wf[r];
             }
-            d.rhs[i] = ft;
-            d.rhs[n + i] = if ngf { ftf } else { 0.0 };
+            t.rhs[i] = ft;
+            t.rhs[n + i] = if ngf { ftf } else { 0.0 };
         }
 
         // One factorisation, two solves.
         // Mt is symmetric, so its row-major buffer is also its column-major one.
-        let stack = MemStack::new(&mut d.stack);
-        let mut mt = MatMut::from_column_major_slice_mut(&mut d.mt, n, n);
+        let stack = MemStack::new(&mut w.stack);
+        let mut mt = MatMut::from_column_major_slice_mut(&mut t.mt, n, n);
         llt::factor::cholesky_in_place(
             mt.as_mut(),
             Default::default(),
@@ -365,28 +462,29 @@ impl Policy {
         .map_err(|llt::factor::LltError::NonPositivePivot { index }| {
             EvalError::NotPositiveDefinite(index)
         })?;
-        let rhs = MatMut::from_column_major_slice_mut(&mut d.rhs, n, 2);
+        let rhs = MatMut::from_column_major_slice_mut(&mut t.rhs, n, 2);
         llt::solve::solve_in_place(mt.as_ref(), rhs, Par::Seq, stack);
 
         if !ngf {
             for i in 0..n {
-                d.qdd[i] = -d.rhs[i];
+                qdd[i] = -t.rhs[i];
             }
             return Ok(());
         }
         // Energize (Euclidean energy qd^T qd / 2), then potential and damping.
-        self.net(4).forward(&d.u_config_vel, &mut d.scratch[4]);
-        let b = softplus(d.scratch[4].output()[0]);
-        d.damping = b;
+        self.net(4)
+            .forward_record(&w.u_config_vel, &mut t.nets[4], &mut w.active);
+        let b = softplus(t.nets[4].output()[0]);
+        t.damping = b;
         let qq = dot(qd, qd);
         let proj = if qq > 1e-12 {
-            dot(qd, &d.rhs[..n]) / qq
+            dot(qd, &t.rhs[..n]) / qq
         } else {
             0.0
         };
         for i in 0..n {
-            let a_geo = d.rhs[i] - qd[i] * proj;
-            d.qdd[i] = -a_geo - d.rhs[n + i] - b * qd[i];
+            let a_geo = t.rhs[i] - qd[i] * proj;
+            qdd[i] = -a_geo - t.rhs[n + i] - b * qd[i];
         }
         Ok(())
     }

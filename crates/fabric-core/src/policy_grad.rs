@@ -1,7 +1,7 @@
 //! Reverse mode of Algorithm 1 (training engine): given the adjoint of one acceleration
 //! `qdd(q, qd, p)`, the adjoints of `q`, `qd` and of every network parameter.
 //!
-//! It reads the intermediates that [`Policy::acceleration`] left in its [`PolicyData`] (the
+//! It reads the intermediates that [`Policy::evaluate`] left in its [`PolicyTape`] (the
 //! forward pass is the runtime's own, not a copy): network activations, the metrics and their
 //! factors, the factorised `Mt` and the two solutions. Every derivative is exact:
 //!
@@ -19,10 +19,10 @@ use faer::linalg::cholesky::llt;
 use faer::{MatMut, MatRef, Par};
 use nalgebra::Vector3;
 
-use crate::kinematics_grad::{PointChain, PointChainScratch};
+use crate::kinematics_grad::PointChainScratch;
 use crate::metric::tril_len;
 use crate::mlp_grad::MlpGradScratch;
-use crate::policy::{Policy, PolicyData};
+use crate::policy::{Policy, PolicyTape};
 use crate::policy_file::PolicyKind;
 
 /// Where each network's parameters sit in a flat parameter (or gradient) vector: the kind's
@@ -57,7 +57,7 @@ impl ParameterLayout {
 /// Every buffer of one reverse step (allocated once; the step allocates nothing).
 pub struct PolicyGradScratch {
     nets: Vec<MlpGradScratch>,
-    chain: Option<(PointChain, PointChainScratch)>,
+    chain: PointChainScratch,
     /// Input adjoints per network (its input width).
     u_bar: Vec<Vec<f64>>,
     x1_bar: Vec<f64>,
@@ -99,14 +99,10 @@ impl Policy {
     /// them at [`Policy::flush_gradient`] (one matrix product per layer).
     pub fn grad_scratch_for(&self, steps: usize) -> Result<PolicyGradScratch, String> {
         let (n, d1) = (self.n, self.d1);
-        let chain = match self.file.kind {
-            PolicyKind::Nn => None,
-            _ => {
-                let c = PointChain::new(&self.model, self.palm)?;
-                let s = c.scratch();
-                Some((c, s))
-            }
-        };
+        if self.file.kind != PolicyKind::Nn {
+            self.palm_chain.check_revolute(&self.model)?;
+        }
+        let chain = self.palm_chain.scratch();
         let nets = (0..self.net_names().len())
             .map(|s| self.net(s))
             .collect::<Vec<_>>();
@@ -162,14 +158,13 @@ impl Policy {
         }
     }
 
-    /// Reverse mode of the last [`Policy::acceleration`] at `(q, qd)` (whose intermediates
-    /// are in `d`): given `a_bar`, the adjoint of `qdd`, *writes* the adjoints of `q` and `qd`
+    /// Reverse mode of the [`Policy::evaluate`] at `(q, qd)` whose intermediates are in `d`: given `a_bar`, the adjoint of `qdd`, *writes* the adjoints of `q` and `qd`
     /// into `q_bar`, `qd_bar` and *adds* the parameter gradient to `grad` (laid out by
     /// [`ParameterLayout`], weights transposed as in [`crate::mlp_grad`]). Allocation-free.
     #[allow(clippy::too_many_arguments)]
     pub fn acceleration_backward(
         &self,
-        d: &PolicyData,
+        d: &PolicyTape,
         q: &[f64],
         qd: &[f64],
         a_bar: &[f64],
@@ -185,7 +180,7 @@ impl Policy {
         if self.file.kind == PolicyKind::Nn {
             let u = &mut s.u_bar[0];
             self.net(0).backward(
-                &d.scratch[0],
+                &d.nets[0],
                 a_bar,
                 &mut grad[layout.range(0)],
                 u,
@@ -201,7 +196,7 @@ impl Policy {
     #[allow(clippy::too_many_arguments)]
     fn fabric_backward(
         &self,
-        d: &PolicyData,
+        d: &PolicyTape,
         q: &[f64],
         qd: &[f64],
         a_bar: &[f64],
@@ -234,11 +229,11 @@ impl Policy {
                 }
             }
             // b = softplus(raw): d b / d raw = logistic(raw)
-            let raw = d.scratch[4].output()[0];
+            let raw = d.nets[4].output()[0];
             let raw_bar = -c / (1.0 + (-raw).exp());
             let u = &mut s.u_bar[4];
             self.net(4).backward(
-                &d.scratch[4],
+                &d.nets[4],
                 &[raw_bar],
                 &mut grad[layout.range(4)],
                 u,
@@ -283,7 +278,7 @@ impl Policy {
             s.y1[r] = if ngf { dot(row, x1) } else { 0.0 };
         }
         let speed1 = dot(&d.xd1, &d.xd1);
-        let h1 = d.scratch[0].output();
+        let h1 = d.nets[0].output();
         let vf = &d.grad; // NGF: g + Jd1 qd (unused for RMP)
         for r in 0..d1 {
             let v = if ngf { h1[r] * speed1 } else { h1[r] } + d.jd1[r];
@@ -311,13 +306,14 @@ impl Policy {
         for r in 0..d1 {
             s.jd1_bar[r] = s.v_bar[r] + s.vf_bar[r];
         }
-        let a2_net = d.scratch[1].output();
+        let a2_net = d.nets[1].output();
         for i in 0..n {
             s.a2[i] = if ngf { a2_net[i] * qq } else { a2_net[i] };
             s.a2_x0[i] = s.a2[i] - x0[i];
             s.neg_x1[i] = -x1[i];
         }
-        matvec(&d.m2, n, ft_bar, &mut s.a2_bar);
+        // a2_bar = M2 ft_bar = L2 (L2^T ft_bar), from the factor the tape keeps
+        lower_times_upper(&d.l2, n, ft_bar, &mut s.lt_u[..n], &mut s.a2_bar);
 
         // Metrics -> raw network outputs -> the metric networks.
         s.x1_bar.fill(0.0);
@@ -325,7 +321,7 @@ impl Policy {
         raw_adjoint_rank2(
             [(&s.w_bar, &s.v1), (&s.wf_bar, &s.vf1)],
             &d.l1,
-            d.scratch[2].output(),
+            d.nets[2].output(),
             d1,
             &mut s.raw1_bar,
             &mut s.lt_u,
@@ -333,7 +329,7 @@ impl Policy {
         {
             let u = &mut s.u_bar[2];
             self.net(2).backward(
-                &d.scratch[2],
+                &d.nets[2],
                 &s.raw1_bar,
                 &mut grad[layout.range(2)],
                 u,
@@ -347,7 +343,7 @@ impl Policy {
         raw_adjoint_rank2(
             [(ft_bar, &s.a2_x0), (ftf_bar, &s.neg_x1)],
             &d.l2,
-            d.scratch[3].output(),
+            d.nets[3].output(),
             n,
             &mut s.raw2_bar,
             &mut s.lt_u,
@@ -355,7 +351,7 @@ impl Policy {
         {
             let u = &mut s.u_bar[3];
             self.net(3).backward(
-                &d.scratch[3],
+                &d.nets[3],
                 &s.raw2_bar,
                 &mut grad[layout.range(3)],
                 u,
@@ -380,7 +376,7 @@ impl Policy {
             }
             let range = layout.range(0);
             self.net(0).norm_gradient_backward(
-                &d.scratch[0],
+                &d.nets[0],
                 0,
                 &s.vf_bar,
                 &mut grad[range.clone()],
@@ -389,7 +385,7 @@ impl Policy {
             );
             let u = &mut s.u_bar[0];
             self.net(0)
-                .backward(&d.scratch[0], hb, &mut grad[range], u, &mut s.nets[0]);
+                .backward(&d.nets[0], hb, &mut grad[range], u, &mut s.nets[0]);
             for r in 0..d1 {
                 s.x1_bar[r] += u[r];
             }
@@ -404,7 +400,7 @@ impl Policy {
             }
             let u = &mut s.u_bar[1];
             self.net(1).backward(
-                &d.scratch[1],
+                &d.nets[1],
                 hb,
                 &mut grad[layout.range(1)],
                 u,
@@ -416,7 +412,7 @@ impl Policy {
         } else {
             let u = &mut s.u_bar[0];
             self.net(0).backward(
-                &d.scratch[0],
+                &d.nets[0],
                 &s.v_bar,
                 &mut grad[layout.range(0)],
                 u,
@@ -428,7 +424,7 @@ impl Policy {
             }
             let u = &mut s.u_bar[1];
             self.net(1).backward(
-                &d.scratch[1],
+                &d.nets[1],
                 &s.a2_bar,
                 &mut grad[layout.range(1)],
                 u,
@@ -461,19 +457,15 @@ impl Policy {
             }
             q_bar[h] += acc;
         }
-        let (chain, cs) = s
-            .chain
-            .as_mut()
-            .expect("task-space policies have a palm chain");
-        chain.backward(
-            &d.kin,
+        self.palm_chain.backward(
+            &d.chain,
             qd,
             Vector3::new(s.x1_bar[0], s.x1_bar[1], s.x1_bar[2]),
             &s.j1_bar[..3 * n],
             Vector3::new(s.jd1_bar[0], s.jd1_bar[1], s.jd1_bar[2]),
             q_bar,
             qd_bar,
-            cs,
+            &mut s.chain,
         );
     }
 }
@@ -515,6 +507,20 @@ fn raw_adjoint_rank2(
             };
             idx += 1;
         }
+    }
+}
+
+/// `out = L (L^T x)` for `lt` = `L^T` row-major (d x d, L lower triangular); `tmp` has d values.
+fn lower_times_upper(lt: &[f64], d: usize, x: &[f64], tmp: &mut [f64], out: &mut [f64]) {
+    for j in 0..d {
+        tmp[j] = dot(&lt[j * d + j..(j + 1) * d], &x[j..d]);
+    }
+    for i in 0..d {
+        let mut acc = 0.0;
+        for j in 0..=i {
+            acc += lt[j * d + i] * tmp[j];
+        }
+        out[i] = acc;
     }
 }
 

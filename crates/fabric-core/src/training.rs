@@ -10,9 +10,9 @@
 //! `Delta = sqrt(sum |fk(q_t) - fk(q^_t)|^2 / S)` (eq. 12) comes with it. The policy is not
 //! evaluated at a demonstration's last two states (nothing depends on their acceleration).
 //!
-//! Layout of the work: one demonstration at a time per worker, the forward rollout keeping
-//! every step's [`PolicyData`] (the runtime's own forward pass and workspace) as the tape, then
-//! the reverse sweep. Workers take demonstrations longest first from a shared counter; each
+//! Layout of the work: one demonstration at a time per worker, the forward rollout (the
+//! runtime's own [`Policy::evaluate`]) keeping every step's [`PolicyTape`], then the reverse
+//! sweep. Workers take demonstrations longest first from a shared counter; each
 //! demonstration's gradient lands in its own slot and the slots are summed in the batch's
 //! order, so the result is bitwise the same for any number of threads. Everything is allocated
 //! by [`TrainingBatch::new`]; with one thread, [`TrainingBatch::evaluate`] allocates nothing
@@ -30,7 +30,7 @@ use crate::jacobian::point_jacobian;
 use crate::kinematics::forward_kinematics;
 use crate::mlp_grad::gradient_to_torch_layout;
 use crate::model::FrameId;
-use crate::policy::{Policy, PolicyData};
+use crate::policy::{Policy, PolicyTape, PolicyWork};
 use crate::policy_grad::{ParameterLayout, PolicyGradScratch};
 
 /// How a rollout's initial velocity is chosen (the trainer's `initial_velocity`).
@@ -93,7 +93,9 @@ struct DemoResult {
 
 /// A worker's buffers: the tape of one rollout and the reverse step's scratch.
 struct Worker {
-    tapes: Vec<PolicyData>,
+    work: PolicyWork,
+    tapes: Vec<PolicyTape>,
+    qdd: Vec<f64>,
     q: Vec<f64>,
     qd: Vec<f64>,
     lam_q: Vec<f64>,
@@ -231,9 +233,11 @@ impl TrainingBatch {
         let workers = (0..threads.min(demos.len()))
             .map(|_| {
                 Ok(Mutex::new(Worker {
+                    work: policy.work(),
                     tapes: (0..t_max.saturating_sub(1))
-                        .map(|_| policy.data())
+                        .map(|_| policy.tape())
                         .collect(),
+                    qdd: vec![0.0; n],
                     q: vec![0.0; (t_max + 1) * n],
                     qd: vec![0.0; (t_max + 1) * n],
                     lam_q: vec![0.0; n],
@@ -241,9 +245,7 @@ impl TrainingBatch {
                     q_bar: vec![0.0; n],
                     qd_bar: vec![0.0; n],
                     a_bar: vec![0.0; n],
-                    grad_scratch: policy
-                        .grad_scratch_for(t_max)
-                        .map_err(TrainError::Input)?,
+                    grad_scratch: policy.grad_scratch_for(t_max).map_err(TrainError::Input)?,
                     kin: Data::new(&model),
                     jf: DMatrix::zeros(3, n),
                 }))
@@ -447,13 +449,13 @@ impl TrainingBatch {
             if t + 1 < steps {
                 let tape = &mut w.tapes[t];
                 let (q, qd) = (&w.q[t * n..(t + 1) * n], &w.qd[t * n..(t + 1) * n]);
-                if let Err(e) = policy.acceleration(tape, q, qd, &d.p) {
+                if let Err(e) = policy.evaluate(&mut w.work, tape, &mut w.qdd, q, qd, &d.p) {
                     r.error = Some((t, e));
                     return;
                 }
                 let (done, next) = w.qd.split_at_mut((t + 1) * n);
                 for j in 0..n {
-                    next[j] = done[t * n + j] + tape.qdd[j] * dt;
+                    next[j] = done[t * n + j] + w.qdd[j] * dt;
                 }
             }
         }

@@ -15,14 +15,17 @@ const FRAMES: [&str; 5] = ["palm", "index_tip", "middle_tip", "ring_tip", "thumb
 fn closed_form_jdot_qdot_equals_the_sweep() {
     let model = common::kuka_allegro();
     let palm = model.frame_id("palm").unwrap();
-    let chain = PointChain::new(&model, palm).unwrap();
+    let chain = PointChain::new(&model, palm);
+    chain.check_revolute(&model).unwrap();
     let mut s = chain.scratch();
     let mut data = Data::new(&model);
+    let mut state = vec![Vector3::zeros(); chain.state_len()];
     let mut rng = common::Rng(3);
     for _ in 0..20 {
         let (q, qd) = (rng.vec(23, -2.0, 2.0), rng.vec(23, -3.0, 3.0));
         forward_velocities(&model, &mut data, &q, &qd).unwrap();
-        let got = chain.jdot_qdot(&data, &qd, &mut s);
+        chain.record(&data, &mut state);
+        let got = chain.jdot_qdot(&state, &qd, &mut s);
         assert!(
             (got - data.acc[palm.0]).norm() < 1e-12,
             "{got} vs {}",
@@ -38,7 +41,7 @@ fn point_chain_backward_matches_finite_differences() {
     let model = common::kuka_allegro();
     let n = model.dof();
     let palm = model.frame_id("palm").unwrap();
-    let chain = PointChain::new(&model, palm).unwrap();
+    let chain = PointChain::new(&model, palm);
     let mut s = chain.scratch();
     let mut data = Data::new(&model);
     let mut jm = DMatrix::zeros(3, n);
@@ -60,8 +63,10 @@ fn point_chain_backward_matches_finite_differences() {
     };
     let mut data2 = Data::new(&model);
     forward_velocities(&model, &mut data2, &q, &qd).unwrap();
+    let mut state = vec![Vector3::zeros(); chain.state_len()];
+    chain.record(&data2, &mut state);
     let (mut qb, mut qdb) = (vec![0.0; n], vec![0.0; n]);
-    chain.backward(&data2, &qd, xb, &jb, jdb, &mut qb, &mut qdb, &mut s);
+    chain.backward(&state, &qd, xb, &jb, jdb, &mut qb, &mut qdb, &mut s);
     let h = 1e-6;
     for j in 0..n {
         let (mut qp, mut qm) = (q.clone(), q.clone());
