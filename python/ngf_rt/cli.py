@@ -40,15 +40,15 @@ def robot_info(urdf: Path | None) -> None:
 
 
 @main.command()
-@click.option("--demos", default=4, show_default=True, help="Training demonstrations.")
-@click.option("--test", "n_test", default=2, show_default=True, help="Held-out demonstrations.")
-@click.option("--epochs", default=20, show_default=True, help="Training epochs (paper: 2000).")
+@click.option("--demos", default=10, show_default=True, help="Training demonstrations.")
+@click.option("--test", "n_test", default=4, show_default=True, help="Held-out demonstrations.")
+@click.option("--epochs", default=200, show_default=True, help="Training epochs (paper: 2000).")
 @click.option("--seed", default=0, show_default=True)
 @click.option(
     "--threads",
-    default=1,
-    show_default=True,
-    help="torch threads (small tensors: one is fastest, and far faster on a busy machine).",
+    type=int,
+    default=None,
+    help="Training engine worker threads (default: every core; the result does not depend on it).",
 )
 @click.option(
     "-o",
@@ -57,20 +57,23 @@ def robot_info(urdf: Path | None) -> None:
     default=Path("runs/quickstart"),
     show_default=True,
 )
-def quickstart(demos: int, n_test: int, epochs: int, seed: int, threads: int, out: Path) -> None:
+def quickstart(
+    demos: int, n_test: int, epochs: int, seed: int, threads: int | None, out: Path
+) -> None:
     """The main job, end to end, on the built-in default (the pick task, kuka_allegro).
 
-    Generates demonstrations, trains a small NGF (hidden (64, 32)) in torch, exports it, runs it
-    in the Rust runtime and prints the imitation error (Delta, eq. 12, on the training and the
-    held-out demonstrations, before and after training) and the runtime's step latency. The
-    defaults take about a minute on two cores; the paper's settings are `ngf train`'s.
+    Generates demonstrations, trains a small NGF (hidden (64, 32); the loss and its exact
+    gradient from the Rust training engine, torch's Adam), exports it, runs it in the Rust
+    runtime and prints the imitation error (Delta, eq. 12, on the training and the held-out
+    demonstrations, before and after training) and the runtime's step latency. The defaults
+    take well under a minute on two cores; the paper's settings are `ngf train`'s.
     """
     import torch
 
     from ngf_rt.demos import generate, save_demos
     from ngf_rt.train import TrainConfig, Trainer, evaluate
 
-    torch.set_num_threads(max(1, threads))
+    torch.set_num_threads(1)  # torch only runs Adam here: small tensors, one thread
     out.mkdir(parents=True, exist_ok=True)
     robot = ngf_rt.Robot(ngf_rt.default_urdf())
     t0 = time.perf_counter()
@@ -82,7 +85,7 @@ def quickstart(demos: int, n_test: int, epochs: int, seed: int, threads: int, ou
     )
 
     config = TrainConfig(policy="ngf", task="pick", epochs=epochs, seed=seed, hidden=(64, 32))
-    trainer = Trainer(config, robot, data)
+    trainer = Trainer(config, robot, data, threads=threads)
     before = out / "untrained.safetensors"
     trainer.export(before)
     t0 = time.perf_counter()

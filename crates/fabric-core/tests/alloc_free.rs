@@ -111,6 +111,53 @@ fn policy_steps_do_not_allocate() {
     }
 }
 
+/// The training engine allocates at batch construction only: with one worker, a whole
+/// evaluation (rollouts with tapes, loss, reverse sweeps, batched weight gradients,
+/// reduction) allocates nothing. (With more workers only the scoped threads' spawning does.)
+#[test]
+fn training_evaluations_do_not_allocate() {
+    let model = common::kuka_allegro();
+    let mut rng = common::Rng(6);
+    for kind in ["ngf", "rmp", "nn"] {
+        let bytes = common::random_policy(&model, kind, &[32, 16], 4, 1.0);
+        let policy = fabric_core::Policy::from_bytes(&bytes, &model, None).unwrap();
+        let demos: Vec<Vec<f64>> = [9usize, 5, 7]
+            .iter()
+            .map(|&t| {
+                let start = rng.vec(23, -0.5, 0.5);
+                (0..=t)
+                    .flat_map(|s| start.iter().map(move |v| v + 0.01 * s as f64))
+                    .collect()
+            })
+            .collect();
+        let feats: Vec<Vec<f64>> = (0..3).map(|_| rng.vec(14, -1.0, 1.0)).collect();
+        let qr: Vec<&[f64]> = demos.iter().map(|v| v.as_slice()).collect();
+        let pr: Vec<&[f64]> = feats.iter().map(|v| v.as_slice()).collect();
+        let frames = ["palm", "index_tip", "middle_tip", "ring_tip", "thumb_tip"];
+        let mut batch = fabric_core::TrainingBatch::new(
+            policy,
+            &qr,
+            &pr,
+            0.1,
+            fabric_core::InitialVelocity::Difference,
+            &frames,
+            1,
+        )
+        .unwrap();
+        let mut params = vec![0.0; batch.parameter_count()];
+        batch.parameters(&mut params);
+        let mut grad = vec![0.0; params.len()];
+        batch.evaluate(&params, &mut grad).unwrap(); // warm (the GEMM kernels' first call)
+        let before = allocations();
+        for _ in 0..3 {
+            batch.evaluate(&params, &mut grad).unwrap();
+        }
+        let after = allocations();
+        assert!(grad.iter().all(|g| g.is_finite()));
+        assert_eq!(after - before, 0, "{kind}: {} allocations", after - before);
+    }
+}
+
 #[test]
 fn the_counter_sees_allocations() {
     let before = allocations();

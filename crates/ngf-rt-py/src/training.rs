@@ -57,8 +57,9 @@ impl TrainingBatch {
         for (i, d) in demos_q.iter().enumerate() {
             if d.shape()[1] != n {
                 return Err(PyValueError::new_err(format!(
-                    "demonstration {i}: q has shape {:?}, expected (T + 1, {n})",
-                    d.shape()
+                    "demonstration {i}: q has shape ({}, {}), expected (T + 1, {n})",
+                    d.shape()[0],
+                    d.shape()[1]
                 )));
             }
         }
@@ -70,9 +71,10 @@ impl TrainingBatch {
         let np = policy.n_features();
         if features.shape() != [qs.len(), np] {
             return Err(PyValueError::new_err(format!(
-                "features has shape {:?}, expected ({}, {np}): one row of the policy's {np} \
-                 features per demonstration",
-                features.shape(),
+                "features has shape ({}, {}), expected ({}, {np}): one row of the policy's \
+                 {np} features per demonstration",
+                features.shape()[0],
+                features.shape()[1],
                 qs.len()
             )));
         }

@@ -146,17 +146,24 @@ def _latest_checkpoint(path: Path) -> Path:
     help="qd_0 of each rollout: the demo's forward difference, or rest.",
 )
 @click.option(
+    "--engine",
+    type=click.Choice(["rust", "torch"]),
+    default=None,
+    help="rust: the Rust core's exact BPTT (ngf, rmp, nn; float64; the default for them); "
+    "torch: autograd through the torch policies (every kind; --dtype/--compile).",
+)
+@click.option(
     "--threads",
     type=int,
-    default=1,
-    show_default=True,
-    help="torch intra-op threads (small tensors: one is usually fastest).",
+    default=None,
+    help="Rust engine: worker threads (default: every core; results do not depend on it). "
+    "torch: intra-op threads (default 1: small tensors run fastest on one).",
 )
 @click.option(
     "--compile",
     "use_compile",
     is_flag=True,
-    help="torch.compile the policy step (ngf, rmp, nn; compiling takes minutes).",
+    help="torch engine: torch.compile the policy step (ngf, rmp, nn; compiling takes minutes).",
 )
 @click.option(
     "-o",
@@ -178,7 +185,8 @@ def train_command(
     resume: Path | None,
     dtype: str,
     initial_velocity: str,
-    threads: int,
+    engine: str | None,
+    threads: int | None,
     use_compile: bool,
     out: Path,
 ) -> None:
@@ -193,26 +201,31 @@ def train_command(
     from ngf_rt.train.metrics import evaluate
     from ngf_rt.train.trainer import EXPORTABLE, TrainConfig, Trainer
 
-    if threads:
-        torch.set_num_threads(threads)
+    torch.set_num_threads(threads or 1)
     robot, ds = _load(data, task)
     out.mkdir(parents=True, exist_ok=True)
     ckpt_dir = out / "checkpoints"
     if resume is not None:
-        trainer = Trainer.resume(_latest_checkpoint(resume), robot, ds, epochs=epochs)
-    else:
-        cfg = TrainConfig(
-            policy=policy,
-            task=ds.task,
-            epochs=epochs,
-            lr=lr,
-            seed=seed,
-            demos=demos,
-            dtype=dtype,
-            initial_velocity=initial_velocity,
-            compile=use_compile,
+        trainer = Trainer.resume(
+            _latest_checkpoint(resume), robot, ds, epochs=epochs, threads=threads
         )
-        trainer = Trainer(cfg, robot, ds)
+    else:
+        try:
+            cfg = TrainConfig(
+                policy=policy,
+                task=ds.task,
+                epochs=epochs,
+                lr=lr,
+                seed=seed,
+                demos=demos,
+                dtype=dtype,
+                initial_velocity=initial_velocity,
+                compile=use_compile,
+                engine=engine,
+            )
+        except ValueError as e:  # e.g. --engine rust with an lstm, or with --dtype float32
+            raise click.UsageError(str(e)) from e
+        trainer = Trainer(cfg, robot, ds, threads=threads)
     cfg = trainer.config
     log_path = out / "train.log"
     hist_path = out / "history.csv"
@@ -531,12 +544,18 @@ def eval_command(
     type=int,
     default=1,
     show_default=True,
-    help="Runs in parallel (processes, one torch thread each).",
+    help="Runs in parallel (processes, one thread each; with 1, the Rust engine uses every core).",
 )
 @click.option(
     "--dtype", type=click.Choice(["float64", "float32"]), default="float64", show_default=True
 )
 @click.option("--compile", "use_compile", is_flag=True, help="torch.compile ngf/rmp/nn steps.")
+@click.option(
+    "--engine",
+    type=click.Choice(["rust", "torch"]),
+    default=None,
+    help="Training engine of ngf/rmp/nn (default: rust; lstm/ndp always train in torch).",
+)
 @click.option(
     "-o",
     "--out",
@@ -555,6 +574,7 @@ def study_command(
     jobs: int,
     dtype: str,
     use_compile: bool,
+    engine: str | None,
     out: Path | None,
 ) -> None:
     """Sample-efficiency study: test Delta per policy and number of demonstrations.
@@ -606,6 +626,7 @@ def study_command(
         jobs=jobs,
         dtype=dtype,
         compile=use_compile,
+        engine=engine,
         on_row=on_row,
     )
     table = summarise(rows, policies, sizes, epochs)

@@ -56,6 +56,8 @@ class RunSpec:
     threads: int = 1
     dtype: str = "float64"
     compile: bool = False
+    engine: str | None = None  # None: rust for ngf/rmp/nn (TrainConfig's rule)
+    engine_threads: int | None = None  # rust engine workers (None: every core)
 
 
 @dataclass
@@ -95,9 +97,10 @@ def run_one(spec: RunSpec) -> StudyRow:
         demos=spec.demos,
         dtype=spec.dtype,
         compile=spec.compile and spec.policy in EXPORTABLE,
+        engine=spec.engine if spec.policy in EXPORTABLE else None,
     )
     t0 = time.perf_counter()
-    trainer = Trainer(cfg, robot, ds)
+    trainer = Trainer(cfg, robot, ds, threads=spec.engine_threads)
     try:
         trainer.run()
     except (FloatingPointError, RuntimeError) as e:  # a diverged run is a result, not a crash
@@ -200,6 +203,7 @@ def run_study(
     jobs: int = 1,
     dtype: str = "float64",
     compile: bool = False,
+    engine: str | None = None,
     on_row: Callable[[StudyRow], None] | None = None,
 ) -> list[StudyRow]:
     """Run every (policy, size, seed) not already in `out/results.csv`; return all rows."""
@@ -220,6 +224,8 @@ def run_study(
             task=task,
             dtype=dtype,
             compile=compile,
+            engine=engine,
+            engine_threads=None if jobs <= 1 else 1,
         )
         for n in sizes
         for pol in policies
