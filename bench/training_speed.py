@@ -3,19 +3,27 @@
 One epoch = roll all training demonstrations out (T about 250..370 steps of 1/60 s), the loss,
 full back-propagation through time, one Adam step: `Trainer.step()`. Variants:
 
-    plain      NGFPolicy.forward (tree-walking TorchKinematics, autograd through Cholesky)
-    fast       ngf_rt.train.fast: vectorised palm kinematics, normalisation folded into first
-               layers, Mt = G G^T, one Cholesky solve with a hand-written backward
+    rust       the Rust training engine (`--engine rust`, the default): exact reverse mode of
+               Algorithms 1 and 2 in fabric-core; `--threads` = its worker threads
+    plain      torch engine: NGFPolicy.forward (TorchKinematics, autograd through Cholesky)
+    fast       torch engine, ngf_rt.train.fast evaluators (the torch default before the engine)
     fast-f32   the same in float32 (the exported file is float64 either way)
     compile    fast + torch.compile of the policy step (float64); compile time reported apart
     compile-f32
 
 Each variant runs in its own process (torch state, threads and compile caches stay apart),
-with `--threads` torch threads, for `--epochs` timed epochs after `--warmup` ones.
-The machine is shared: CPU time of the process is reported next to wall time, and the
-median over epochs is what counts.
+for `--epochs` timed epochs after `--warmup` ones; `--threads` is the torch intra-op thread
+count of the torch variants and the worker count of the rust one. The machine is shared:
+CPU time is reported next to wall time, the median over epochs is what counts, and the ratio
+of two variants is only meaningful within one run of this script.
 
-    python bench/training_speed.py --data data/pick.h5 [--demos 80] [--variants plain fast ...]
+The arithmetic floor (docs/training.md): the dense multiply-adds of one epoch (five MLPs
+forward, input-gradient and weight-gradient passes, plus h_task's norm gradient and its
+reverse, over every rollout state), at the rate one core sustains on a dense float64 matrix
+product measured in the same run. The engine skips the inputs a ReLU zeroed, so it can beat
+this "floor"; it says how much arithmetic there is, not what is achievable.
+
+    python bench/training_speed.py --data data/pick.h5 [--demos 80] [--variants rust fast ...]
 """
 
 from __future__ import annotations
@@ -29,12 +37,15 @@ import time
 from pathlib import Path
 
 VARIANTS = {
+    "rust": {"engine": "rust"},
     "plain": {"fast": False, "dtype": "float64", "compile": False},
     "fast": {"fast": True, "dtype": "float64", "compile": False},
     "fast-f32": {"fast": True, "dtype": "float32", "compile": False},
     "compile": {"fast": True, "dtype": "float64", "compile": True},
     "compile-f32": {"fast": True, "dtype": "float32", "compile": True},
 }
+for _v in VARIANTS.values():
+    _v.setdefault("engine", "torch")
 
 
 def worker(args: argparse.Namespace) -> None:
@@ -45,12 +56,13 @@ def worker(args: argparse.Namespace) -> None:
     from ngf_rt.demos import load_demos
     from ngf_rt.train.trainer import TrainConfig, Trainer
 
-    torch.set_num_threads(args.threads)
+    v = VARIANTS[args.worker]
+    rust = v["engine"] == "rust"
+    torch.set_num_threads(1 if rust else args.threads)
     robot = ngf_rt.Robot(ngf_rt.default_urdf())
     ds = load_demos(args.data, robot)
-    v = VARIANTS[args.worker]
     cfg = TrainConfig(policy="ngf", task=ds.task, demos=args.demos, seed=0, **v)
-    trainer = Trainer(cfg, robot, ds)
+    trainer = Trainer(cfg, robot, ds, threads=args.threads if rust else None)
     first_wall = time.perf_counter()
     for _ in range(args.warmup):
         trainer.step()
@@ -73,8 +85,45 @@ def worker(args: argparse.Namespace) -> None:
         "epoch_cpu_s": float(np.median(cpus)),
         "epoch_walls": walls,
         "loss": trainer.history[-1].loss,
+        "dense_gflop": dense_flops(trainer) / 1e9,
+        "gemm_gflops": gemm_rate(),
     }
     print("RESULT " + json.dumps(out))
+
+
+def dense_flops(trainer: object) -> float:
+    """Floating-point operations of one epoch counted densely (see the module docstring)."""
+    from ngf_rt.train.policies import Policy
+
+    policy = getattr(trainer, "policy")
+    assert isinstance(policy, Policy)
+    macs = 0
+    for name, net in policy.networks().items():
+        params = sum(p.numel() for p in net.parameters())
+        passes = 3 + (2 if name == "h_task" else 0)  # fwd, W^T d, d x^T; norm grad + reverse
+        macs += passes * params
+    states = sum(max(s - 1, 0) for s in getattr(trainer, "batch").steps)
+    return 2.0 * macs * states * 1.1  # + ~10 % linear algebra (docs/training.md)
+
+
+def gemm_rate() -> float:
+    """GFLOP/s of a dense float64 (256 x 256) @ (256 x 256) product on one thread."""
+    import numpy as np
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    a = torch.rand(256, 256, dtype=torch.float64)
+    b = torch.rand(256, 256, dtype=torch.float64)
+    for _ in range(3):
+        a @ b
+    times = []
+    for _ in range(20):
+        t = time.perf_counter()
+        a @ b
+        times.append(time.perf_counter() - t)
+    torch.set_num_threads(before)
+    return 2 * 256**3 / float(np.median(times)) / 1e9
 
 
 def main() -> None:
@@ -132,10 +181,13 @@ def main() -> None:
     if args.json:
         args.json.write_text(json.dumps(results, indent=1))
     if results:
-        base = next((r for r in results if r["variant"] == "plain"), results[0])
+        base = next(
+            (r for r in results if r["variant"] == "fast"),
+            next((r for r in results if r["variant"] == "plain"), results[0]),
+        )
         print(
             "\n| variant | threads | s / epoch (wall) | s / epoch (CPU) | first epoch (s) | "
-            "2000 epochs (min) | vs plain |"
+            f"2000 epochs (min) | vs {base['variant']} |"
         )
         print("|---|---:|---:|---:|---:|---:|---:|")
         for r in results:
@@ -145,6 +197,20 @@ def main() -> None:
                 f"{r['epoch_cpu_s']:.2f} | {r['warmup_s']:.1f} | {proj:.0f} | "
                 f"{base['epoch_wall_s'] / r['epoch_wall_s']:.2f}x |"
             )
+        r0 = results[0]
+        floor = r0["dense_gflop"] / r0["gemm_gflops"]
+        print(
+            f"\narithmetic floor: {r0['dense_gflop']:.1f} GFLOP per epoch (dense count) at "
+            f"{r0['gemm_gflops']:.1f} GFLOP/s (one core, dense float64 GEMM) = {floor:.2f} s "
+            "per epoch on one core"
+        )
+        for r in results:
+            if r["variant"] == "rust":
+                cpu = r["epoch_cpu_s"]
+                print(
+                    f"rust x{r['threads']}: {cpu:.2f} s CPU per epoch = {cpu / floor:.2f}x the "
+                    f"one-core floor; wall {r['epoch_wall_s']:.2f} s"
+                )
 
 
 if __name__ == "__main__":

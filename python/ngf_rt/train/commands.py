@@ -557,6 +557,12 @@ def eval_command(
     help="Training engine of ngf/rmp/nn (default: rust; lstm/ndp always train in torch).",
 )
 @click.option(
+    "--threads",
+    type=int,
+    default=None,
+    help="Rust engine worker threads per run (default: every core with --jobs 1, else 1).",
+)
+@click.option(
     "-o",
     "--out",
     type=click.Path(file_okay=False, path_type=Path),
@@ -575,6 +581,7 @@ def study_command(
     dtype: str,
     use_compile: bool,
     engine: str | None,
+    threads: int | None,
     out: Path | None,
 ) -> None:
     """Sample-efficiency study: test Delta per policy and number of demonstrations.
@@ -627,6 +634,7 @@ def study_command(
         dtype=dtype,
         compile=use_compile,
         engine=engine,
+        threads=threads,
         on_row=on_row,
     )
     table = summarise(rows, policies, sizes, epochs)

@@ -204,6 +204,7 @@ def run_study(
     dtype: str = "float64",
     compile: bool = False,
     engine: str | None = None,
+    threads: int | None = None,
     on_row: Callable[[StudyRow], None] | None = None,
 ) -> list[StudyRow]:
     """Run every (policy, size, seed) not already in `out/results.csv`; return all rows."""
@@ -225,7 +226,7 @@ def run_study(
             dtype=dtype,
             compile=compile,
             engine=engine,
-            engine_threads=None if jobs <= 1 else 1,
+            engine_threads=threads if threads is not None else (None if jobs <= 1 else 1),
         )
         for n in sizes
         for pol in policies

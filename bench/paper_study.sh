@@ -1,0 +1,26 @@
+#!/usr/bin/env bash
+# The sample-efficiency study at the paper's settings on `pick` (issue 17), resumable across
+# sessions: rows live in runs/study_pick_paper/results.csv while it runs and are copied to
+# docs/results/study_pick_paper/results.csv and committed (that file alone) as they come.
+# A new session resumes from the committed rows. One engine thread per run by default (so it
+# can share a 2-core machine with other work): THREADS=2 bash bench/paper_study.sh for both.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+out=runs/study_pick_paper
+kept=docs/results/study_pick_paper/results.csv
+mkdir -p "$out" "$(dirname "$kept")"
+[ -f data/pick.h5 ] || ngf demos generate --task pick --n 80 --test 20 --seed 0 -o data/pick.h5
+if [ -f "$kept" ] && [ ! -f "$out/results.csv" ]; then cp "$kept" "$out/results.csv"; fi
+commit_rows() {
+  if [ -f "$out/results.csv" ] && ! cmp -s "$out/results.csv" "$kept"; then
+    cp "$out/results.csv" "$kept"
+    git add "$kept"
+    git commit -q -m "study (pick, paper settings): $(($(wc -l < "$kept") - 1)) runs done" -- "$kept" \
+      || true
+  fi
+}
+( while sleep 120; do commit_rows; done ) &
+watcher=$!
+trap 'kill $watcher 2>/dev/null || true; commit_rows' EXIT
+ngf study --task pick --data data/pick.h5 --demos 10 30 60 80 --seeds 5 --epochs 2000 \
+  --policies ngf rmp nn lstm ndp --threads "${THREADS:-1}" -o "$out"
