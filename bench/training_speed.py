@@ -5,11 +5,12 @@ full back-propagation through time, one Adam step: `Trainer.step()`. Variants:
 
     rust       the Rust training engine (`--engine rust`, the default): exact reverse mode of
                Algorithms 1 and 2 in fabric-core; `--threads` = its worker threads
-    plain      torch engine: NGFPolicy.forward (TorchKinematics, autograd through Cholesky)
-    fast       torch engine, ngf_rt.train.fast evaluators (the torch default before the engine)
-    fast-f32   the same in float32 (the exported file is float64 either way)
-    compile    fast + torch.compile of the policy step (float64); compile time reported apart
-    compile-f32
+    torch      `--engine torch`: autograd through the readable torch policies (NGFPolicy with
+               TorchKinematics, the loss's fk from the Rust kinematics)
+
+(Before the engine the torch side also had restructured evaluators, float32 and
+torch.compile variants: 7.15 s / 5.50 s / 3.46 s per epoch at best on an idle machine; they were
+retired with the engine, see docs/training.md.)
 
 Each variant runs in its own process (torch state, threads and compile caches stay apart),
 for `--epochs` timed epochs after `--warmup` ones; `--threads` is the torch intra-op thread
@@ -23,7 +24,7 @@ reverse, over every rollout state), at the rate one core sustains on a dense flo
 product measured in the same run. The engine skips the inputs a ReLU zeroed, so it can beat
 this "floor"; it says how much arithmetic there is, not what is achievable.
 
-    python bench/training_speed.py --data data/pick.h5 [--demos 80] [--variants rust fast ...]
+    python bench/training_speed.py --data data/pick.h5 [--demos 80] [--threads 1 2]
 """
 
 from __future__ import annotations
@@ -36,16 +37,7 @@ import sys
 import time
 from pathlib import Path
 
-VARIANTS = {
-    "rust": {"engine": "rust"},
-    "plain": {"fast": False, "dtype": "float64", "compile": False},
-    "fast": {"fast": True, "dtype": "float64", "compile": False},
-    "fast-f32": {"fast": True, "dtype": "float32", "compile": False},
-    "compile": {"fast": True, "dtype": "float64", "compile": True},
-    "compile-f32": {"fast": True, "dtype": "float32", "compile": True},
-}
-for _v in VARIANTS.values():
-    _v.setdefault("engine", "torch")
+VARIANTS = {"rust": {"engine": "rust"}, "torch": {"engine": "torch"}}
 
 
 def worker(args: argparse.Namespace) -> None:
@@ -95,14 +87,14 @@ def dense_flops(trainer: object) -> float:
     """Floating-point operations of one epoch counted densely (see the module docstring)."""
     from ngf_rt.train.policies import Policy
 
-    policy = getattr(trainer, "policy")
+    policy = trainer.policy  # type: ignore[attr-defined]
     assert isinstance(policy, Policy)
     macs = 0
     for name, net in policy.networks().items():
         params = sum(p.numel() for p in net.parameters())
         passes = 3 + (2 if name == "h_task" else 0)  # fwd, W^T d, d x^T; norm grad + reverse
         macs += passes * params
-    states = sum(max(s - 1, 0) for s in getattr(trainer, "batch").steps)
+    states = sum(max(s - 1, 0) for s in trainer.batch.steps)  # type: ignore[attr-defined]
     return 2.0 * macs * states * 1.1  # + ~10 % linear algebra (docs/training.md)
 
 
@@ -131,7 +123,7 @@ def main() -> None:
     ap.add_argument("--data", type=Path, default=Path("data/pick.h5"))
     ap.add_argument("--demos", type=int, default=80)
     ap.add_argument("--epochs", type=int, default=3, help="timed epochs per variant")
-    ap.add_argument("--warmup", type=int, default=1, help="untimed first epochs (compiles)")
+    ap.add_argument("--warmup", type=int, default=1, help="untimed first epochs")
     ap.add_argument("--threads", type=int, nargs="+", default=[1])
     ap.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
     ap.add_argument("--json", type=Path, default=None, help="also write the results here")
@@ -148,6 +140,8 @@ def main() -> None:
     results = []
     for variant in args.variants:
         for threads in args.threads:
+            if variant == "torch" and threads != args.threads[0]:
+                continue  # torch at these sizes: more threads only spin (docs/training.md)
             cmd = [
                 sys.executable,
                 __file__,
@@ -181,10 +175,7 @@ def main() -> None:
     if args.json:
         args.json.write_text(json.dumps(results, indent=1))
     if results:
-        base = next(
-            (r for r in results if r["variant"] == "fast"),
-            next((r for r in results if r["variant"] == "plain"), results[0]),
-        )
+        base = next((r for r in results if r["variant"] == "torch"), results[0])
         print(
             "\n| variant | threads | s / epoch (wall) | s / epoch (CPU) | first epoch (s) | "
             f"2000 epochs (min) | vs {base['variant']} |"

@@ -46,10 +46,8 @@ def one_thread():
 
 
 def reference_trainer(kind, robot, demo_set, **kw) -> Trainer:
-    """The torch reference: the readable policy modules (fast=False), autograd."""
-    cfg = TrainConfig(
-        policy=kind, hidden=(16, 8), engine="torch", fast=False, init_scale=1.0, seed=3, **kw
-    )
+    """The torch reference: the readable policy modules, autograd."""
+    cfg = TrainConfig(policy=kind, hidden=(16, 8), engine="torch", init_scale=1.0, seed=3, **kw)
     return Trainer(cfg, robot, demo_set)
 
 
@@ -148,11 +146,11 @@ def test_engine_is_the_default_where_it_applies():
     assert TrainConfig(policy="ngf").engine == "rust"
     assert TrainConfig(policy="nn").engine == "rust"
     assert TrainConfig(policy="lstm", hidden={"hidden": 8, "head": ()}).engine == "torch"
-    assert TrainConfig(policy="ngf", dtype="float32").engine == "torch"
+    assert TrainConfig(policy="ngf", engine="torch").engine == "torch"
     with pytest.raises(ValueError, match="rust engine trains"):
         TrainConfig(policy="ndp", engine="rust")
     with pytest.raises(ValueError, match="float64"):
-        TrainConfig(policy="ngf", engine="rust", dtype="float32")
+        TrainConfig(policy="ngf", dtype="float32")
 
 
 def test_bad_input_raises_clear_errors(robot, demo_set, tmp_path):

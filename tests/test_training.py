@@ -20,12 +20,11 @@ from click.testing import CliRunner
 
 import ngf_rt
 from ngf_rt.demos import Demo, DemoSet, save_demos
-from ngf_rt.train import ChainKinematics, NNPolicy, TorchKinematics
+from ngf_rt.train import NNPolicy, TorchKinematics
 from ngf_rt.train.data import TrainingDataError, make_batch
-from ngf_rt.train.fast import fast_policy, spd_solve
 from ngf_rt.train.metrics import delta_from_rollouts, evaluate, fk_positions
 from ngf_rt.train.rollouts import rollout_demos, unflatten
-from ngf_rt.train.trainer import LAMBDA, FKFrames, TrainConfig, Trainer, load_trained
+from ngf_rt.train.trainer import FK, LAMBDA, TrainConfig, Trainer, load_trained
 
 DT = 1.0 / 60.0
 FRAMES = list(ngf_rt.KUKA_ALLEGRO_FRAMES)
@@ -82,67 +81,30 @@ def rel(a, b) -> float:
     return float(np.max(np.abs(a - b)) / max(np.max(np.abs(b)), 1e-300))
 
 
-# -- building blocks: vectorised kinematics and the fast evaluators ----------------------------
+# -- building blocks: the loss's fk ------------------------------------------------------------
 
 
-def test_chain_kinematics_match_tree_walk(robot):
-    rng = np.random.default_rng(0)
-    lim = np.clip(robot.position_limits, -3, 3)
-    q = torch.from_numpy(rng.uniform(lim[:, 0], lim[:, 1], size=(16, robot.dof)))
-    qd = torch.from_numpy(rng.normal(size=(16, robot.dof)))
-    for frame in FRAMES + ["iiwa_link_3"]:
-        ref = TorchKinematics(robot, [frame]).with_jacobians(q, qd)
-        got = ChainKinematics(robot, frame).with_jacobians(q, qd)
-        for a, b in zip(got, ref):
-            assert a.shape == b.shape
-            assert rel(a, b) <= 1e-12, frame
-
-
-def test_fk_frames_share_the_trunk_and_match_the_runtime(robot):
-    fk = FKFrames(robot, FRAMES).double()
-    assert fk.trunk.frame == "palm_link"  # the arm is walked once, each branch on top of it
-    assert [b.moving for b in fk.branches] == [0, 4, 4, 4, 4]
+def test_fk_is_the_runtime_kinematics_and_differentiable(robot):
+    """The torch engine's fk comes from the Rust kinematics; its gradient is the point
+    Jacobians' (checked against autograd through the torch reference kinematics)."""
+    fk = FK(robot, FRAMES)
     rng = np.random.default_rng(1)
     lim = np.clip(robot.position_limits, -3, 3)
     qs = rng.uniform(lim[:, 0], lim[:, 1], size=(8, robot.dof))
-    got = fk(torch.from_numpy(qs)).numpy()
-    for q, row in zip(qs, got):
-        ref = np.concatenate([robot.frame_pose(q, f)[:3, 3] for f in FRAMES])
+    q = torch.from_numpy(qs).requires_grad_(True)
+    got = fk(q)
+    for row, qi in zip(got.detach().numpy(), qs):
+        ref = np.concatenate([robot.frame_pose(qi, f)[:3, 3] for f in FRAMES])
         assert np.abs(row - ref).max() <= 1e-12
-    with pytest.raises(ValueError, match="ancestor"):
-        ChainKinematics(robot, "iiwa_link_3", base="palm_link")
-
-
-def test_fast_evaluators_equal_policies_with_gradients(robot):
-    ds = synthetic_set(robot)
-    rng = np.random.default_rng(1)
-    for kind in ("ngf", "rmp", "nn"):
-        tr = Trainer(config(kind, init_scale=1.0), robot, ds)
-        pol = tr.policy
-        q = tr.batch.q[:, 3] + torch.from_numpy(rng.normal(scale=0.05, size=(4, robot.dof)))
-        qd = torch.from_numpy(rng.normal(size=(4, robot.dof)))
-        p = tr.batch.p
-        ref = pol(q, qd, p)
-        got = fast_policy(pol, p)(q, qd)
-        assert rel(got.detach(), ref.detach()) <= 1e-10, kind
-        g_ref = torch.autograd.grad((ref**2).sum(), list(pol.parameters()), allow_unused=True)
-        got = fast_policy(pol, p)(q, qd)
-        g_got = torch.autograd.grad((got**2).sum(), list(pol.parameters()), allow_unused=True)
-        for a, b in zip(g_got, g_ref):
-            if b is not None:
-                assert rel(a, b) <= 1e-9, kind
-        assert rel(fast_policy(pol, p)(q[:2], qd[:2]).detach(), ref[:2].detach()) <= 1e-10
-
-
-def test_spd_solve_gradient():
-    gen = torch.Generator().manual_seed(0)
-    g = torch.randn(2, 4, 6, dtype=torch.float64, generator=gen, requires_grad=True)
-    f = torch.randn(2, 4, 2, dtype=torch.float64, generator=gen, requires_grad=True)
-
-    def fn(g, f):
-        return spd_solve(g @ g.transpose(1, 2) + 0.1 * torch.eye(4, dtype=torch.float64), f)
-
-    assert torch.autograd.gradcheck(fn, (g, f))
+    w = torch.from_numpy(rng.normal(size=got.shape))
+    (g_rust,) = torch.autograd.grad((got * w).sum(), q)
+    q2 = torch.from_numpy(qs).requires_grad_(True)
+    x, _, _ = TorchKinematics(robot, FRAMES).with_jacobians(q2, torch.zeros_like(q2))
+    (g_ref,) = torch.autograd.grad((x.reshape(8, -1) * w).sum(), q2)
+    assert rel(g_rust, g_ref) <= 1e-10
+    assert fk(torch.from_numpy(qs).float()).dtype == torch.float32
+    with pytest.raises(ValueError, match="unknown frames"):
+        FK(robot, ["palm", "nose"])
 
 
 # -- the loss and Delta against hand-computed values -------------------------------------------
@@ -228,46 +190,15 @@ def test_ngf_training_reduces_loss_and_test_delta(robot):
     assert after.delta < 0.7 * before.delta, (before.delta, after.delta)
 
 
-def test_float32_training_tracks_float64_and_exports_float64(robot, tmp_path):
-    ds = synthetic_set(robot, n_train=3, n_test=1, steps=(20, 16))
-    logs = {}
-    trainers = {}
-    for dtype in ("float64", "float32"):
-        trainers[dtype] = Trainer(config("ngf", lr=1e-2, epochs=4, dtype=dtype), robot, ds)
-        logs[dtype] = [g.loss for g in trainers[dtype].run()]
-    assert next(trainers["float32"].policy.parameters()).dtype == torch.float32
-    # same initial parameters (drawn in float64, then cast), same data: same trajectory to
-    # float32 rounding over a few Adam steps
-    assert rel(logs["float32"], logs["float64"]) < 1e-3, logs
-    path = trainers["float32"].export(tmp_path / "f32.safetensors")
-    rt = ngf_rt.Policy.load(str(path), urdf=robot)
-    from safetensors.numpy import load_file
-
-    assert {t.dtype for t in load_file(str(path)).values()} == {np.dtype("float64")}
-    demo = ds.test[0]
-    q0, qd0 = demo.q[0], (demo.q[1] - demo.q[0]) / DT
-    q_rt, _ = rt.rollout(q0, qd0, demo.features, steps=len(demo.q) - 1)
-    torch_roll = rollout_demos(trainers["float32"].policy, [demo], DT)[0]
-    assert rel(q_rt, torch_roll) < 1e-5  # the torch side rolled out in float32
-
-
-def test_compiled_step_equals_eager_with_gradients(robot):
-    """`--compile`: torch.compile of the fast evaluator is the same function and gradient."""
-    from ngf_rt.train.rollouts import simulate
-
-    ds = synthetic_set(robot, n_train=2, n_test=1, steps=(5,))  # one batch size: one compile
-    tr = Trainer(config("ngf", epochs=1), robot, ds)
-    results = []
-    for compiled in (False, True):
-        tr.policy.zero_grad()
-        out = simulate(tr.policy, tr.batch, fast=True, compile=compiled)
-        out.square().sum().backward()
-        grads = [p.grad.clone() for p in tr.policy.parameters()]
-        results.append((out.detach(), grads))
-    (eager, g_eager), (comp, g_comp) = results
-    assert rel(comp, eager) <= 1e-10
-    for a, b in zip(g_comp, g_eager):
-        assert rel(a, b) <= 1e-8
+def test_float32_is_for_the_torch_only_kinds(robot):
+    """ngf / rmp / nn train in float64 (the rust engine); lstm / ndp may train in float32."""
+    with pytest.raises(ValueError, match="float64"):
+        config("ngf", dtype="float32")
+    ds = synthetic_set(robot, n_train=2, n_test=1, steps=(8,))
+    tr = Trainer(config("lstm", dtype="float32", epochs=2), robot, ds)
+    tr.run()
+    assert next(tr.policy.parameters()).dtype == torch.float32
+    assert np.isfinite(tr.history[-1].loss)
 
 
 @pytest.mark.parametrize("kind", ["lstm", "ndp", "rmp"])
@@ -286,14 +217,12 @@ def test_exported_policy_reproduces_torch_rollout(robot, tmp_path, kind):
     path = tr.export(tmp_path / "policy.safetensors")
     rt = ngf_rt.Policy.load(str(path), urdf=robot)
     assert rt.kind == kind and rt.metadata["training"]["epochs_done"] == 3
-    torch_fast = rollout_demos(tr.policy, ds.demos, DT)
-    torch_ref = rollout_demos(tr.policy, ds.demos, DT, fast=False)
-    for d, a, b in zip(ds.demos, torch_fast, torch_ref):
+    torch_ref = rollout_demos(tr.policy, ds.demos, DT)
+    for d, b in zip(ds.demos, torch_ref):
         q0, qd0 = d.q[0], (d.q[1] - d.q[0]) / DT
         rq, _ = rt.rollout(q0, qd0, d.features, d.q.shape[0] - 1)
         assert np.abs(rq - d.q[0]).max() > 1e-3  # it moved
         assert rel(rq, b) <= 1e-8
-        assert rel(rq, a) <= 1e-8
     # Delta from the runtime's rollouts equals the trainer's torch value
     with torch.no_grad():
         _, delta_torch = tr.evaluate_loss()

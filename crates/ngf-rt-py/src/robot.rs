@@ -307,6 +307,71 @@ impl Robot {
         Ok(out)
     }
 
+    /// Frame origins for a batch of configurations `q` (B, n): `position` (B, m, 3) and, with
+    /// `jacobians=True`, the point Jacobians `jacobian` (B, m, 3, n), frames in the order
+    /// given. What the trainer's loss and the imitation error use (one call per batch).
+    #[pyo3(signature = (q, frames, jacobians=false))]
+    fn points<'py>(
+        &self,
+        py: Python<'py>,
+        q: numpy::PyReadonlyArray2<'py, f64>,
+        frames: Vec<String>,
+        jacobians: bool,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        use numpy::{PyArray4, PyUntypedArrayMethods};
+        let n = self.model.dof();
+        let ids = frames
+            .iter()
+            .map(|f| self.frame(f))
+            .collect::<PyResult<Vec<_>>>()?;
+        if q.shape()[1] != n {
+            return Err(PyValueError::new_err(format!(
+                "q must have shape (B, {n}), got ({}, {})",
+                q.shape()[0],
+                q.shape()[1]
+            )));
+        }
+        let qs = q
+            .as_slice()
+            .map_err(|_| PyValueError::new_err("q must be C-contiguous"))?;
+        if let Some(i) = qs.iter().position(|v| !v.is_finite()) {
+            return Err(PyValueError::new_err(format!(
+                "q[{}, {}] is not finite ({})",
+                i / n,
+                i % n,
+                qs[i]
+            )));
+        }
+        let (b, m) = (q.shape()[0], ids.len());
+        let pos = PyArray3::<f64>::zeros(py, [b, m, 3], false);
+        let jac = PyArray4::<f64>::zeros(py, [if jacobians { b } else { 0 }, m, 3, n], false);
+        {
+            let (mut pw, mut jw) = (pos.readwrite(), jac.readwrite());
+            let (pbuf, jbuf) = (pw.as_slice_mut()?, jw.as_slice_mut()?);
+            self.with_data(py, |model, d| {
+                for r in 0..b {
+                    fc::forward_kinematics(model, d, &qs[r * n..(r + 1) * n])?;
+                    for (k, f) in ids.iter().enumerate() {
+                        let at = (r * m + k) * 3;
+                        pbuf[at..at + 3].copy_from_slice(d.pos[f.0].as_slice());
+                        if jacobians {
+                            let j = &mut jbuf[at * n..(at + 3) * n];
+                            fc::point_jacobian(model, d, *f, &mut row_major(j, 3, n))?;
+                        }
+                    }
+                }
+                Ok::<_, fc::EvalError>(())
+            })
+            .map_err(eval_err)?;
+        }
+        let out = PyDict::new(py);
+        out.set_item("position", pos)?;
+        if jacobians {
+            out.set_item("jacobian", jac)?;
+        }
+        Ok(out)
+    }
+
     /// The flat kinematic tree, for tools that rebuild the same kinematics elsewhere (the torch
     /// trainer does). Links are in topological order (parents first). Keys: `link_names`,
     /// `joint_names` (the joint from each link's parent, "" for the root), `parent` (L,) int,

@@ -1,13 +1,14 @@
 """Training side of ngf_rt (needs torch): differentiable kinematics, the policies, the file.
 
-* `TorchKinematics`: frame positions, point Jacobians and `Jd qd` from `Robot.kinematic_tree()`;
-  `ChainKinematics`: the same for one frame, vectorised over its chain (training speed).
+* `TorchKinematics`: frame positions, point Jacobians and `Jd qd` from `Robot.kinematic_tree()`
+  (the torch policies' readable reference; training runs in the Rust engine).
 * `MLP`, `softplus`, `metric_from_raw`, `smooth_norm`: the spec's building blocks.
 * `fit_hand_pca`: the hand eigenspace from demonstrations.
 * `NGFPolicy`, `RMPPolicy`, `NNPolicy`, `rollout`: the accelerations of the policy spec;
   `LSTMPolicy`, `NDPPolicy`: the torch-only baselines (`baselines.py`).
 * `save_policy`, `load_policy`: the safetensors policy file (spec version 1).
-* `Trainer`, `TrainConfig`: multi-step-prediction training (`trainer.py`); `evaluate`: the
+* `Trainer`, `TrainConfig`: multi-step-prediction training (`trainer.py`; ngf / rmp / nn
+  through the Rust training engine, `ngf_rt.TrainingBatch`, by default); `evaluate`: the
   imitation error (`metrics.py`); `commands`: the `ngf train / eval / study` commands.
 
 The binding contract is the policy spec (`ngf-policy.md`); everything here is float64 unless a
@@ -22,7 +23,6 @@ from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from ngf_rt.train.baselines import LSTMPolicy, NDPPolicy
-    from ngf_rt.train.chain import ChainKinematics
     from ngf_rt.train.export import load_policy, save_policy
     from ngf_rt.train.kinematics import TorchKinematics
     from ngf_rt.train.metrics import evaluate
@@ -44,7 +44,6 @@ _WHERE = {
     "load_policy": "export",
     "save_policy": "export",
     "TorchKinematics": "kinematics",
-    "ChainKinematics": "chain",
     "MLP": "nets",
     "metric_from_raw": "nets",
     "smooth_norm": "nets",
@@ -66,7 +65,6 @@ _WHERE = {
 }
 
 __all__ = [
-    "ChainKinematics",
     "HandPCA",
     "LSTMPolicy",
     "MLP",

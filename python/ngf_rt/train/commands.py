@@ -136,7 +136,7 @@ def _latest_checkpoint(path: Path) -> Path:
     type=click.Choice(["float64", "float32"]),
     default="float64",
     show_default=True,
-    help="Training precision (the exported file is float64).",
+    help="Training precision of lstm / ndp (ngf, rmp, nn train in float64).",
 )
 @click.option(
     "--initial-velocity",
@@ -150,7 +150,7 @@ def _latest_checkpoint(path: Path) -> Path:
     type=click.Choice(["rust", "torch"]),
     default=None,
     help="rust: the Rust core's exact BPTT (ngf, rmp, nn; float64; the default for them); "
-    "torch: autograd through the torch policies (every kind; --dtype/--compile).",
+    "torch: autograd through the readable torch policies (every kind; the reference).",
 )
 @click.option(
     "--threads",
@@ -158,12 +158,6 @@ def _latest_checkpoint(path: Path) -> Path:
     default=None,
     help="Rust engine: worker threads (default: every core; results do not depend on it). "
     "torch: intra-op threads (default 1: small tensors run fastest on one).",
-)
-@click.option(
-    "--compile",
-    "use_compile",
-    is_flag=True,
-    help="torch engine: torch.compile the policy step (ngf, rmp, nn; compiling takes minutes).",
 )
 @click.option(
     "-o",
@@ -187,7 +181,6 @@ def train_command(
     initial_velocity: str,
     engine: str | None,
     threads: int | None,
-    use_compile: bool,
     out: Path,
 ) -> None:
     """Train a policy on demonstrations by multi-step prediction (full BPTT).
@@ -220,10 +213,9 @@ def train_command(
                 demos=demos,
                 dtype=dtype,
                 initial_velocity=initial_velocity,
-                compile=use_compile,
                 engine=engine,
             )
-        except ValueError as e:  # e.g. --engine rust with an lstm, or with --dtype float32
+        except ValueError as e:  # e.g. --engine rust with an lstm, or ngf with --dtype float32
             raise click.UsageError(str(e)) from e
         trainer = Trainer(cfg, robot, ds, threads=threads)
     cfg = trainer.config
@@ -547,9 +539,12 @@ def eval_command(
     help="Runs in parallel (processes, one thread each; with 1, the Rust engine uses every core).",
 )
 @click.option(
-    "--dtype", type=click.Choice(["float64", "float32"]), default="float64", show_default=True
+    "--dtype",
+    type=click.Choice(["float64", "float32"]),
+    default="float64",
+    show_default=True,
+    help="Training precision of lstm / ndp (ngf, rmp, nn train in float64).",
 )
-@click.option("--compile", "use_compile", is_flag=True, help="torch.compile ngf/rmp/nn steps.")
 @click.option(
     "--engine",
     type=click.Choice(["rust", "torch"]),
@@ -579,7 +574,6 @@ def study_command(
     lr: float,
     jobs: int,
     dtype: str,
-    use_compile: bool,
     engine: str | None,
     threads: int | None,
     out: Path | None,
@@ -632,7 +626,6 @@ def study_command(
         out=out,
         jobs=jobs,
         dtype=dtype,
-        compile=use_compile,
         engine=engine,
         threads=threads,
         on_row=on_row,

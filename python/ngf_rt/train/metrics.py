@@ -46,11 +46,8 @@ def fk_positions(
     robot: ngf_rt.Robot, q: np.ndarray, frames: Sequence[str] = FK_FRAMES
 ) -> np.ndarray:
     """fk of every row of `q` (T, n): (T, 3 m), frame positions concatenated in frame order."""
-    names = list(frames)
-    out = np.empty((q.shape[0], 3 * len(names)))
-    for t in range(q.shape[0]):
-        out[t] = robot.frames(q[t], names)["pose"][:, :3, 3].reshape(-1)
-    return out
+    q = np.ascontiguousarray(q, dtype=np.float64)
+    return robot.points(q, list(frames))["position"].reshape(q.shape[0], -1)
 
 
 def delta_from_rollouts(

@@ -17,7 +17,7 @@ demonstration). The result is differentiable: training back-propagates through a
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any, Callable, Union
+from typing import Any, Union
 
 import numpy as np
 import torch
@@ -25,7 +25,6 @@ from torch import Tensor, nn
 
 from ngf_rt.train.baselines import SequencePolicy
 from ngf_rt.train.data import Batch, make_batch
-from ngf_rt.train.fast import fast_policy
 from ngf_rt.train.policies import Policy
 
 __all__ = ["TrainablePolicy", "rollout_demos", "simulate", "unflatten"]
@@ -33,56 +32,13 @@ __all__ = ["TrainablePolicy", "rollout_demos", "simulate", "unflatten"]
 TrainablePolicy = Union[Policy, SequencePolicy]
 
 
-def _call(step: Callable[[Tensor, Tensor], Tensor], q: Tensor, qd: Tensor) -> Tensor:
-    return step(q, qd)
-
-
-_compiled: Callable[..., Tensor] | None = None
-
-
-def _compiled_call() -> Callable[..., Tensor]:
-    """`torch.compile` of one policy evaluation, made once per process.
-
-    The batch size changes as demonstrations finish; torch's automatic dynamic shapes
-    recompile once with a symbolic batch size and reuse that graph afterwards.
-    """
-    global _compiled
-    if _compiled is None:
-        import torch._dynamo
-
-        torch._dynamo.config.cache_size_limit = max(torch._dynamo.config.cache_size_limit, 64)
-        _compiled = torch.compile(_call)
-    return _compiled
-
-
-def _acceleration_step(
-    policy: Policy, p: Tensor, fast: bool, compile: bool = False
-) -> Callable[[Tensor, Tensor], Tensor]:
-    if compile:
-        evaluator = fast_policy(policy, p)
-        compiled = _compiled_call()
-        return lambda q, qd: compiled(evaluator, q, qd)
-    if fast:
-        return fast_policy(policy, p)
-
-    def step(q: Tensor, qd: Tensor) -> Tensor:
-        return policy(q, qd, p[: q.shape[0]])
-
-    return step
-
-
-def simulate(
-    policy: nn.Module, batch: Batch, *, fast: bool = True, compile: bool = False
-) -> Tensor:
+def simulate(policy: nn.Module, batch: Batch) -> Tensor:
     """Rollout positions `q_t`, t = 1..T_max, flattened like `Batch.targets()` (sum T_i, n).
 
     Args:
-        policy: an acceleration `Policy` or a `SequencePolicy`.
+        policy: an acceleration `Policy` (evaluated as `policy(q, qd, p)`, the readable
+            reference; the Rust engine is the fast path) or a `SequencePolicy`.
         batch: the demonstrations (initial states, features, lengths).
-        fast: use the restructured evaluators of `ngf_rt.train.fast` for acceleration
-            policies (same function, fewer operations); `False` calls `policy(q, qd, p)`.
-        compile: run the fast evaluator through `torch.compile` (acceleration policies;
-            the first call compiles, for a minute or two).
     """
     dt = batch.dt
     active = batch.active
@@ -98,13 +54,12 @@ def simulate(
         return torch.cat(out, 0)
     if not isinstance(policy, Policy):
         raise TypeError(f"cannot roll out a {type(policy).__name__}")
-    step = _acceleration_step(policy, p, fast, compile)
     for t in range(horizon):
         m1 = active[t + 1]
         m2 = active[t + 2] if t + 2 <= horizon else 0
         q_next = q[:m1] + qd[:m1] * dt
         if m2 > 0:
-            qd = qd[:m2] + step(q[:m2], qd[:m2]) * dt
+            qd = qd[:m2] + policy(q[:m2], qd[:m2], p[:m2]) * dt
         q = q_next
         out.append(q)
     return torch.cat(out, 0)
@@ -134,7 +89,6 @@ def rollout_demos(
     dt: float,
     *,
     initial: str = "difference",
-    fast: bool = True,
 ) -> list[np.ndarray]:
     """Torch rollouts (no gradient) of `policy` from each demonstration's initial state.
 
@@ -143,5 +97,5 @@ def rollout_demos(
     dtype = next(iter(policy.parameters())).dtype
     batch = make_batch(demos, dt, initial=initial, dtype=dtype)
     with torch.no_grad():
-        flat = simulate(policy, batch, fast=fast)
+        flat = simulate(policy, batch)
     return [r.astype(np.float64) for r in unflatten(flat, batch)]

@@ -55,7 +55,6 @@ class RunSpec:
     task: str
     threads: int = 1
     dtype: str = "float64"
-    compile: bool = False
     engine: str | None = None  # None: rust for ngf/rmp/nn (TrainConfig's rule)
     engine_threads: int | None = None  # rust engine workers (None: every core)
 
@@ -95,8 +94,7 @@ def run_one(spec: RunSpec) -> StudyRow:
         lr=spec.lr,
         seed=spec.seed,
         demos=spec.demos,
-        dtype=spec.dtype,
-        compile=spec.compile and spec.policy in EXPORTABLE,
+        dtype="float64" if spec.policy in EXPORTABLE else spec.dtype,
         engine=spec.engine if spec.policy in EXPORTABLE else None,
     )
     t0 = time.perf_counter()
@@ -202,7 +200,6 @@ def run_study(
     out: str | Path,
     jobs: int = 1,
     dtype: str = "float64",
-    compile: bool = False,
     engine: str | None = None,
     threads: int | None = None,
     on_row: Callable[[StudyRow], None] | None = None,
@@ -224,7 +221,6 @@ def run_study(
             out_dir=str(out / "runs" / f"{pol}_n{int(n):03d}_s{s}"),
             task=task,
             dtype=dtype,
-            compile=compile,
             engine=engine,
             engine_threads=threads if threads is not None else (None if jobs <= 1 else 1),
         )

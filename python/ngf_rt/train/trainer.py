@@ -40,7 +40,6 @@ from torch import Tensor, nn
 
 import ngf_rt
 from ngf_rt.train.baselines import LSTMPolicy, NDPPolicy, SequencePolicy
-from ngf_rt.train.chain import ChainKinematics
 from ngf_rt.train.data import (
     INITIAL_VELOCITIES,
     Batch,
@@ -116,8 +115,6 @@ class TrainConfig:
     # float64); "torch": autograd through the torch policies (every kind). None: rust where
     # it applies.
     engine: str | None = None
-    fast: bool = True  # torch engine: the restructured evaluators (ngf_rt.train.fast)
-    compile: bool = False  # torch engine: torch.compile the policy step (first epoch compiles)
     hand_joints: list[str] | None = None  # None: the joints after the arm (bundled robot: 16)
     palm_frame: str = "palm"
     fk_frames: list[str] = field(default_factory=lambda: list(FK_FRAMES))
@@ -138,9 +135,13 @@ class TrainConfig:
             raise ValueError(f"demos must be >= 1, got {self.demos}")
         if self.hidden is None:
             self.hidden = default_hidden(self.policy, self.task)
+        if self.dtype == "float32" and self.policy in EXPORTABLE:
+            raise ValueError(
+                f"{self.policy} trains in float64 (the rust engine is faster than float32 "
+                "torch ever was); dtype='float32' is for the torch-only kinds lstm and ndp"
+            )
         if self.engine is None:
-            rust_ok = self.policy in EXPORTABLE and self.dtype == "float64" and not self.compile
-            self.engine = "rust" if rust_ok else "torch"
+            self.engine = "rust" if self.policy in EXPORTABLE else "torch"
         if self.engine not in ENGINES:
             raise ValueError(f"engine must be one of {ENGINES}, got {self.engine!r}")
         if self.engine == "rust":
@@ -148,11 +149,6 @@ class TrainConfig:
                 raise ValueError(
                     f"the rust engine trains {EXPORTABLE}; {self.policy!r} trains with "
                     "engine='torch'"
-                )
-            if self.dtype != "float64" or self.compile:
-                raise ValueError(
-                    "the rust engine computes in float64 without torch.compile; dtype="
-                    f"{self.dtype!r} and compile={self.compile} are torch-engine options"
                 )
 
     @property
@@ -377,44 +373,49 @@ def multi_step_loss(
     return loss, delta
 
 
-class FKFrames(nn.Module):
-    """`fk(q)`: the positions of the named frames (default palm + four tips), (B, n) -> (B, 3 F).
+class _PointsFunction(torch.autograd.Function):
+    """Frame positions of a batch of configurations from the Rust kinematics; the backward
+    pass contracts the output gradient with the point Jacobians."""
 
-    Vectorised over each chain (`ChainKinematics`), and the chain that all frames share (for
-    kuka_allegro the arm up to the palm) is evaluated once, each frame's branch on top of it:
-    on the tens of thousands of rollout states of an epoch this halves the work of walking
-    five 11-joint chains separately.
+    @staticmethod
+    def forward(  # type: ignore[override]
+        ctx: Any, q: Tensor, robot: ngf_rt.Robot, frames: list[str]
+    ) -> Tensor:
+        want_j = q.requires_grad
+        arr = q.detach().to(torch.float64).contiguous().numpy()
+        out = robot.points(arr, frames, jacobians=want_j)
+        b = q.shape[0]
+        if want_j:
+            j = torch.from_numpy(out["jacobian"]).reshape(b, -1, q.shape[1]).to(q.dtype)
+            ctx.save_for_backward(j)
+        return torch.from_numpy(out["position"]).reshape(b, -1).to(q.dtype)
+
+    @staticmethod
+    def backward(ctx: Any, g: Tensor) -> tuple[Tensor, None, None]:
+        (j,) = ctx.saved_tensors
+        return torch.bmm(g.unsqueeze(1), j).squeeze(1), None, None
+
+
+class FK:
+    """`fk(q)`: the positions of the named frames (default palm + four tips), (B, n) -> (B, 3F).
+
+    Computed by the Rust kinematics (`Robot.points`, the runtime's own), differentiable in `q`
+    through the point Jacobians: the torch engine's loss uses it, so forward kinematics has one
+    implementation in the product (the torch policies' `TorchKinematics` is their readable
+    reference).
     """
 
     def __init__(self, robot: ngf_rt.Robot, frames: Sequence[str]) -> None:
-        super().__init__()
         if not frames:
-            raise ValueError("FKFrames needs at least one frame")
-        tree = robot.kinematic_tree()
-        names, parent = list(tree["link_names"]), [int(v) for v in tree["parent"]]
-        paths = []
-        for f in frames:
-            if f not in names:
-                raise ValueError(f"unknown frame {f!r}; the robot's links are {names}")
-            path, link = [], names.index(f)
-            while link >= 0:
-                path.append(link)
-                link = parent[link]
-            paths.append(path[::-1])
-        shared = 0  # the deepest link on every frame's path
-        while all(len(p) > shared for p in paths) and len({p[shared] for p in paths}) == 1:
-            shared += 1
-        trunk = names[paths[0][shared - 1]]
-        self.trunk = ChainKinematics(robot, trunk)
-        self.branches = nn.ModuleList([ChainKinematics(robot, f, base=trunk) for f in frames])
+            raise ValueError("fk needs at least one frame")
+        unknown = [f for f in frames if f not in robot.frame_names]
+        if unknown:
+            raise ValueError(f"unknown frames {unknown}; the robot's links are {robot.frame_names}")
+        self.robot = robot
+        self.frames = [str(f) for f in frames]
 
-    def forward(self, q: Tensor) -> Tensor:
-        x0, r0 = self.trunk.forward_pose(q)
-        out = [
-            x0 + (r0 @ cast(ChainKinematics, b).forward_pose(q)[0][..., None])[..., 0]
-            for b in self.branches
-        ]
-        return torch.cat(out, dim=-1)
+    def __call__(self, q: Tensor) -> Tensor:
+        return cast(Tensor, _PointsFunction.apply(q, self.robot, self.frames))
 
 
 # -- the rust engine --------------------------------------------------------------------------
@@ -530,7 +531,7 @@ class Trainer:
         self.policy = build_policy(config, robot, train, self.dt, len(self.feature_names))
         dtype = config.torch_dtype
         self.batch = make_batch(train, self.dt, initial=config.initial_velocity, dtype=dtype)
-        self.fk = FKFrames(robot, config.fk_frames).to(dtype)
+        self.fk = FK(robot, config.fk_frames)
         self.targets = make_targets(self.batch, self.fk)
         self.optimizer = torch.optim.Adam(
             self.policy.parameters(), lr=config.lr, weight_decay=config.weight_decay
@@ -563,9 +564,7 @@ class Trainer:
             batch = self.engine_batch()
             loss, delta = _EngineLoss.apply(batch, *self._engine_params)
             return loss, delta
-        rollout_q = simulate(
-            self.policy, self.batch, fast=self.config.fast, compile=self.config.compile
-        )
+        rollout_q = simulate(self.policy, self.batch)
         return multi_step_loss(rollout_q, self.targets, self.fk, self.config.lam)
 
     def step(self) -> EpochLog:
@@ -710,9 +709,8 @@ def save_trained(
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     if isinstance(policy, Policy):
-        pol64 = policy if _dtype(policy) == torch.float64 else _copy64(policy)
         save_policy(
-            pol64,
+            policy,
             path,
             dt=dt,
             feature_names=feature_names,
@@ -739,28 +737,6 @@ def save_trained(
         path,
     )
     return path
-
-
-def _dtype(module: nn.Module) -> torch.dtype:
-    return next(iter(module.parameters())).dtype
-
-
-def _copy64(policy: Policy) -> Policy:
-    """A float64 copy of a (float32-trained) policy, ready for the float64 policy file.
-
-    The hand PCA basis is re-orthonormalised: its float32 rounding is orthonormal only to
-    ~1e-8, and the file's reader requires 1e-9. The nearest orthonormal matrix (the polar
-    factor `B (B^T B)^-1/2`) moves it by about that rounding, far below the float32 policy's
-    own precision.
-    """
-    import copy
-
-    out = copy.deepcopy(policy).to(torch.float64)
-    if isinstance(out, TaskSpacePolicy):
-        with torch.no_grad():
-            u, _, vh = torch.linalg.svd(out.hand_pca.basis, full_matrices=False)
-            out.hand_pca.basis.copy_(u @ vh)
-    return out
 
 
 def load_trained(path: str | Path, robot: ngf_rt.Robot) -> tuple[nn.Module, dict[str, Any]]:
