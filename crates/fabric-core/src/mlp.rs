@@ -17,8 +17,6 @@ pub struct Layer {
     /// Output width.
     pub outputs: usize,
     pub(crate) w_t: Vec<f64>,
-    /// Torch layout (outputs x inputs), for the backward pass as an axpy over rows.
-    pub(crate) w: Vec<f64>,
     pub(crate) bias: Vec<f64>,
 }
 
@@ -37,7 +35,6 @@ impl Layer {
             inputs,
             outputs,
             w_t,
-            w: weight.to_vec(),
             bias: bias.to_vec(),
         }
     }
@@ -47,7 +44,6 @@ impl Layer {
     pub fn set_parameters(&mut self, weight: &[f64], bias: &[f64]) {
         assert_eq!(weight.len(), self.outputs * self.inputs);
         assert_eq!(bias.len(), self.outputs);
-        self.w.copy_from_slice(weight);
         self.bias.copy_from_slice(bias);
         for o in 0..self.outputs {
             for j in 0..self.inputs {
@@ -65,19 +61,21 @@ impl Layer {
         kernels::affine(&self.w_t, self.outputs, x, &active[..m], &self.bias, y);
     }
 
-    /// `g_in = W^T g_out`, as a sum of the rows of W weighted by the non-zero entries of
-    /// `g_out` (the same kernel as the forward pass; `zeros` is a zero "bias").
+    /// The weights in torch layout (outputs x inputs).
+    pub fn weight_torch(&self, out: &mut [f64]) {
+        for o in 0..self.outputs {
+            for j in 0..self.inputs {
+                out[o * self.inputs + j] = self.w_t[j * self.outputs + o];
+            }
+        }
+    }
+
+    /// `g_in[j] = (W^T g_out)[j]` for the inputs `j` in `active`, 0 elsewhere: dot products
+    /// over the forward layout, so a layer's weights are stored (and cached) once. Callers
+    /// list the inputs whose gradient is needed (a ReLU's active units, the state inputs).
     #[inline]
-    fn backward(&self, g_out: &[f64], g_in: &mut [f64], active: &mut [usize], zeros: &[f64]) {
-        let m = nonzero_indices(g_out, active);
-        kernels::affine(
-            &self.w,
-            self.inputs,
-            g_out,
-            &active[..m],
-            &zeros[..self.inputs],
-            g_in,
-        );
+    pub(crate) fn backward(&self, g_out: &[f64], g_in: &mut [f64], active: &[usize]) {
+        kernels::transposed_product(&self.w_t, self.outputs, g_out, active, g_in);
     }
 }
 
@@ -214,17 +212,20 @@ impl Mlp {
         for (g, &v) in s.grad[nl].iter_mut().zip(h.iter()) {
             *g = v / norm;
         }
+        let _ = zeros;
         for i in (0..nl).rev() {
             let (below, above) = s.grad.split_at_mut(i + 1);
-            self.layers[i].backward(&above[0], &mut below[i], active, zeros);
-            if i > 0 {
-                // ReLU of layer i-1: gradient passes where its output was positive.
-                for (g, &a) in below[i].iter_mut().zip(&s.acts[i]) {
-                    if a <= 0.0 {
-                        *g = 0.0;
-                    }
+            // ReLU of layer i-1: the gradient passes where its output was positive (> 0, i.e.
+            // non-zero); at the input, only the asked-for entries are computed.
+            let m = if i > 0 {
+                nonzero_indices(&s.acts[i], active)
+            } else {
+                for (k, a) in active[..out.len()].iter_mut().enumerate() {
+                    *a = start + k;
                 }
-            }
+                out.len()
+            };
+            self.layers[i].backward(&above[0], &mut below[i], &active[..m]);
         }
         for (k, o) in out.iter_mut().enumerate() {
             *o = s.grad[0][start + k] / self.in_std[start + k];

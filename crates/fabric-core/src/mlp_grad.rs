@@ -87,7 +87,8 @@ impl Mlp {
 
     /// Back-propagates `out_grad` (the adjoint of the output of the forward pass held in `s`):
     /// adds the parameter gradients to `g` (this network's slice, see the module doc) and
-    /// writes the adjoint of the raw inputs `u` into `u_grad`.
+    /// writes the adjoint of the first `u_grad.len()` raw inputs `u` into `u_grad` (inputs
+    /// after those, such as the task features, get none).
     pub fn backward(
         &self,
         s: &MlpRecord,
@@ -110,30 +111,17 @@ impl Mlp {
                 *gv += dv;
             }
             weight_gradient(&mut b.rows[l], gw, &s.acts[l], delta, &mut b.active);
-            // adjoint of this layer's input: W^T delta, masked by the ReLU below it. The
-            // output layer's delta is dense: dot products over the active inputs only (half
-            // the work); hidden deltas are sparse: sums of the rows their non-zeros select.
-            if l > 0 && l + 1 == nl {
-                let m = nonzero_indices(&s.acts[l], &mut b.active);
-                kernels::transposed_product(&layer.w_t, o, delta, &b.active[..m], &mut below[l]);
+            // adjoint of this layer's input, W^T delta: below a ReLU only its active units
+            // get one; at the input only the first u_grad.len() (the callers' state inputs).
+            let m = if l > 0 {
+                nonzero_indices(&s.acts[l], &mut b.active)
             } else {
-                let m = nonzero_indices(delta, &mut b.active);
-                kernels::affine(
-                    &layer.w,
-                    i,
-                    delta,
-                    &b.active[..m],
-                    &b.zeros[..i],
-                    &mut below[l],
-                );
-                if l > 0 {
-                    for (dv, &a) in below[l].iter_mut().zip(&s.acts[l]) {
-                        if a <= 0.0 {
-                            *dv = 0.0;
-                        }
-                    }
+                for (k, a) in b.active[..u_grad.len()].iter_mut().enumerate() {
+                    *a = k;
                 }
-            }
+                u_grad.len()
+            };
+            layer.backward(delta, &mut below[l], &b.active[..m]);
         }
         for ((ug, &dv), &sd) in u_grad.iter_mut().zip(&b.d[0]).zip(&self.in_std) {
             *ug = dv / sd;
@@ -330,7 +318,8 @@ mod tests {
             for idx in 0..i * o + o {
                 let perturbed = |delta: f64| {
                     let mut m = base.clone();
-                    let mut w = m.layers[l].w.clone();
+                    let mut w = vec![0.0; i * o];
+                    m.layers[l].weight_torch(&mut w);
                     let mut bias = m.layers[l].bias.clone();
                     if idx < i * o {
                         w[idx] += delta;

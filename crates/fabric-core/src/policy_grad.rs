@@ -178,7 +178,7 @@ impl Policy {
         q_bar.fill(0.0);
         qd_bar.fill(0.0);
         if self.file.kind == PolicyKind::Nn {
-            let u = &mut s.u_bar[0];
+            let u = &mut s.u_bar[0][..2 * n];
             self.net(0).backward(
                 &d.nets[0],
                 a_bar,
@@ -231,7 +231,7 @@ impl Policy {
             // b = softplus(raw): d b / d raw = logistic(raw)
             let raw = d.nets[4].output()[0];
             let raw_bar = -c / (1.0 + (-raw).exp());
-            let u = &mut s.u_bar[4];
+            let u = &mut s.u_bar[4][..2 * n];
             self.net(4).backward(
                 &d.nets[4],
                 &[raw_bar],
@@ -327,7 +327,7 @@ impl Policy {
             &mut s.lt_u,
         );
         {
-            let u = &mut s.u_bar[2];
+            let u = &mut s.u_bar[2][..2 * d1];
             self.net(2).backward(
                 &d.nets[2],
                 &s.raw1_bar,
@@ -349,7 +349,7 @@ impl Policy {
             &mut s.lt_u,
         );
         {
-            let u = &mut s.u_bar[3];
+            let u = &mut s.u_bar[3][..2 * n];
             self.net(3).backward(
                 &d.nets[3],
                 &s.raw2_bar,
@@ -383,7 +383,7 @@ impl Policy {
                 hb,
                 &mut s.nets[0],
             );
-            let u = &mut s.u_bar[0];
+            let u = &mut s.u_bar[0][..d1];
             self.net(0)
                 .backward(&d.nets[0], hb, &mut grad[range], u, &mut s.nets[0]);
             for r in 0..d1 {
@@ -398,7 +398,7 @@ impl Policy {
             for i in 0..n {
                 qd_bar[i] += c2 * qd[i];
             }
-            let u = &mut s.u_bar[1];
+            let u = &mut s.u_bar[1][..n];
             self.net(1).backward(
                 &d.nets[1],
                 hb,
@@ -410,7 +410,7 @@ impl Policy {
                 q_bar[i] += u[i];
             }
         } else {
-            let u = &mut s.u_bar[0];
+            let u = &mut s.u_bar[0][..2 * d1];
             self.net(0).backward(
                 &d.nets[0],
                 &s.v_bar,
@@ -422,7 +422,7 @@ impl Policy {
                 s.x1_bar[r] += u[r];
                 s.xd1_bar[r] += u[d1 + r];
             }
-            let u = &mut s.u_bar[1];
+            let u = &mut s.u_bar[1][..2 * n];
             self.net(1).backward(
                 &d.nets[1],
                 &s.a2_bar,

@@ -313,8 +313,9 @@ impl TrainingBatch {
         let mut off = 0;
         for slot in 0..self.policy.net_names().len() {
             for l in &self.policy.net(slot).layers {
-                out[off..off + l.w.len()].copy_from_slice(&l.w);
-                off += l.w.len();
+                let wl = l.inputs * l.outputs;
+                l.weight_torch(&mut out[off..off + wl]);
+                off += wl;
                 out[off..off + l.bias.len()].copy_from_slice(&l.bias);
                 off += l.bias.len();
             }
