@@ -84,7 +84,7 @@ fn dot8(a: &[f64], b: &[f64]) -> f64 {
     for (x, y) in ta.iter().zip(tb) {
         tail += x * y;
     }
-    ((acc[0] + acc[1]) + (acc[2] + acc[3])) + ((acc[4] + acc[5]) + (acc[6] + acc[7])) + tail
+    reduce8(&acc, tail)
 }
 
 #[inline(always)]
@@ -95,28 +95,93 @@ fn transposed_generic(w_t: &[f64], outputs: usize, d: &[f64], active: &[usize], 
     }
 }
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-unsafe fn transposed_avx2(
-    w_t: &[f64],
-    outputs: usize,
-    d: &[f64],
-    active: &[usize],
-    out: &mut [f64],
-) {
-    transposed_generic(w_t, outputs, d, active, out)
+/// The reduction of [`dot8`]'s lanes plus its scalar tail, shared by every variant.
+#[inline(always)]
+fn reduce8(l: &[f64; 8], tail: f64) -> f64 {
+    ((l[0] + l[1]) + (l[2] + l[3])) + ((l[4] + l[5]) + (l[6] + l[7])) + tail
 }
 
+#[inline(always)]
+fn tail_dot(row: &[f64], d: &[f64], from: usize) -> f64 {
+    let mut tail = 0.0;
+    for k in from..row.len() {
+        tail += row[k] * d[k];
+    }
+    tail
+}
+
+/// [`transposed_generic`] with explicit 8-lane vectors (one zmm register per row), four rows
+/// at a time so that four independent sums hide the addition latency. Lane k accumulates
+/// exactly the products [`dot8`]'s lane k does, in the same order: the same bits.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
-unsafe fn transposed_avx512(
-    w_t: &[f64],
-    outputs: usize,
-    d: &[f64],
-    active: &[usize],
-    out: &mut [f64],
-) {
-    transposed_generic(w_t, outputs, d, active, out)
+unsafe fn transposed_avx512(w_t: &[f64], outputs: usize, d: &[f64], active: &[usize], out: &mut [f64]) {
+    use std::arch::x86_64::*;
+    out.fill(0.0);
+    let full = outputs / 8 * 8;
+    let dp = d.as_ptr();
+    let mut lanes = [[0.0f64; 8]; 4];
+    let mut blocks = active.chunks_exact(4);
+    for b in &mut blocks {
+        let rows = [b[0], b[1], b[2], b[3]].map(|j| &w_t[j * outputs..(j + 1) * outputs]);
+        let mut acc = [_mm512_setzero_pd(); 4];
+        let mut c = 0;
+        while c < full {
+            // SAFETY: c + 8 <= full <= outputs = len of d and of each row.
+            let dv = unsafe { _mm512_loadu_pd(dp.add(c)) };
+            for r in 0..4 {
+                let wv = unsafe { _mm512_loadu_pd(rows[r].as_ptr().add(c)) };
+                acc[r] = _mm512_add_pd(acc[r], _mm512_mul_pd(wv, dv));
+            }
+            c += 8;
+        }
+        for r in 0..4 {
+            unsafe { _mm512_storeu_pd(lanes[r].as_mut_ptr(), acc[r]) };
+            out[b[r]] = reduce8(&lanes[r], tail_dot(rows[r], d, full));
+        }
+    }
+    for &j in blocks.remainder() {
+        out[j] = dot8(&w_t[j * outputs..(j + 1) * outputs], d);
+    }
+}
+
+/// [`transposed_avx512`] with two 4-lane registers per row: lanes 0-3 and 4-7 of [`dot8`].
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn transposed_avx2(w_t: &[f64], outputs: usize, d: &[f64], active: &[usize], out: &mut [f64]) {
+    use std::arch::x86_64::*;
+    out.fill(0.0);
+    let full = outputs / 8 * 8;
+    let dp = d.as_ptr();
+    let mut lanes = [0.0f64; 8];
+    let mut blocks = active.chunks_exact(2);
+    for b in &mut blocks {
+        let rows = [b[0], b[1]].map(|j| &w_t[j * outputs..(j + 1) * outputs]);
+        let mut lo = [_mm256_setzero_pd(); 2];
+        let mut hi = [_mm256_setzero_pd(); 2];
+        let mut c = 0;
+        while c < full {
+            // SAFETY: c + 8 <= full <= outputs = len of d and of each row.
+            let (dl, dh) = unsafe { (_mm256_loadu_pd(dp.add(c)), _mm256_loadu_pd(dp.add(c + 4))) };
+            for r in 0..2 {
+                let p = rows[r].as_ptr();
+                let (wl, wh) = unsafe { (_mm256_loadu_pd(p.add(c)), _mm256_loadu_pd(p.add(c + 4))) };
+                lo[r] = _mm256_add_pd(lo[r], _mm256_mul_pd(wl, dl));
+                hi[r] = _mm256_add_pd(hi[r], _mm256_mul_pd(wh, dh));
+            }
+            c += 8;
+        }
+        for r in 0..2 {
+            unsafe {
+                _mm256_storeu_pd(lanes.as_mut_ptr(), lo[r]);
+                _mm256_storeu_pd(lanes.as_mut_ptr().add(4), hi[r]);
+            }
+            out[b[r]] = reduce8(&lanes, tail_dot(rows[r], d, full));
+        }
+    }
+    for &j in blocks.remainder() {
+        out[j] = dot8(&w_t[j * outputs..(j + 1) * outputs], d);
+    }
 }
 
 /// `out[j] = sum_o w_t[j, o] d[o]` for `j` in `active`, 0 elsewhere: `W^T d` on the listed
@@ -268,7 +333,7 @@ mod tests {
     #[test]
     fn dispatched_kernels_equal_the_portable_ones() {
         // Sizes that are not multiples of the SIMD width, and inputs with exact zeros.
-        for (inputs, outputs) in [(1, 1), (5, 3), (13, 7), (37, 19)] {
+        for (inputs, outputs) in [(1, 1), (5, 3), (13, 7), (37, 19), (70, 64), (9, 276)] {
             let w: Vec<f64> = (0..inputs * outputs)
                 .map(|i| ((i * 7919) % 101) as f64 / 37.0 - 1.3)
                 .collect();
