@@ -66,7 +66,7 @@ def make_pair(path: Path) -> Pair:
         if j.get("type") in (None, "fixed") or j.find("parent") is None:
             continue
         m = j.find("mimic")
-        if m is None:
+        if m is None or m.get("joint") not in ours.joint_names:  # no (defined) master
             drive[j.get("name")] = (ours.joint_names.index(j.get("name")), 1.0, 0.0)
         else:
             drive[j.get("name")] = (
@@ -89,6 +89,9 @@ def random_state(robot: ngf_rt.Robot, rng: np.random.Generator) -> tuple[np.ndar
 
 
 def rel(a: np.ndarray, b: np.ndarray) -> float:
+    if b.size == 0:  # a robot without joints has no Jacobian columns
+        assert a.size == 0
+        return 0.0
     return float(np.max(np.abs(a - b)) / max(np.max(np.abs(b)), 1e-300))
 
 
@@ -105,13 +108,14 @@ def test_same_joints_and_frames(pair: Pair) -> None:
         assert pair.model.existFrame(f), f
 
 
-def test_agrees_with_pinocchio(pair: Pair) -> None:
-    rng = np.random.default_rng(7)
+def worst_errors(pair: Pair, n_states: int, seed: int = 7, *, check_calls: bool = True) -> dict:
+    """Worst relative error of each quantity over `n_states` random states, every frame."""
+    rng = np.random.default_rng(seed)
     ours, model, data = pair.ours, pair.model, pair.data
     frames = ours.frame_names
-    fids = [model.getFrameId(f) for f in frames]
+    fids = [model.getFrameId(f, pin.FrameType.BODY) for f in frames]  # links, not joints
     worst = dict.fromkeys(TOL, 0.0)
-    for _ in range(N_STATES):
+    for _ in range(n_states):
         q, qd, qdd = random_state(ours, rng)
         pq, pv, pa = pair.pin_q(q), pair.pin_v(qd), pair.pin_v(qdd)
 
@@ -147,6 +151,10 @@ def test_agrees_with_pinocchio(pair: Pair) -> None:
             "gravity": rel(ours.gravity_torques(q), ref_g),
             "rnea": rel(ours.inverse_dynamics(q, qd, qdd), ref_tau),
         }
+        if not check_calls:
+            for key, e in errs.items():
+                worst[key] = max(worst[key], e)
+            continue
         # The single-frame calls give the same numbers as the batched one.
         k = len(frames) - 1
         np.testing.assert_array_equal(ours.frame_pose(q, frames[k]), got["pose"][k])
@@ -155,6 +163,11 @@ def test_agrees_with_pinocchio(pair: Pair) -> None:
         np.testing.assert_array_equal(ours.point_jdot_qdot(q, qd, frames[k]), got["jdot_qdot"][k])
         for key, e in errs.items():
             worst[key] = max(worst[key], e)
+    return worst
+
+
+def test_agrees_with_pinocchio(pair: Pair) -> None:
+    worst = worst_errors(pair, N_STATES)
     for key, tol in TOL.items():
         assert worst[key] <= tol, f"{key}: worst relative error {worst[key]:.3e} > {tol:.0e}"
 

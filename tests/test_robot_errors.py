@@ -134,6 +134,7 @@ def test_revolute_zero_axis() -> None:
 
 
 def test_mimic_of_missing_joint() -> None:
+    """Read as pinocchio reads it: an ordinary joint, with a warning that names it."""
     text = robot(
         link("a"),
         link("b"),
@@ -141,8 +142,9 @@ def test_mimic_of_missing_joint() -> None:
         joint("j1", "a", "b"),
         joint("j_copy", "b", "c", extra='<mimic joint="j_nowhere" multiplier="1"/>'),
     )
-    with pytest.raises(ngf_rt.UrdfError, match=r'"j_copy".*mimics.*"j_nowhere".*not defined'):
-        ngf_rt.Robot.from_string(text)
+    with pytest.warns(UserWarning, match=r'"j_copy".*mimics.*"j_nowhere".*not defined'):
+        r = ngf_rt.Robot.from_string(text)
+    assert r.joint_names == ["j1", "j_copy"]
 
 
 def test_mimic_of_fixed_joint() -> None:

@@ -115,7 +115,13 @@ fn tail_dot(row: &[f64], d: &[f64], from: usize) -> f64 {
 /// exactly the products [`dot8`]'s lane k does, in the same order: the same bits.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
-unsafe fn transposed_avx512(w_t: &[f64], outputs: usize, d: &[f64], active: &[usize], out: &mut [f64]) {
+unsafe fn transposed_avx512(
+    w_t: &[f64],
+    outputs: usize,
+    d: &[f64],
+    active: &[usize],
+    out: &mut [f64],
+) {
     use std::arch::x86_64::*;
     out.fill(0.0);
     let full = outputs / 8 * 8;
@@ -148,7 +154,13 @@ unsafe fn transposed_avx512(w_t: &[f64], outputs: usize, d: &[f64], active: &[us
 /// [`transposed_avx512`] with two 4-lane registers per row: lanes 0-3 and 4-7 of [`dot8`].
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn transposed_avx2(w_t: &[f64], outputs: usize, d: &[f64], active: &[usize], out: &mut [f64]) {
+unsafe fn transposed_avx2(
+    w_t: &[f64],
+    outputs: usize,
+    d: &[f64],
+    active: &[usize],
+    out: &mut [f64],
+) {
     use std::arch::x86_64::*;
     out.fill(0.0);
     let full = outputs / 8 * 8;
@@ -165,7 +177,8 @@ unsafe fn transposed_avx2(w_t: &[f64], outputs: usize, d: &[f64], active: &[usiz
             let (dl, dh) = unsafe { (_mm256_loadu_pd(dp.add(c)), _mm256_loadu_pd(dp.add(c + 4))) };
             for r in 0..2 {
                 let p = rows[r].as_ptr();
-                let (wl, wh) = unsafe { (_mm256_loadu_pd(p.add(c)), _mm256_loadu_pd(p.add(c + 4))) };
+                let (wl, wh) =
+                    unsafe { (_mm256_loadu_pd(p.add(c)), _mm256_loadu_pd(p.add(c + 4))) };
                 lo[r] = _mm256_add_pd(lo[r], _mm256_mul_pd(wl, dl));
                 hi[r] = _mm256_add_pd(hi[r], _mm256_mul_pd(wh, dh));
             }

@@ -121,6 +121,8 @@ pub struct Model {
     pub effort: Vec<f64>,
     pub(crate) support: Vec<SupportEntry>,
     pub(crate) support_range: Vec<(usize, usize)>,
+    /// What was odd but readable in the URDF (e.g. a mimic of an undefined joint).
+    pub warnings: Vec<String>,
 }
 
 impl Model {

@@ -1,5 +1,13 @@
-//! URDF document -> [`Model`]: parse with `urdf-rs`, then check that the joints form one tree
-//! and resolve names into indices, so that evaluation never touches a string.
+//! URDF document -> [`Model`]: keep the elements kinematics and dynamics read, parse them with
+//! `urdf-rs`, then check that the joints form one tree and resolve names into indices, so that
+//! evaluation never touches a string.
+//!
+//! Tolerance: a robot description from elsewhere carries much that a controller never reads
+//! (visuals, materials and textures, gazebo and transmission blocks, vendor extensions). A
+//! streaming pass ([`kinematic_subset`]) keeps `robot > link > {inertial, collision}` and
+//! `robot > joint > {parent, child, origin, axis, limit, dynamics, mimic}` and drops the rest
+//! before the strict parser sees it, so none of it can make a robot unloadable. The same pass
+//! refuses documents nested deeper than [`MAX_DEPTH`] (the strict parser recurses).
 
 use std::collections::HashMap;
 
@@ -28,8 +36,75 @@ fn check_finite(what: &str, values: &[f64]) -> Result<(), ModelError> {
     }
 }
 
+/// Deepest element nesting accepted (real URDFs stay below 8).
+pub const MAX_DEPTH: usize = 64;
+
+/// Whether the element at `path` (names from the root) is one the model reads.
+fn kept(path: &[Vec<u8>]) -> bool {
+    match path {
+        [_] => true,
+        [_, e] => e == b"link" || e == b"joint",
+        [_, parent, e] if parent == b"link" => e == b"inertial" || e == b"collision",
+        [_, parent, e] if parent == b"joint" => matches!(
+            e.as_slice(),
+            b"parent" | b"child" | b"origin" | b"axis" | b"limit" | b"dynamics" | b"mimic"
+        ),
+        _ => true,
+    }
+}
+
+/// The document with only the elements the model reads (see the module doc).
+fn kinematic_subset(text: &str) -> Result<String, ModelError> {
+    use quick_xml::events::Event;
+    let parse = |e: &dyn std::fmt::Display| ModelError::Parse(e.to_string());
+    let mut reader = quick_xml::Reader::from_str(text);
+    let mut writer = quick_xml::Writer::new(Vec::with_capacity(text.len()));
+    let mut path: Vec<Vec<u8>> = Vec::new();
+    let mut skip_from: Option<usize> = None; // depth of the outermost dropped element
+    loop {
+        let event = reader.read_event().map_err(|e| parse(&e))?;
+        let write = match &event {
+            Event::Eof => break,
+            Event::Start(e) => {
+                if path.len() >= MAX_DEPTH {
+                    return Err(ModelError::Structure(format!(
+                        "elements are nested more than {MAX_DEPTH} levels deep"
+                    )));
+                }
+                path.push(e.name().as_ref().to_vec());
+                if skip_from.is_none() && !kept(&path) {
+                    skip_from = Some(path.len());
+                }
+                skip_from.is_none()
+            }
+            Event::End(_) => {
+                let keep = skip_from.is_none();
+                if skip_from == Some(path.len()) {
+                    skip_from = None;
+                }
+                path.pop();
+                keep
+            }
+            Event::Empty(e) => {
+                path.push(e.name().as_ref().to_vec());
+                let keep = skip_from.is_none() && kept(&path);
+                path.pop();
+                keep
+            }
+            Event::Comment(_) | Event::PI(_) | Event::DocType(_) => false,
+            _ => skip_from.is_none(),
+        };
+        if write {
+            writer.write_event(event).map_err(|e| parse(&e))?;
+        }
+    }
+    String::from_utf8(writer.into_inner()).map_err(|e| parse(&e))
+}
+
 pub(crate) fn model_from_str(text: &str) -> Result<Model, ModelError> {
-    let robot = urdf_rs::read_from_string(text).map_err(|e| ModelError::Parse(e.to_string()))?;
+    let subset = kinematic_subset(text)?;
+    let robot = urdf_rs::read_from_string(&subset).map_err(|e| ModelError::Parse(e.to_string()))?;
+    let mut warnings = Vec::new();
     if robot.links.is_empty() {
         return Err(structure("the robot has no links"));
     }
@@ -129,8 +204,23 @@ pub(crate) fn model_from_str(text: &str) -> Result<Model, ModelError> {
     let mut joint_names = Vec::new();
     let (mut lower, mut upper, mut velocity, mut effort) =
         (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    // A mimic of a joint the document does not define is an ordinary joint (as pinocchio
+    // reads it), with a warning.
+    let mimics = |j: &urdf_rs::Joint| {
+        j.mimic
+            .as_ref()
+            .is_some_and(|m| joint_index.contains_key(m.joint.as_str()))
+    };
+    for j in &robot.joints {
+        if let Some(m) = j.mimic.as_ref().filter(|_| is_movable(j) && !mimics(j)) {
+            warnings.push(format!(
+                "joint {:?} mimics joint {:?}, which is not defined: read as an ordinary joint",
+                j.name, m.joint
+            ));
+        }
+    }
     for (ji, j) in robot.joints.iter().enumerate() {
-        if is_movable(j) && j.mimic.is_none() {
+        if is_movable(j) && !mimics(j) {
             coord_of_joint[ji] = Some(joint_names.len());
             joint_names.push(j.name.clone());
             if j.joint_type == JointType::Continuous {
@@ -146,15 +236,10 @@ pub(crate) fn model_from_str(text: &str) -> Result<Model, ModelError> {
     }
     let mut mimic: Vec<(f64, f64)> = vec![(1.0, 0.0); robot.joints.len()];
     for (ji, j) in robot.joints.iter().enumerate() {
-        let Some(m) = j.mimic.as_ref().filter(|_| is_movable(j)) else {
+        let Some(m) = j.mimic.as_ref().filter(|_| is_movable(j) && mimics(j)) else {
             continue;
         };
-        let master = *joint_index.get(m.joint.as_str()).ok_or_else(|| {
-            structure(format!(
-                "joint {:?} mimics joint {:?}, which is not defined",
-                j.name, m.joint
-            ))
-        })?;
+        let master = joint_index[m.joint.as_str()];
         let Some(coord) = coord_of_joint[master] else {
             return Err(structure(format!(
                 "joint {:?} mimics joint {:?}, which is not an actuated joint (fixed or itself a mimic)",
@@ -274,6 +359,7 @@ pub(crate) fn model_from_str(text: &str) -> Result<Model, ModelError> {
         effort,
         support,
         support_range,
+        warnings,
     })
 }
 

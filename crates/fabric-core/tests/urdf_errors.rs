@@ -63,12 +63,12 @@ fn refuses_with_named_problem() {
             "joint \"j\" has a zero axis",
         ),
         (
-            robot(&[
-                link("a"),
-                link("b"),
-                joint("j", "revolute", "a", "b", r#"<mimic joint="nobody"/>"#),
-            ]),
-            "joint \"j\" mimics joint \"nobody\", which is not defined",
+            format!(
+                "<robot name=\"r\">{}{}</robot>",
+                "<a>".repeat(100),
+                "</a>".repeat(100)
+            ),
+            "nested more than 64 levels",
         ),
         (
             robot(&[link("a"), link("b"), joint("j", "floating", "a", "b", "")]),
@@ -88,6 +88,41 @@ fn refuses_with_named_problem() {
         let msg = err(&text);
         assert!(msg.contains(needle), "expected {needle:?} in {msg:?}");
     }
+}
+
+/// What kinematics does not read cannot make a robot unloadable: visuals, materials with an
+/// empty texture, gazebo and transmission blocks, unknown elements; a mimic of an undefined
+/// joint is an ordinary joint, with a warning.
+#[test]
+fn reads_only_what_kinematics_needs() {
+    let ax = r#"<axis xyz="0 0 1"/>"#;
+    let text = format!(
+        r#"<?xml version="1.0"?>
+        <!-- a comment -->
+        <robot name="r">
+          <material name="grey"><color rgba="0.5 0.5 0.5 1"/><texture/></material>
+          <gazebo reference="a"><plugin name="x"/></gazebo>
+          <link name="a"><visual><geometry><mesh/></geometry><material name="m"><texture/></material></visual>
+            <inertial><mass value="1"/><inertia ixx="1" iyy="1" izz="1" ixy="0" ixz="0" iyz="0"/></inertial>
+            <vendor_thing foo="bar"><deeper/></vendor_thing></link>
+          <link name="b"/><link name="c"/>
+          {}{}
+          <transmission name="t"><type>x</type></transmission>
+        </robot>"#,
+        joint("j1", "revolute", "a", "b", ax),
+        joint(
+            "j2",
+            "revolute",
+            "b",
+            "c",
+            &format!(r#"{ax}<mimic joint="nobody"/><calibration rising="0"/>"#)
+        ),
+    );
+    let m = Model::from_urdf_str(&text).unwrap();
+    assert_eq!(m.joint_names, ["j1", "j2"]);
+    assert_eq!(m.links[0].mass, 1.0);
+    assert_eq!(m.warnings.len(), 1);
+    assert!(m.warnings[0].contains("mimics joint \"nobody\", which is not defined"));
 }
 
 #[test]

@@ -54,6 +54,21 @@ impl Robot {
     }
 }
 
+/// Issues the model's URDF warnings as Python `UserWarning`s.
+fn warn_about(py: Python<'_>, model: &Model) -> PyResult<()> {
+    for w in &model.warnings {
+        let msg = std::ffi::CString::new(format!("URDF {:?}: {w}", model.name))
+            .unwrap_or_else(|_| c"URDF warning".to_owned());
+        PyErr::warn(
+            py,
+            &py.get_type::<pyo3::exceptions::PyUserWarning>(),
+            &msg,
+            1,
+        )?;
+    }
+    Ok(())
+}
+
 /// A row-major `rows x cols` buffer seen as an nalgebra matrix.
 fn row_major(
     buf: &mut [f64],
@@ -79,16 +94,24 @@ impl Robot {
     /// Loads a URDF file. Raises FileNotFoundError / OSError if it cannot be read, and
     /// `ngf_rt.UrdfError` (a ValueError) naming the problem if it is not a usable tree.
     #[new]
-    fn new(path: std::path::PathBuf) -> PyResult<Self> {
+    fn new(py: Python<'_>, path: std::path::PathBuf) -> PyResult<Self> {
         let model = Model::from_urdf_file(&path).map_err(model_err)?;
+        warn_about(py, &model)?;
         Ok(Self::from_model(model, path.display().to_string()))
     }
 
     /// Builds a robot from URDF text.
     #[staticmethod]
-    fn from_string(urdf: &str) -> PyResult<Self> {
+    fn from_string(py: Python<'_>, urdf: &str) -> PyResult<Self> {
         let model = Model::from_urdf_str(urdf).map_err(model_err)?;
+        warn_about(py, &model)?;
         Ok(Self::from_model(model, "<string>".into()))
+    }
+
+    /// What was odd but readable in the URDF (each also issued as a `UserWarning` on load).
+    #[getter]
+    fn warnings(&self) -> Vec<String> {
+        self.model.warnings.clone()
     }
 
     /// Robot name from the URDF.
@@ -124,14 +147,17 @@ impl Robot {
     /// (n, 2) lower and upper position limits; -inf/+inf for continuous joints.
     #[getter]
     fn position_limits<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
-        let rows: Vec<Vec<f64>> = self
+        // (n, 2) also for n = 0 (from_vec2 of no rows would give (0, 0))
+        let flat: Vec<f64> = self
             .model
             .lower
             .iter()
             .zip(&self.model.upper)
-            .map(|(l, u)| vec![*l, *u])
+            .flat_map(|(l, u)| [*l, *u])
             .collect();
-        PyArray2::from_vec2(py, &rows).unwrap_or_else(|_| PyArray2::zeros(py, [0, 2], false))
+        numpy::PyArray1::from_vec(py, flat)
+            .reshape([self.model.dof(), 2])
+            .expect("2 n values")
     }
 
     /// (n,) velocity limits from the URDF.
