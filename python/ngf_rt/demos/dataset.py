@@ -33,6 +33,8 @@ from typing import Any
 
 import numpy as np
 
+from ngf_rt._atomic import atomic_path
+
 __all__ = [
     "FORMAT",
     "VERSION",
@@ -342,7 +344,10 @@ def save_demos(path: str | Path, demos: DemoSet, robot: object | None = None) ->
     demos.validate(robot)
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
-    with h5py.File(p, "w", libver=("earliest", "v110"), track_order=False) as f:
+    with (
+        atomic_path(p) as tmp,
+        h5py.File(tmp, "w", libver=("earliest", "v110"), track_order=False) as f,
+    ):
         f.attrs["format"] = FORMAT
         f.attrs["version"] = np.int64(VERSION)
         f.attrs["task"] = demos.task

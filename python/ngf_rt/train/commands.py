@@ -21,6 +21,8 @@ from typing import Any
 
 import click
 
+from ngf_rt._atomic import atomic_path, write_text
+
 __all__ = [
     "curves_command",
     "eval_command",
@@ -88,14 +90,27 @@ def _progress(total: int, initial: int, desc: str) -> Any:
 
 
 def _latest_checkpoint(path: Path) -> Path:
-    if path.is_dir():
-        found = sorted(path.glob("epoch_*.pt"))
-        if not found:
-            raise click.BadParameter(
-                f"no checkpoints (epoch_*.pt) in {path}", param_hint="--resume"
+    """The checkpoint to resume from: `path`, or a folder's newest that reads; a damaged one
+    (e.g. a kill in the middle of writing it, before writes were atomic) is named and the
+    previous one used."""
+    if not path.is_dir():
+        return path
+    found = sorted(path.glob("epoch_*.pt"))
+    if not found:
+        raise click.BadParameter(f"no checkpoints (epoch_*.pt) in {path}", param_hint="--resume")
+    import torch
+
+    for cand in reversed(found):
+        try:
+            torch.load(str(cand), map_location="cpu", weights_only=True)
+            return cand
+        except Exception as e:  # noqa: BLE001 - torch raises RuntimeError, EOFError, ...
+            click.echo(
+                f"warning: checkpoint {cand} is damaged ({type(e).__name__}: {e}); "
+                "trying the previous one",
+                err=True,
             )
-        return found[-1]
-    return path
+    raise click.BadParameter(f"every checkpoint in {path} is damaged", param_hint="--resume")
 
 
 @click.command("train", short_help="Train a policy on demonstrations (BPTT).")
@@ -222,8 +237,18 @@ def train_command(
     log_path = out / "train.log"
     hist_path = out / "history.csv"
     log = log_path.open("a")
+    header = "epoch,loss,train_delta,test_delta,grad_norm,seconds\n"
     if trainer.epoch == 0 or not hist_path.exists():
-        hist_path.write_text("epoch,loss,train_delta,test_delta,grad_norm,seconds\n")
+        write_text(hist_path, header)
+    else:
+        # rows written after the checkpoint (and a half-written last line of a killed run)
+        # are cut, so each epoch is listed once when the resumed run writes them again
+        kept = [header]
+        for line in hist_path.read_text().splitlines()[1:]:
+            fields = line.split(",")
+            if len(fields) == 6 and fields[0].isdigit() and int(fields[0]) <= trainer.epoch:
+                kept.append(line + "\n")
+        write_text(hist_path, "".join(kept))
 
     def note(msg: str) -> None:
         log.write(msg + "\n")
@@ -302,7 +327,7 @@ def train_command(
         "final_loss": trainer.history[-1].loss if trainer.history else None,
         "train_seconds": seconds,
     }
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=1))
+    write_text(out / "metrics.json", json.dumps(metrics, indent=1))
     note(f"# done: {json.dumps(metrics)}")
     log.close()
     click.echo(f"policy -> {path}")
@@ -357,7 +382,8 @@ def plot_rollouts(
     axes[0, 0].legend(fontsize=7, loc="best")
     fig.suptitle(title + "  (solid: demonstration, dashed: rollout)", fontsize=9)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, format=path.suffix.lstrip(".") or "png")
     plt.close(fig)
     return path
 
@@ -405,7 +431,8 @@ def plot_histories(runs: Sequence[Path], path: Path, *, labels: Sequence[str] = 
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, format=path.suffix.lstrip(".") or "png")
     plt.close(fig)
     return path
 

@@ -21,6 +21,7 @@ from safetensors import SafetensorError, safe_open
 from safetensors.numpy import save_file
 
 import ngf_rt
+from ngf_rt._atomic import atomic_path
 from ngf_rt.train.policies import (
     POLICY_KINDS,
     NNPolicy,
@@ -159,7 +160,8 @@ def save_policy(
         text = json.dumps(meta, allow_nan=False)  # strict JSON: the Rust reader refuses NaN
     except (TypeError, ValueError) as e:
         raise ValueError(f"save_policy: metadata is not strict JSON (task/training?): {e}") from e
-    save_file(tensors, str(path), metadata={METADATA_KEY: text})
+    with atomic_path(path) as tmp:  # a kill mid-write leaves the old file or the new one
+        save_file(tensors, str(tmp), metadata={METADATA_KEY: text})
 
 
 def _is_int(v: object) -> bool:

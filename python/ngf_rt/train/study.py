@@ -23,6 +23,8 @@ from typing import Any, Callable
 
 import numpy as np
 
+from ngf_rt._atomic import atomic_path, write_text
+
 __all__ = ["RunSpec", "StudyRow", "run_one", "run_study", "summarise", "write_summary"]
 
 RESULT_FIELDS = (
@@ -118,7 +120,7 @@ def run_one(spec: RunSpec) -> StudyRow:
             status=f"failed at epoch {trainer.epoch + 1}: {e}".replace("\n", " ")[:200],
         )
         Path(spec.out_dir).mkdir(parents=True, exist_ok=True)
-        (Path(spec.out_dir) / "result.json").write_text(json.dumps(asdict(row), indent=1))
+        write_text(Path(spec.out_dir) / "result.json", json.dumps(asdict(row), indent=1))
         return row
     seconds = time.perf_counter() - t0
     out = Path(spec.out_dir)
@@ -139,7 +141,7 @@ def run_one(spec: RunSpec) -> StudyRow:
         policy_file=str(path),
         source=test.source,
     )
-    (out / "result.json").write_text(json.dumps(asdict(row), indent=1))
+    write_text(out / "result.json", json.dumps(asdict(row), indent=1))
     return row
 
 
@@ -180,12 +182,17 @@ def _read_rows(path: Path) -> list[StudyRow]:
 
 
 def _append_row(path: Path, row: StudyRow) -> None:
-    new = not path.exists()
-    with path.open("a", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=RESULT_FIELDS)
-        if new:
-            w.writeheader()
-        w.writerow(asdict(row))
+    """Add a row: the file is rewritten whole and renamed into place, so a kill leaves every
+    earlier row intact (an append could leave a half-written last line)."""
+    import io
+
+    old = path.read_text() if path.exists() else ""
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=RESULT_FIELDS)
+    if not old:
+        w.writeheader()
+    w.writerow(asdict(row))
+    write_text(path, old + buf.getvalue())
 
 
 def run_study(
@@ -302,7 +309,7 @@ def write_summary(
         "md": out / "summary.md",
         "png": out / "delta_vs_demos.png",
     }
-    with paths["csv"].open("w", newline="") as fh:
+    with atomic_path(paths["csv"]) as tmp, tmp.open("w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=list(table[0].keys()))
         w.writeheader()
         w.writerows(table)
@@ -347,7 +354,7 @@ def write_summary(
             "demonstration with the nearest features.",
         ]
     lines.append("")
-    paths["md"].write_text("\n".join(lines))
+    write_text(paths["md"], "\n".join(lines))
 
     import matplotlib
 
@@ -378,6 +385,7 @@ def write_summary(
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, ncol=2, loc="upper right")
     fig.tight_layout()
-    fig.savefig(paths["png"], dpi=120)
+    with atomic_path(paths["png"]) as tmp:
+        fig.savefig(tmp, dpi=120, format="png")
     plt.close(fig)
     return paths

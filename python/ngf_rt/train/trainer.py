@@ -39,6 +39,7 @@ import torch
 from torch import Tensor, nn
 
 import ngf_rt
+from ngf_rt._atomic import atomic_path
 from ngf_rt.train.baselines import LSTMPolicy, NDPPolicy, SequencePolicy
 from ngf_rt.train.data import (
     INITIAL_VELOCITIES,
@@ -629,10 +630,8 @@ class Trainer:
 
     def save_checkpoint(self, path: str | Path) -> Path:
         path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(path.suffix + ".tmp")
-        torch.save(self.checkpoint(), tmp)
-        tmp.replace(path)
+        with atomic_path(path) as tmp:
+            torch.save(self.checkpoint(), tmp)
         return path
 
     @classmethod
@@ -722,20 +721,19 @@ def save_trained(
         return path
     if not isinstance(policy, SequencePolicy):
         raise TypeError(f"cannot save a {type(policy).__name__}")
-    torch.save(
-        {
-            "format": "ngf_rt.torch_policy",
-            "version": 1,
-            "kind": policy.kind,
-            "config": policy.config(),
-            "state_dict": {k: v.double() for k, v in policy.state_dict().items()},
-            "dt": float(dt),
-            "feature_names": list(feature_names),
-            "task": task,
-            "training": training,
-        },
-        path,
-    )
+    blob = {
+        "format": "ngf_rt.torch_policy",
+        "version": 1,
+        "kind": policy.kind,
+        "config": policy.config(),
+        "state_dict": {k: v.double() for k, v in policy.state_dict().items()},
+        "dt": float(dt),
+        "feature_names": list(feature_names),
+        "task": task,
+        "training": training,
+    }
+    with atomic_path(path) as tmp:
+        torch.save(blob, tmp)
     return path
 
 
