@@ -150,3 +150,68 @@ def test_a_damaged_checkpoint_is_named_and_the_previous_one_used(tmp_path):
     assert "epoch_00004.pt is damaged" in res.stderr
     ckpt = torch.load(str(run / "checkpoints" / "epoch_00006.pt"), weights_only=True)
     assert ckpt["epoch"] == 6
+
+
+# -- readers that do not trust declared sizes --------------------------------------------------
+
+
+def test_forged_hdf5_dataset_size_is_refused_before_reading(tmp_path):
+    import h5py
+
+    from ngf_rt.demos import load_demos
+
+    robot = ngf_rt.Robot(ngf_rt.default_urdf())
+    path = tmp_path / "d.h5"
+    save_demos(path, synthetic_set(robot, n_train=1, n_test=1, steps=(5,)), robot)
+    with h5py.File(path, "a") as f:
+        g = f["demos"]["demo_000"]
+        del g["q"]
+        # declares (2^28, 23) float64 = 46 GiB, stores nothing (HDF5 allocates lazily)
+        g.create_dataset("q", shape=(2**28, 23), dtype="f8", chunks=(1024, 23))
+    assert path.stat().st_size < 10**6
+    with pytest.raises(ValueError, match=r"declares shape \(268435456, 23\).*damaged or forged"):
+        load_demos(path, robot)
+
+
+def test_forged_npz_header_is_refused(tmp_path):
+    import io
+    import zipfile
+
+    from ngf_rt.demos.dataset import import_npz
+
+    buf = io.BytesIO()
+    np.lib.format.write_array_header_1_0(
+        buf, {"descr": "<f8", "fortran_order": False, "shape": (2**28, 101, 23)}
+    )
+    path = tmp_path / "x.npz"
+    with zipfile.ZipFile(path, "w") as z:
+        z.writestr("q.npy", buf.getvalue() + b"\0" * 64)
+    with pytest.raises(ValueError, match="declares shape .* damaged or forged"):
+        import_npz(path, task="pick", dt=1 / 60)
+
+
+def test_csv_index_refuses_device_files(tmp_path):
+    from ngf_rt.demos.dataset import import_csv
+    from ngf_rt.demos.scenes import FEATURE_NAMES
+
+    cols = ["name", "file"] + [f"object_{c}" for c in ("x", "y", "z", "qw", "qx", "qy", "qz")]
+    cols += [f for f in FEATURE_NAMES if f not in cols]
+    row = ["d0", "/dev/zero"] + ["0"] * (len(cols) - 2)
+    (tmp_path / "index.csv").write_text(",".join(cols) + "\n" + ",".join(row) + "\n")
+    with pytest.raises(ValueError, match="/dev/zero is not a regular file"):
+        import_csv(tmp_path / "index.csv", task="pick", dt=1 / 60)
+
+
+def test_checkpoint_asking_for_huge_networks_is_refused_before_building(tmp_path):
+    from ngf_rt.train.trainer import TrainConfig, Trainer
+
+    robot = ngf_rt.Robot(ngf_rt.default_urdf())
+    ds = synthetic_set(robot, n_train=2, n_test=1, steps=(6,))
+    tr = Trainer(TrainConfig(policy="nn", hidden=(8,), epochs=1), robot, ds)
+    tr.run()
+    path = tr.save_checkpoint(tmp_path / "c.pt")
+    ckpt = torch.load(str(path), weights_only=True)
+    ckpt["config"]["hidden"] = [2**20, 2**20]  # ~1.1e12 parameters if built
+    torch.save(ckpt, path)
+    with pytest.raises(ValueError, match=r"hidden sizes \[1048576, 1048576\].*damaged or forged"):
+        Trainer.resume(path, robot, ds)

@@ -250,6 +250,24 @@ def _json_list(text: Any, key: str) -> list[Any]:
     return v
 
 
+#: Bytes one dataset of a demonstration file may declare per byte it stores: uncompressed
+#: data stores every byte; deflate cannot beat ~1032:1.
+_MAX_EXPANSION = {False: 1, True: 1032}
+
+
+def _check_stored_size(ds: Any, where: str) -> None:
+    """Refuse a dataset that declares more data than the file holds for it, before reading
+    it: a few hundred bytes must not be able to ask for gigabytes."""
+    declared = math.prod(int(d) for d in ds.shape) * ds.dtype.itemsize
+    stored = int(ds.id.get_storage_size())
+    filtered = bool(ds.compression) or ds.id.get_create_plist().get_nfilters() > 0
+    if declared > _MAX_EXPANSION[filtered] * stored:
+        raise ValueError(
+            f"{where} declares shape {tuple(ds.shape)} ({declared} bytes) but the file stores "
+            f"{stored} bytes for it: damaged or forged"
+        )
+
+
 def load_demos(
     path: str | Path, robot: object | None = None, *, check_urdf: bool = True
 ) -> DemoSet:
@@ -314,6 +332,7 @@ def load_demos(
                     raise ValueError(f"{w}: {key!r} is not a dataset")
                 if ds.dtype != np.float64:
                     raise ValueError(f"{w}: {key!r} must be float64, got {ds.dtype}")
+                _check_stored_size(ds, f"{w}: {key!r}")
                 arrays[key] = np.asarray(ds[()], dtype=np.float64)
             seed = _attr(g, "seed", w)
             demos.append(
@@ -481,6 +500,54 @@ def _scalar(v: np.ndarray) -> Any:
     return a.item()
 
 
+def _check_npz_headers(path: Path) -> None:
+    """Refuse an .npz whose members' headers declare more data than the members hold (numpy
+    would allocate what a header says before reading)."""
+    import zipfile
+
+    try:
+        zf = zipfile.ZipFile(path)
+    except (zipfile.BadZipFile, OSError) as e:
+        raise ValueError(f"{path}: not an .npz (zip) file ({e})") from None
+    with zf:
+        for info in zf.infolist():
+            with zf.open(info) as fh:
+                try:
+                    major, _minor = np.lib.format.read_magic(fh)
+                    read_header = (
+                        np.lib.format.read_array_header_1_0
+                        if major == 1
+                        else np.lib.format.read_array_header_2_0
+                    )
+                    shape, _, dtype = read_header(fh)
+                except ValueError as e:
+                    raise ValueError(f"{path}: member {info.filename!r}: {e}") from None
+            declared = math.prod(int(d) for d in shape) * dtype.itemsize
+            if declared > info.file_size:
+                raise ValueError(
+                    f"{path}: member {info.filename!r} declares shape {shape} ({declared} "
+                    f"bytes) but holds {info.file_size}: damaged or forged"
+                )
+
+
+#: Largest trajectory file `import_csv` reads (a day of a 23-joint robot at 100 Hz is ~1 GB).
+MAX_CSV_BYTES = 2**30
+
+
+def _regular_file(path: Path, what: str) -> None:
+    """A trajectory must be a regular file of bounded size (not /dev/zero, a FIFO, ...)."""
+    import stat
+
+    try:
+        st = path.stat()
+    except OSError as e:
+        raise ValueError(f"{what} {path}: cannot read it ({e.strerror})") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise ValueError(f"{what} {path} is not a regular file")
+    if st.st_size > MAX_CSV_BYTES:
+        raise ValueError(f"{what} {path} has {st.st_size} bytes, more than {MAX_CSV_BYTES}")
+
+
 def import_npz(
     path: str | Path,
     *,
@@ -504,6 +571,7 @@ def import_npz(
 
     p = Path(path)
     rob = _robot_or_default(robot)
+    _check_npz_headers(p)
     with np.load(p, allow_pickle=False) as z:
         data = {k: z[k] for k in z.files}
     meta_task = (
@@ -606,6 +674,7 @@ def import_csv(
     from ngf_rt.demos.scenes import FEATURE_NAMES
 
     mp = Path(meta)
+    _regular_file(mp, "index")
     rob = _robot_or_default(robot)
     fn = list(feature_names) if feature_names is not None else list(FEATURE_NAMES)
     obj_cols = [f"object_{c}" for c in ("x", "y", "z", "qw", "qx", "qy", "qz")]
@@ -626,6 +695,7 @@ def import_csv(
         except (TypeError, ValueError):
             raise ValueError(f"{mp}, line {k}: a pose or feature value is not a number") from None
         traj = mp.parent / r["file"]
+        _regular_file(traj, f"{mp}, line {k}: trajectory")
         with traj.open(newline="", encoding="utf-8") as fh:
             reader = csv.reader(fh)
             cols = next(reader, None)

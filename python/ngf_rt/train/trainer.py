@@ -649,6 +649,7 @@ class Trainer:
         if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
             raise ValueError(f"{path}: not an ngf_rt training checkpoint")
         config = TrainConfig.from_json(ckpt["config"])
+        _check_checkpoint_sizes(path, config, ckpt)
         if epochs is not None:
             config.epochs = int(epochs)
         trainer = cls(config, robot, demo_set, threads=threads)
@@ -686,6 +687,29 @@ class Trainer:
             urdf_path=None,
             task=self.config.task,
             training=self.training_metadata(**extra),
+        )
+
+
+def _widths(hidden: Any) -> list[int]:
+    if isinstance(hidden, dict):
+        return [w for v in hidden.values() for w in _widths(v)]
+    if isinstance(hidden, (list, tuple)):
+        return [w for v in hidden for w in _widths(v)]
+    return [int(hidden)] if isinstance(hidden, (int, float)) else []
+
+
+def _check_checkpoint_sizes(path: str | Path, config: TrainConfig, ckpt: dict[str, Any]) -> None:
+    """Refuse a checkpoint whose config asks for networks wider than its own tensors before
+    anything is built from it (a 2 MB file must not be able to ask for 176 GB)."""
+    model = ckpt.get("model")
+    if not isinstance(model, dict) or not model:
+        raise ValueError(f"{path}: the checkpoint holds no model tensors")
+    biggest = max((int(d) for t in model.values() for d in getattr(t, "shape", ())), default=0)
+    widths = _widths(config.hidden)
+    if any(w > biggest for w in widths):
+        raise ValueError(
+            f"{path}: the checkpoint's config asks for hidden sizes {widths}, but its tensors "
+            f"are at most {biggest} wide: damaged or forged"
         )
 
 
