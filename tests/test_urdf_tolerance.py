@@ -70,3 +70,33 @@ def test_deeply_nested_document_is_refused_not_a_crash():
     urdf = '<robot name="r">' + "<a>" * 100_000 + "</a>" * 100_000 + "</robot>"
     with pytest.raises(ngf_rt.UrdfError, match="nested more than 64 levels"):
         ngf_rt.Robot.from_string(urdf)
+
+
+def test_memory_is_linear_in_the_number_of_links():
+    """A 10 000-link chain (the fuzzing find: construction memory grew quadratically, GBs)."""
+    import subprocess
+    import sys
+    import textwrap
+
+    script = textwrap.dedent(
+        """
+        import resource, time
+        import ngf_rt
+        n = 10_000
+        links = "".join(f'<link name="l{i}"/>' for i in range(n + 1))
+        joints = "".join(
+            f'<joint name="j{i}" type="revolute"><parent link="l{i}"/><child link="l{i + 1}"/>'
+            f'<origin xyz="0 0 0.01"/><axis xyz="0 0 1"/>'
+            f'<limit lower="-1" upper="1" effort="1" velocity="1"/></joint>'
+            for i in range(n)
+        )
+        before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+        r = ngf_rt.Robot.from_string(f'<robot name="long">{links}{joints}</robot>')
+        grown = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before
+        assert r.dof == n
+        print(grown)
+        """
+    )
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert int(out.stdout) < 300_000, f"{out.stdout} KiB for 10 000 links"

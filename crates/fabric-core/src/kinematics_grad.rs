@@ -62,9 +62,8 @@ pub struct PointChainScratch {
 impl PointChain {
     /// The chain of `frame`.
     pub fn new(model: &Model, frame: FrameId) -> Self {
-        let entries = model
+        let mut entries: Vec<Entry> = model
             .support_of(frame.0)
-            .iter()
             .map(|s| Entry {
                 link: s.link,
                 coord: s.coord,
@@ -72,6 +71,7 @@ impl PointChain {
                 revolute: model.links[s.link].kind == JointKind::Revolute,
             })
             .collect();
+        entries.reverse(); // root first
         PointChain {
             frame: frame.0,
             entries,

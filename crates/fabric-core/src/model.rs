@@ -119,8 +119,9 @@ pub struct Model {
     pub velocity: Vec<f64>,
     /// Effort limits (URDF `effort`).
     pub effort: Vec<f64>,
-    pub(crate) support: Vec<SupportEntry>,
-    pub(crate) support_range: Vec<(usize, usize)>,
+    /// Per link, the nearest link at or above it (itself first) moved by a joint with a
+    /// coordinate: a frame's support is walked through it in O(depth), stored in O(links).
+    pub(crate) movable_above: Vec<Option<usize>>,
     /// What was odd but readable in the URDF (e.g. a mimic of an undefined joint).
     pub warnings: Vec<String>,
 }
@@ -162,35 +163,33 @@ impl Model {
         self.joint_names.iter().position(|j| j == name)
     }
 
-    /// Movable joints between the root and `frame`, root first.
-    pub(crate) fn support_of(&self, frame: usize) -> &[SupportEntry] {
-        let (a, b) = self.support_range[frame];
-        &self.support[a..b]
+    /// Movable joints between `frame` and the root, the frame's own first.
+    pub(crate) fn support_of(&self, frame: usize) -> impl Iterator<Item = SupportEntry> + '_ {
+        let mut cur = self.movable_above[frame];
+        std::iter::from_fn(move || {
+            let l = cur?;
+            let link = &self.links[l];
+            cur = link.parent.and_then(|p| self.movable_above[p]);
+            Some(SupportEntry {
+                link: l,
+                coord: link.coord.expect("movable links have a coordinate"),
+                multiplier: link.multiplier,
+            })
+        })
     }
 
-    pub(crate) fn build_support(links: &[Link]) -> (Vec<SupportEntry>, Vec<(usize, usize)>) {
-        let mut support = Vec::new();
-        let mut ranges = Vec::with_capacity(links.len());
-        let mut chain = Vec::new();
-        for i in 0..links.len() {
-            chain.clear();
-            let mut cur = Some(i);
-            while let Some(c) = cur {
-                let l = &links[c];
-                if let (JointKind::Revolute | JointKind::Prismatic, Some(coord)) = (l.kind, l.coord)
-                {
-                    chain.push(SupportEntry {
-                        link: c,
-                        coord,
-                        multiplier: l.multiplier,
-                    });
-                }
-                cur = l.parent;
-            }
-            let start = support.len();
-            support.extend(chain.iter().rev());
-            ranges.push((start, support.len()));
+    /// [`Model::movable_above`] from links in topological order.
+    pub(crate) fn build_support(links: &[Link]) -> Vec<Option<usize>> {
+        let mut above: Vec<Option<usize>> = Vec::with_capacity(links.len());
+        for (i, l) in links.iter().enumerate() {
+            let movable =
+                matches!(l.kind, JointKind::Revolute | JointKind::Prismatic) && l.coord.is_some();
+            above.push(if movable {
+                Some(i)
+            } else {
+                l.parent.and_then(|p| above[p])
+            });
         }
-        (support, ranges)
+        above
     }
 }

@@ -347,7 +347,7 @@ pub(crate) fn model_from_str(text: &str) -> Result<Model, ModelError> {
         links.push(link);
     }
 
-    let (support, support_range) = Model::build_support(&links);
+    let movable_above = Model::build_support(&links);
     Ok(Model {
         name: robot.name,
         urdf_sha256: sha256_hex(text.as_bytes()),
@@ -357,8 +357,7 @@ pub(crate) fn model_from_str(text: &str) -> Result<Model, ModelError> {
         upper,
         velocity,
         effort,
-        support,
-        support_range,
+        movable_above,
         warnings,
     })
 }
