@@ -265,7 +265,8 @@ def test_round_trip(sets: dict[str, DemoSet], robot: ngf_rt.Robot, tmp_path: Pat
         )
     assert len(back.train) == 8 and len(back.test) == 2
     with h5py.File(path) as f:
-        assert f.attrs["format"] == "ngf_rt.demos" and int(f.attrs["version"]) == 1
+        # strings are fixed-length UTF-8 bytes (libhdf5 can hang on damaged variable-length ones)
+        assert f.attrs["format"] == b"ngf_rt.demos" and int(f.attrs["version"]) == 1
         assert json.loads(f.attrs["joint_names"]) == list(robot.joint_names)
         assert f["demos/train_000/q"].dtype == np.float64
 

@@ -135,10 +135,15 @@ impl Model {
     /// Reads and parses a URDF file.
     pub fn from_urdf_file(path: impl AsRef<std::path::Path>) -> Result<Self, ModelError> {
         let path = path.as_ref();
-        let text = std::fs::read_to_string(path).map_err(|e| ModelError::Io {
-            path: path.display().to_string(),
-            message: e.to_string(),
-            not_found: e.kind() == std::io::ErrorKind::NotFound,
+        let text = std::fs::read_to_string(path).map_err(|e| match e.kind() {
+            std::io::ErrorKind::InvalidData => {
+                ModelError::Parse(format!("{} is not UTF-8 text", path.display()))
+            }
+            _ => ModelError::Io {
+                path: path.display().to_string(),
+                message: e.to_string(),
+                not_found: e.kind() == std::io::ErrorKind::NotFound,
+            },
         })?;
         Self::from_urdf_str(&text)
     }

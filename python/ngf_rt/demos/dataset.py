@@ -26,6 +26,8 @@ import csv
 import json
 import math
 import re
+import zipfile
+import zlib
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -227,6 +229,13 @@ def _validate_robot(s: DemoSet, robot: Any, check_urdf: bool) -> None:
 # Reading and writing
 
 
+def _fixed(text: str) -> np.bytes_:
+    """A string attribute stored as fixed-length UTF-8 bytes: libhdf5 can loop forever on a
+    damaged variable-length string (found by fuzzing), a fixed-length one is read as bytes.
+    Readers accept both (files written before this are variable-length)."""
+    return np.bytes_(text.encode("utf-8"))
+
+
 def _attr(obj: Any, key: str, where: str) -> Any:
     if key not in obj.attrs:
         raise ValueError(f"{where}: missing attribute {key!r}")
@@ -292,65 +301,76 @@ def load_demos(
         f = h5py.File(p, "r")
     except OSError as e:
         raise ValueError(f"{p}: not a readable HDF5 file ({e})") from None
-    with f:
-        where = str(p)
-        fmt = _attr(f, "format", where)
-        if fmt != FORMAT:
-            raise ValueError(f"{where}: attribute 'format' is {fmt!r}, expected {FORMAT!r}")
-        version = _attr(f, "version", where)
-        if isinstance(version, bool) or not isinstance(version, int) or version != VERSION:
-            raise ValueError(
-                f"{where}: unsupported version {version!r} (this reader knows version {VERSION})"
-            )
-        task = _attr(f, "task", where)
-        dt = _attr(f, "dt", where)
-        joint_names = _json_list(_attr(f, "joint_names", where), "joint_names")
-        feature_names = _json_list(_attr(f, "feature_names", where), "feature_names")
-        sha = _attr(f, "urdf_sha256", where)
-        source: dict[str, Any] = {}
-        if "source" in f.attrs:
-            try:
-                source = json.loads(_attr(f, "source", where))
-            except (json.JSONDecodeError, TypeError):
-                raise ValueError(f"{where}: attribute 'source' is not a JSON object") from None
-            if not isinstance(source, dict):
-                raise ValueError(f"{where}: attribute 'source' is not a JSON object")
-        _validate_header(task, dt, joint_names, feature_names, sha)
-        if "demos" not in f or not isinstance(f["demos"], h5py.Group):
-            raise ValueError(f"{where}: missing group '/demos'")
-        demos = []
-        for name, g in f["demos"].items():
-            w = f"{where}: demonstration {name!r}"
-            if not isinstance(g, h5py.Group):
-                raise ValueError(f"{w} is not a group")
-            arrays = {}
-            for key in ("q", "features", "object_pose"):
-                if key not in g:
-                    raise ValueError(f"{w}: missing dataset {key!r}")
-                ds = g[key]
-                if not isinstance(ds, h5py.Dataset):
-                    raise ValueError(f"{w}: {key!r} is not a dataset")
-                if ds.dtype != np.float64:
-                    raise ValueError(f"{w}: {key!r} must be float64, got {ds.dtype}")
-                _check_stored_size(ds, f"{w}: {key!r}")
-                arrays[key] = np.asarray(ds[()], dtype=np.float64)
-            seed = _attr(g, "seed", w)
-            demos.append(
-                Demo(
-                    name,
-                    arrays["q"],
-                    arrays["features"],
-                    arrays["object_pose"],
-                    _attr(g, "split", w),
-                    seed,
-                )
-            )
-    s = DemoSet(task, float(dt), joint_names, feature_names, sha, demos, source)
+    try:
+        s = _read_open_file(f, p)
+    except (OSError, KeyError, RuntimeError, TypeError) as e:  # libhdf5 on a damaged file
+        raise ValueError(f"{p}: damaged HDF5 file ({type(e).__name__}: {e})") from None
+    finally:
+        f.close()
     try:
         s.validate(robot, check_urdf=check_urdf)
     except ValueError as e:
-        raise ValueError(f"{where}: {e}") from None
+        raise ValueError(f"{p}: {e}") from None
     return s
+
+
+def _read_open_file(f: Any, p: Path) -> DemoSet:
+    """The demonstration set in an open HDF5 file (validated by the caller)."""
+    import h5py
+
+    where = str(p)
+    fmt = _attr(f, "format", where)
+    if fmt != FORMAT:
+        raise ValueError(f"{where}: attribute 'format' is {fmt!r}, expected {FORMAT!r}")
+    version = _attr(f, "version", where)
+    if isinstance(version, bool) or not isinstance(version, int) or version != VERSION:
+        raise ValueError(
+            f"{where}: unsupported version {version!r} (this reader knows version {VERSION})"
+        )
+    task = _attr(f, "task", where)
+    dt = _attr(f, "dt", where)
+    joint_names = _json_list(_attr(f, "joint_names", where), "joint_names")
+    feature_names = _json_list(_attr(f, "feature_names", where), "feature_names")
+    sha = _attr(f, "urdf_sha256", where)
+    source: dict[str, Any] = {}
+    if "source" in f.attrs:
+        try:
+            source = json.loads(_attr(f, "source", where))
+        except (json.JSONDecodeError, TypeError):
+            raise ValueError(f"{where}: attribute 'source' is not a JSON object") from None
+        if not isinstance(source, dict):
+            raise ValueError(f"{where}: attribute 'source' is not a JSON object")
+    _validate_header(task, dt, joint_names, feature_names, sha)
+    if "demos" not in f or not isinstance(f["demos"], h5py.Group):
+        raise ValueError(f"{where}: missing group '/demos'")
+    demos = []
+    for name, g in f["demos"].items():
+        w = f"{where}: demonstration {name!r}"
+        if not isinstance(g, h5py.Group):
+            raise ValueError(f"{w} is not a group")
+        arrays = {}
+        for key in ("q", "features", "object_pose"):
+            if key not in g:
+                raise ValueError(f"{w}: missing dataset {key!r}")
+            ds = g[key]
+            if not isinstance(ds, h5py.Dataset):
+                raise ValueError(f"{w}: {key!r} is not a dataset")
+            if ds.dtype != np.float64:
+                raise ValueError(f"{w}: {key!r} must be float64, got {ds.dtype}")
+            _check_stored_size(ds, f"{w}: {key!r}")
+            arrays[key] = np.asarray(ds[()], dtype=np.float64)
+        seed = _attr(g, "seed", w)
+        demos.append(
+            Demo(
+                name,
+                arrays["q"],
+                arrays["features"],
+                arrays["object_pose"],
+                _attr(g, "split", w),
+                seed,
+            )
+        )
+    return DemoSet(task, float(dt), joint_names, feature_names, sha, demos, source)
 
 
 def save_demos(path: str | Path, demos: DemoSet, robot: object | None = None) -> Path:
@@ -367,15 +387,15 @@ def save_demos(path: str | Path, demos: DemoSet, robot: object | None = None) ->
         atomic_path(p) as tmp,
         h5py.File(tmp, "w", libver=("earliest", "v110"), track_order=False) as f,
     ):
-        f.attrs["format"] = FORMAT
+        f.attrs["format"] = _fixed(FORMAT)
         f.attrs["version"] = np.int64(VERSION)
-        f.attrs["task"] = demos.task
+        f.attrs["task"] = _fixed(demos.task)
         f.attrs["dt"] = np.float64(demos.dt)
-        f.attrs["joint_names"] = json.dumps(list(demos.joint_names))
-        f.attrs["feature_names"] = json.dumps(list(demos.feature_names))
-        f.attrs["urdf_sha256"] = demos.urdf_sha256
+        f.attrs["joint_names"] = _fixed(json.dumps(list(demos.joint_names)))
+        f.attrs["feature_names"] = _fixed(json.dumps(list(demos.feature_names)))
+        f.attrs["urdf_sha256"] = _fixed(demos.urdf_sha256)
         if demos.source:
-            f.attrs["source"] = json.dumps(demos.source, sort_keys=True)
+            f.attrs["source"] = _fixed(json.dumps(demos.source, sort_keys=True))
         root = _group(f, "demos")
         for d in sorted(demos.demos, key=lambda d: d.name):
             g = _group(root, d.name)
@@ -385,7 +405,7 @@ def save_demos(path: str | Path, demos: DemoSet, robot: object | None = None) ->
                     data=np.ascontiguousarray(getattr(d, key), dtype=np.float64),
                     track_times=False,
                 )
-            g.attrs["split"] = d.split
+            g.attrs["split"] = _fixed(d.split)
             g.attrs["seed"] = np.int64(d.seed)
     return p
 
@@ -503,16 +523,14 @@ def _scalar(v: np.ndarray) -> Any:
 def _check_npz_headers(path: Path) -> None:
     """Refuse an .npz whose members' headers declare more data than the members hold (numpy
     would allocate what a header says before reading)."""
-    import zipfile
-
     try:
         zf = zipfile.ZipFile(path)
     except (zipfile.BadZipFile, OSError) as e:
         raise ValueError(f"{path}: not an .npz (zip) file ({e})") from None
     with zf:
         for info in zf.infolist():
-            with zf.open(info) as fh:
-                try:
+            try:  # a damaged member's first bytes raise zlib / zip errors too
+                with zf.open(info) as fh:
                     major, _minor = np.lib.format.read_magic(fh)
                     read_header = (
                         np.lib.format.read_array_header_1_0
@@ -520,8 +538,8 @@ def _check_npz_headers(path: Path) -> None:
                         else np.lib.format.read_array_header_2_0
                     )
                     shape, _, dtype = read_header(fh)
-                except ValueError as e:
-                    raise ValueError(f"{path}: member {info.filename!r}: {e}") from None
+            except (ValueError, OSError, EOFError, zipfile.BadZipFile, zlib.error) as e:
+                raise ValueError(f"{path}: member {info.filename!r}: {e}") from None
             declared = math.prod(int(d) for d in shape) * dtype.itemsize
             if declared > info.file_size:
                 raise ValueError(
@@ -572,8 +590,11 @@ def import_npz(
     p = Path(path)
     rob = _robot_or_default(robot)
     _check_npz_headers(p)
-    with np.load(p, allow_pickle=False) as z:
-        data = {k: z[k] for k in z.files}
+    try:
+        with np.load(p, allow_pickle=False) as z:
+            data = {k: z[k] for k in z.files}
+    except (OSError, EOFError, zipfile.BadZipFile, zlib.error) as e:
+        raise ValueError(f"{p}: damaged .npz file ({type(e).__name__}: {e})") from None
     meta_task = (
         task if task is not None else (str(_scalar(data["task"])) if "task" in data else None)
     )

@@ -645,7 +645,14 @@ class Trainer:
         threads: int | None = None,
     ) -> Trainer:
         """Rebuild a run from a checkpoint (same data required); `epochs` may extend it."""
-        ckpt = torch.load(str(path), map_location="cpu", weights_only=True)
+        try:
+            ckpt = torch.load(str(path), map_location="cpu", weights_only=True)
+        except FileNotFoundError:
+            raise
+        except Exception as e:  # noqa: BLE001 - torch raises RuntimeError, EOFError, ...
+            raise ValueError(
+                f"{path}: not a readable checkpoint ({type(e).__name__}: {e})"
+            ) from None
         if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
             raise ValueError(f"{path}: not an ngf_rt training checkpoint")
         config = TrainConfig.from_json(ckpt["config"])
@@ -656,8 +663,11 @@ class Trainer:
         names = [str(getattr(d, "name", i)) for i, d in enumerate(trainer.demos)]
         if names != ckpt["demo_names"]:
             raise ValueError(f"{path}: the checkpoint was trained on other demonstrations")
-        trainer.policy.load_state_dict(ckpt["model"])
-        trainer.optimizer.load_state_dict(ckpt["optimizer"])
+        try:
+            trainer.policy.load_state_dict(ckpt["model"])
+            trainer.optimizer.load_state_dict(ckpt["optimizer"])
+        except (RuntimeError, KeyError, ValueError, TypeError) as e:
+            raise ValueError(f"{path}: the checkpoint does not fit its own config ({e})") from None
         trainer.epoch = int(ckpt["epoch"])
         trainer.history = [EpochLog(**h) for h in ckpt["history"]]
         return trainer
