@@ -9,7 +9,17 @@
 //!    the last valid one with zero velocity until [`Controller::reset`];
 //! 3. clamps the desired position into the position limits (less a margin) and the desired
 //!    velocity into the velocity limits;
-//! 4. commands `tau = Kp (q_d - q) + Kd (qd_d - qd) + g(q)`, clamped to the effort limits.
+//! 4. bounds the motion by the *measured* state (the braking envelope): towards a limit the
+//!    desired velocity may not exceed `sqrt(2 a d)`, `d` the measured distance to the limit
+//!    (less the margin) and `a` the joint's `deceleration`; a joint measured faster than that
+//!    brakes (`tau = g(q) + brake_gain (v_env - qd)`, its desired state reset to the measured
+//!    position at the envelope speed), and a measured position past a URDF limit faults;
+//! 5. commands `tau = Kp (q_d - q) + Kd (qd_d - qd) + g(q)`, clamped to the effort limits.
+//!
+//! The envelope's guarantee (docs/controller.md): a joint that stays inside it stops at the
+//! margined limit; it holds when the joint can decelerate at `deceleration` under the brake
+//! (effort available beyond gravity, `brake_gain * period / inertia < 2` for a stable sampled
+//! loop) and the measurement is current to one period.
 //!
 //! No step allocates, locks or panics, and no step emits a NaN or an infinity: a non-finite
 //! measurement is a fault too (and the torque falls back to gravity at the held position).
@@ -38,6 +48,8 @@ pub mod fault {
     pub const ACCELERATION: u8 = 2;
     /// A measurement or feature was non-finite or had the wrong length.
     pub const INPUT: u8 = 4;
+    /// A measured position was past a URDF position limit.
+    pub const LIMIT: u8 = 8;
 }
 
 /// What was clamped this tick (bit flags of [`Command::limited`]); informative, not a fault.
@@ -48,6 +60,8 @@ pub mod limited {
     pub const VELOCITY: u8 = 2;
     /// A torque was at an effort limit.
     pub const EFFORT: u8 = 4;
+    /// A joint was measured outside its braking envelope and braked.
+    pub const BRAKING: u8 = 8;
 }
 
 /// Controller settings. [`ControllerConfig::defaults`] documents every default.
@@ -67,6 +81,14 @@ pub struct ControllerConfig {
     pub velocity: Vec<f64>,
     /// Effort limits (URDF).
     pub effort: Vec<f64>,
+    /// URDF position limits (a measured position past one faults).
+    pub hard_lower: Vec<f64>,
+    /// See `hard_lower`.
+    pub hard_upper: Vec<f64>,
+    /// Deceleration each joint can rely on near a limit, rad/s^2 (the braking envelope).
+    pub deceleration: Vec<f64>,
+    /// Velocity feedback of a braking joint, N m s / rad.
+    pub brake_gain: Vec<f64>,
     /// Largest |qdd_d| component accepted from the policy, rad/s^2.
     pub max_acceleration: f64,
     /// Integration mode.
@@ -84,10 +106,15 @@ impl ControllerConfig {
     /// for a robot that is not the 23-DOF reference, Kp 100 / Kd 10 on every joint. Position
     /// limits shrunk by [`DEFAULT_POSITION_MARGIN`] (never past the middle of the range),
     /// velocity and effort limits from the URDF, `max_acceleration`
-    /// [`DEFAULT_MAX_ACCELERATION`], policy stepped every tick.
+    /// [`DEFAULT_MAX_ACCELERATION`], policy stepped every tick. Braking envelope: deceleration
+    /// 5 rad/s^2 on the arm and 200 rad/s^2 on the hand (the iiwa brakes at >= 25 rad/s^2 on
+    /// its effort limits with its rotor inertia; the Allegro's geared joints far faster), brake
+    /// gain 20 Kd (so `gain * period / inertia` stays below 1 with the drive model's armature);
+    /// other robots 5 rad/s^2 and 20 Kd everywhere.
     pub fn defaults(model: &Model) -> Self {
         let n = model.dof();
-        let (kp, kd) = if n == 23 && model.joint_names[0] == "iiwa_joint_1" {
+        let reference = n == 23 && model.joint_names[0] == "iiwa_joint_1";
+        let (kp, kd) = if reference {
             let mut kp = vec![600.0, 600.0, 500.0, 400.0, 250.0, 150.0, 50.0];
             let mut kd = vec![40.0, 40.0, 30.0, 25.0, 15.0, 10.0, 5.0];
             kp.resize(n, 3.0);
@@ -96,6 +123,10 @@ impl ControllerConfig {
         } else {
             (vec![100.0; n], vec![10.0; n])
         };
+        let deceleration = (0..n)
+            .map(|i| if reference && i >= 7 { 200.0 } else { 5.0 })
+            .collect();
+        let brake_gain = kd.iter().map(|k| 20.0 * k).collect();
         let mut cfg = ControllerConfig {
             period: 1e-3,
             kp,
@@ -104,6 +135,10 @@ impl ControllerConfig {
             upper: model.upper.clone(),
             velocity: model.velocity.clone(),
             effort: model.effort.clone(),
+            hard_lower: model.lower.clone(),
+            hard_upper: model.upper.clone(),
+            deceleration,
+            brake_gain,
             max_acceleration: DEFAULT_MAX_ACCELERATION,
             integration: Integration::ControlPeriod,
         };
@@ -142,6 +177,10 @@ impl ControllerConfig {
             ("upper", &self.upper),
             ("velocity", &self.velocity),
             ("effort", &self.effort),
+            ("hard_lower", &self.hard_lower),
+            ("hard_upper", &self.hard_upper),
+            ("deceleration", &self.deceleration),
+            ("brake_gain", &self.brake_gain),
         ] {
             if v.len() != n {
                 return Err(format!("{name} has length {}, expected {n}", v.len()));
@@ -162,6 +201,24 @@ impl ControllerConfig {
                 return Err(format!(
                     "joint {i}: lower limit {} above upper limit {}",
                     self.lower[i], self.upper[i]
+                ));
+            }
+            let decel_ok = self.deceleration[i] > 0.0 && self.deceleration[i].is_finite();
+            let gain_ok = self.brake_gain[i] >= 0.0 && self.brake_gain[i].is_finite();
+            if !(decel_ok && gain_ok) {
+                return Err(format!(
+                    "joint {i}: deceleration must be > 0 and brake_gain >= 0, finite (got {}, {})",
+                    self.deceleration[i], self.brake_gain[i]
+                ));
+            }
+            if self.hard_lower[i].is_nan()
+                || self.hard_upper[i].is_nan()
+                || self.hard_lower[i] > self.lower[i]
+                || self.hard_upper[i] < self.upper[i]
+            {
+                return Err(format!(
+                    "joint {i}: the URDF limits [{}, {}] must contain the margined ones [{}, {}]",
+                    self.hard_lower[i], self.hard_upper[i], self.lower[i], self.upper[i]
                 ));
             }
             if !(self.velocity[i] > 0.0 && self.effort[i] > 0.0)
@@ -211,6 +268,8 @@ pub struct Controller {
     seg_qdd: Vec<f64>,
     seg_time: f64,
     hold_q: Vec<f64>,
+    /// Joints braking this tick (the braking envelope).
+    braking: Vec<bool>,
     fault: u8,
     cmd: Command,
 }
@@ -238,6 +297,7 @@ impl Controller {
             seg_qdd: z(),
             seg_time: 0.0,
             hold_q: z(),
+            braking: vec![false; n],
             fault: 0,
             cmd: Command {
                 q: z(),
@@ -393,6 +453,8 @@ impl Controller {
         }
         if !input_ok {
             self.fault |= fault::INPUT;
+        } else if (0..n).any(|i| q[i] < self.cfg.hard_lower[i] || q[i] > self.cfg.hard_upper[i]) {
+            self.fault |= fault::LIMIT;
         }
         if self.fault == 0 {
             self.advance(p_changed);
@@ -423,6 +485,32 @@ impl Controller {
             self.cmd.q[i] = qc;
             self.cmd.qd[i] = vc;
         }
+        // Braking envelope on the measured state: towards a limit, at most sqrt(2 a d).
+        self.braking.fill(false);
+        if input_ok {
+            for i in 0..n {
+                let a = self.cfg.deceleration[i];
+                let up = (2.0 * a * (self.cfg.upper[i] - q[i]).max(0.0)).sqrt();
+                let down = -(2.0 * a * (q[i] - self.cfg.lower[i]).max(0.0)).sqrt();
+                let vc = self.qd_d[i].clamp(down, up);
+                if vc != self.qd_d[i] {
+                    lim |= limited::VELOCITY;
+                    self.qd_d[i] = vc;
+                    self.cmd.qd[i] = vc;
+                }
+                if qd[i] > up || qd[i] < down {
+                    // outside the envelope: brake towards its speed, restart the desired
+                    // state of this joint from the measurement (no wind-up)
+                    lim |= limited::BRAKING;
+                    self.braking[i] = true;
+                    let v_env = qd[i].clamp(down, up);
+                    self.q_d[i] = q[i].clamp(self.cfg.lower[i], self.cfg.upper[i]);
+                    self.qd_d[i] = v_env;
+                    self.cmd.q[i] = self.q_d[i];
+                    self.cmd.qd[i] = v_env;
+                }
+            }
+        }
         if self.fault == 0 {
             self.hold_q.copy_from_slice(&self.q_d);
         }
@@ -432,7 +520,9 @@ impl Controller {
         let g_ok = gravity_torques(model, &mut self.kin, gq, &mut self.cmd.tau).is_ok();
         for i in 0..n {
             let mut t = if g_ok { self.cmd.tau[i] } else { 0.0 };
-            if input_ok {
+            if input_ok && self.braking[i] {
+                t += self.cfg.brake_gain[i] * (self.cmd.qd[i] - qd[i]);
+            } else if input_ok {
                 t += self.cfg.kp[i] * (self.cmd.q[i] - q[i])
                     + self.cfg.kd[i] * (self.cmd.qd[i] - qd[i]);
             }

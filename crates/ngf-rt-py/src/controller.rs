@@ -31,9 +31,11 @@ pub struct Command {
     tau: Py<PyArray1<f64>>,
     /// True while the controller holds after a fault (latched until `reset`).
     fault: bool,
-    /// Why: any of "policy", "acceleration", "input".
+    /// Why: any of "policy", "acceleration", "input", "limit" (a measured position past a
+    /// URDF limit).
     fault_reasons: Vec<&'static str>,
-    /// What the safety layer clamped this tick: any of "position", "velocity", "effort".
+    /// What the safety layer clamped this tick: any of "position", "velocity", "effort",
+    /// "braking" (a joint measured outside its braking envelope).
     limited: Vec<&'static str>,
 }
 
@@ -201,6 +203,7 @@ impl Controller {
                     (fault::POLICY, "policy"),
                     (fault::ACCELERATION, "acceleration"),
                     (fault::INPUT, "input"),
+                    (fault::LIMIT, "limit"),
                 ],
             ),
             limited: names(
@@ -209,6 +212,7 @@ impl Controller {
                     (limited::POSITION, "position"),
                     (limited::VELOCITY, "velocity"),
                     (limited::EFFORT, "effort"),
+                    (limited::BRAKING, "braking"),
                 ],
             ),
         })
