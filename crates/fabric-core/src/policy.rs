@@ -491,13 +491,13 @@ impl Policy {
 }
 
 #[inline]
-fn dot(a: &[f64], b: &[f64]) -> f64 {
+pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 {
     a.iter().zip(b).map(|(x, y)| x * y).sum()
 }
 
 /// `y = A x` for row-major square `A` (d x d).
 #[inline]
-fn matvec(a: &[f64], d: usize, x: &[f64], y: &mut [f64]) {
+pub(crate) fn matvec(a: &[f64], d: usize, x: &[f64], y: &mut [f64]) {
     for r in 0..d {
         y[r] = dot(&a[r * d..(r + 1) * d], x);
     }

@@ -22,7 +22,7 @@ use nalgebra::Vector3;
 use crate::kinematics_grad::PointChainScratch;
 use crate::metric::tril_len;
 use crate::mlp_grad::MlpGradScratch;
-use crate::policy::{Policy, PolicyTape};
+use crate::policy::{dot, matvec, Policy, PolicyTape};
 use crate::policy_file::PolicyKind;
 
 /// Where each network's parameters sit in a flat parameter (or gradient) vector: the kind's
@@ -521,18 +521,5 @@ fn lower_times_upper(lt: &[f64], d: usize, x: &[f64], tmp: &mut [f64], out: &mut
             acc += lt[j * d + i] * tmp[j];
         }
         out[i] = acc;
-    }
-}
-
-#[inline]
-fn dot(a: &[f64], b: &[f64]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| x * y).sum()
-}
-
-/// `y = A x` for row-major square `A` (d x d).
-#[inline]
-fn matvec(a: &[f64], d: usize, x: &[f64], y: &mut [f64]) {
-    for r in 0..d {
-        y[r] = dot(&a[r * d..(r + 1) * d], x);
     }
 }
