@@ -62,7 +62,8 @@ pub struct PolicyWork {
 pub struct PolicyTape {
     /// Per network (kind order): activations (and, for `h_task`, the norm gradient's vectors).
     pub(crate) nets: Vec<MlpRecord>,
-    /// [`PointChain::record`] of the palm's path.
+    /// [`PointChain::record`] of the palm's path: filled by the training engine after an
+    /// evaluation (from the work's kinematics), not by the runtime tick, which never reads it.
     pub(crate) chain: Vec<nalgebra::Vector3<f64>>,
     pub(crate) xd1: Vec<f64>,
     pub(crate) jd1: Vec<f64>,
@@ -321,7 +322,6 @@ impl Policy {
         // only the palm's path: the hand's links come after it in topological order
         forward_velocities_to(&self.model, &mut w.kin, self.palm, q, qd)?;
         point_jacobian(&self.model, &w.kin, self.palm, &mut w.jpalm)?;
-        self.palm_chain.record(&w.kin, &mut t.chain);
         let (basis, mean) = (&self.file.pca_basis, &self.file.pca_mean);
         let palm = w.kin.pos[self.palm.0];
         let acc = w.kin.acc[self.palm.0];

@@ -454,6 +454,10 @@ impl TrainingBatch {
                     r.error = Some((t, e));
                     return;
                 }
+                if !tape.chain.is_empty() {
+                    // the palm chain's state for the reverse step (task-space kinds only)
+                    policy.palm_chain.record(&w.work.kin, &mut tape.chain);
+                }
                 let (done, next) = w.qd.split_at_mut((t + 1) * n);
                 for j in 0..n {
                     next[j] = done[t * n + j] + w.qdd[j] * dt;
