@@ -18,7 +18,10 @@ import numpy as np
 
 from ngf_rt._core import TrainingBatch
 
-__all__ = ["TrainingBatch", "loss_and_gradient", "make_batch", "split_parameters"]
+__all__ = ["ENGINES", "TrainingBatch", "loss_and_gradient", "make_batch", "split_parameters"]
+
+#: The trainer's engines: this module's (the Rust core) and torch autograd.
+ENGINES = ("rust", "torch")
 
 _Path = Union[str, "PathLike[str]"]
 

@@ -22,6 +22,7 @@ from typing import Any
 import click
 
 from ngf_rt._atomic import atomic_path, write_text
+from ngf_rt.engine import ENGINES
 
 __all__ = [
     "curves_command",
@@ -87,6 +88,16 @@ def _progress(total: int, initial: int, desc: str) -> Any:
         return tqdm(total=total, initial=initial, desc=desc, unit="epoch", dynamic_ncols=True)
     except ImportError:  # tqdm is optional: a plain line per update instead
         return None
+
+
+#: `--engine`, shared by `ngf train` and `ngf study` (engines: `TrainConfig.engine`).
+_ENGINE_OPTION = click.option(
+    "--engine",
+    type=click.Choice(list(ENGINES)),
+    default=None,
+    help="rust: the Rust core's exact BPTT (ngf, rmp, nn; float64; their default); torch: "
+    "autograd through the readable torch policies (every kind; lstm / ndp always).",
+)
 
 
 def _latest_checkpoint(path: Path) -> Path:
@@ -160,13 +171,7 @@ def _latest_checkpoint(path: Path) -> Path:
     show_default=True,
     help="qd_0 of each rollout: the demo's forward difference, or rest.",
 )
-@click.option(
-    "--engine",
-    type=click.Choice(["rust", "torch"]),
-    default=None,
-    help="rust: the Rust core's exact BPTT (ngf, rmp, nn; float64; the default for them); "
-    "torch: autograd through the readable torch policies (every kind; the reference).",
-)
+@_ENGINE_OPTION
 @click.option(
     "--threads",
     type=int,
@@ -572,12 +577,7 @@ def eval_command(
     show_default=True,
     help="Training precision of lstm / ndp (ngf, rmp, nn train in float64).",
 )
-@click.option(
-    "--engine",
-    type=click.Choice(["rust", "torch"]),
-    default=None,
-    help="Training engine of ngf/rmp/nn (default: rust; lstm/ndp always train in torch).",
-)
+@_ENGINE_OPTION
 @click.option(
     "--threads",
     type=int,

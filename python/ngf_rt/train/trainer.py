@@ -40,6 +40,7 @@ from torch import Tensor, nn
 
 import ngf_rt
 from ngf_rt._atomic import atomic_path
+from ngf_rt.engine import ENGINES
 from ngf_rt.train.baselines import LSTMPolicy, NDPPolicy, SequencePolicy
 from ngf_rt.train.data import (
     INITIAL_VELOCITIES,
@@ -73,7 +74,6 @@ __all__ = [
 LAMBDA = 0.1
 CHECKPOINT_FORMAT = "ngf_rt.checkpoint"
 EXPORTABLE = ("ngf", "rmp", "nn")
-ENGINES = ("rust", "torch")
 FK_FRAMES = tuple(ngf_rt.KUKA_ALLEGRO_FRAMES)
 
 # Table 2 (pick and push = tasks 1 and 2; tray = task 3). NDP: Appendix K's median size for the
