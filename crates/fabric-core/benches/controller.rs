@@ -26,11 +26,16 @@ fn bench(c: &mut Criterion) {
         let mut ctl = Controller::new(policy, cfg).unwrap();
         let mut rng = common::Rng(1);
         let (q, qd, p) = (
-            rng.vec(23, -0.5, 0.5),
+            common::inside_limits(&model, rng.vec(23, -0.5, 0.5)),
             rng.vec(23, -0.2, 0.2),
             rng.vec(14, -1.0, 1.0),
         );
         ctl.reset(&q, &qd, &p).unwrap();
+        assert_eq!(
+            ctl.step(&q, &qd, None).fault,
+            0,
+            "the benchmark must time a working tick"
+        );
         c.bench_function(&format!("controller_tick_{name}"), |b| {
             b.iter(|| {
                 let cmd = ctl.step(black_box(&q), black_box(&qd), None);

@@ -40,7 +40,10 @@ fn main() {
     )
     .unwrap();
     let mut rng = common::Rng(3);
-    let (mut q, mut qd) = (rng.vec(23, -0.5, 0.5), rng.vec(23, -0.2, 0.2));
+    let (mut q, mut qd) = (
+        common::inside_limits(&model, rng.vec(23, -0.5, 0.5)),
+        rng.vec(23, -0.2, 0.2),
+    );
     let p = rng.vec(policy.n_features(), -1.0, 1.0);
     let (q0, qd0) = (q.clone(), qd.clone());
     let mut hist = Histogram::<u64>::new_with_bounds(1, 10_000_000, 3).unwrap();

@@ -181,12 +181,17 @@ fn controller_ticks_do_not_allocate() {
         cfg.integration = integration;
         let mut c = fabric_core::Controller::new(policy, cfg).unwrap();
         let (q, qd, p) = (
-            rng.vec(23, -0.5, 0.5),
+            common::inside_limits(&model, rng.vec(23, -0.5, 0.5)),
             rng.vec(23, -0.5, 0.5),
             rng.vec(14, -1.0, 1.0),
         );
         let p2 = rng.vec(14, -1.0, 1.0);
         c.reset(&q, &qd, &p).unwrap();
+        assert_eq!(
+            c.step(&q, &qd, None).fault,
+            0,
+            "the policy path must be exercised"
+        );
         let bad = vec![f64::NAN; 23];
         let before = allocations();
         for t in 0..200 {

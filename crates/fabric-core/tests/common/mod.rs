@@ -9,6 +9,14 @@ pub fn kuka_allegro() -> Model {
     Model::from_urdf_file(KUKA_ALLEGRO).expect("the bundled URDF loads")
 }
 
+/// `q` clamped 0.05 inside the URDF limits (a measurement past a limit faults the controller).
+pub fn inside_limits(model: &Model, mut q: Vec<f64>) -> Vec<f64> {
+    for (i, v) in q.iter_mut().enumerate() {
+        *v = v.clamp(model.lower[i] + 0.05, model.upper[i] - 0.05);
+    }
+    q
+}
+
 /// A small deterministic generator (splitmix64), so tests need no rand crate.
 pub struct Rng(pub u64);
 
