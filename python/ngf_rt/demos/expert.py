@@ -53,6 +53,7 @@ __all__ = [
     "demonstrate",
     "generate",
     "minimum_jerk",
+    "redemonstrate",
 ]
 
 #: Control step of the demonstrations (s): 60 Hz.
@@ -479,10 +480,16 @@ def _demonstrate_batch(
     task: str,
     slots: Sequence[tuple[str, int, int, int]],
     cfg: ExpertConfig,
+    noise: Sequence[int | None] | None = None,
 ) -> list[Outcome]:
-    """Attempt one demonstration per (split, index, count, seed) slot."""
+    """Attempt one demonstration per (split, index, count, seed) slot.
+
+    `noise[i]`, when given and not None, replaces the slot's stream after the scene and the
+    start state are drawn: the same scene from the same start, the expert's timing and noise
+    drawn anew (`redemonstrate`).
+    """
     scenes, refs, q0s = [], [], []
-    for split, index, count, seed in slots:
+    for i, (split, index, count, seed) in enumerate(slots):
         rng = np.random.default_rng(seed)
         scene = make_scene(task, rng, split, index, count)
         arm0 = HOME_ARM + np.clip(cfg.start_noise_arm * rng.standard_normal(ARM_DOF), -0.06, 0.06)
@@ -491,6 +498,8 @@ def _demonstrate_batch(
             -2 * cfg.start_noise_hand,
             2 * cfg.start_noise_hand,
         )
+        if noise is not None and noise[i] is not None:
+            rng = np.random.default_rng(noise[i])
         q0 = np.concatenate([arm0, hand0])
         start = ctx.robot.frame_pose(q0, ctx.palm_frame)
         refs.append(_reference(scene, start, hand0, rng, cfg))
@@ -529,6 +538,36 @@ def demonstrate(
     return _demonstrate_batch(
         ctx, task, [(split, index, count, int(seed))], config or ExpertConfig()
     )[0]
+
+
+def redemonstrate(
+    task: str,
+    slots: Sequence[tuple[str, int, int, int]],
+    noise_seeds: Sequence[int | None],
+    *,
+    robot: ngf_rt.Robot | None = None,
+    config: ExpertConfig | None = None,
+    batch_size: int = 32,
+) -> list[Outcome]:
+    """The expert again on stored demonstrations' scenes, with other noise: why the noise floor.
+
+    `slots[i]` = (split, index in the split, the split's size, the demonstration's `seed`)
+    fixes the scene (object pose, targets, plan) and the start state, drawn first from that
+    seed's stream as in `generate`; the rest of the expert's randomness (segment timing,
+    waypoint and path noise, hand amplitudes) comes from `noise_seeds[i]`. A None noise seed
+    keeps the demonstration's own stream, which reproduces the stored demonstration.
+    Outcomes may be rejected (`Outcome.ok`); resampling is the caller's choice.
+    """
+    if len(slots) != len(noise_seeds):
+        raise ValueError("need one noise seed (or None) per slot")
+    ctx = _Context(robot or ngf_rt.Robot(ngf_rt.default_urdf()))
+    cfg = config or ExpertConfig()
+    out: list[Outcome] = []
+    for k in range(0, len(slots), batch_size):
+        out += _demonstrate_batch(
+            ctx, task, slots[k : k + batch_size], cfg, noise_seeds[k : k + batch_size]
+        )
+    return out
 
 
 def generate(

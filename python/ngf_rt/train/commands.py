@@ -6,7 +6,7 @@ trainer and matplotlib are imported inside the commands.
     from ngf_rt.train.commands import register   # or: train_command, eval_command, ...
     register(main)                               # adds `ngf train`, `ngf eval`, `ngf study`
 
-`--demos` and `--policies` of `study` take several values after one flag
+`--demos`, `--policies` and `--sizes` of `study` take several values after one flag
 (`--demos 10 30 60 80`), as well as repeated flags or commas.
 """
 
@@ -65,7 +65,7 @@ class _ManyValues(click.Command):
 
 
 class _StudyCommand(_ManyValues):
-    greedy = ("--demos", "--policies")
+    greedy = ("--demos", "--policies", "--sizes")
 
 
 def _load(data: Path, task: str | None) -> tuple[Any, Any]:
@@ -564,11 +564,35 @@ def eval_command(
 @click.option("--epochs", type=int, default=2000, show_default=True)
 @click.option("--lr", type=float, default=1e-3, show_default=True)
 @click.option(
+    "--sizes",
+    "net_sizes",
+    type=click.Choice(["table2", "small", "median", "large"]),
+    multiple=True,
+    default=("table2",),
+    show_default=True,
+    help="Network sizes: table2 (Table 2) or Appendix J's small / median / large (Table 4); "
+    "several values after one flag.",
+)
+@click.option(
     "--jobs",
     type=int,
-    default=1,
-    show_default=True,
-    help="Runs in parallel (processes, one thread each; with 1, the Rust engine uses every core).",
+    default=None,
+    help="Runs in parallel (default 1: processes, one thread each; with 1, the Rust engine "
+    "uses every core). With --ray local: Ray's CPUs (default every core).",
+)
+@click.option(
+    "--ray",
+    "ray_mode",
+    type=click.Choice(["auto", "local"]),
+    default=None,
+    help="Run on Ray, one task per run: auto joins a running cluster (RAY_ADDRESS), local "
+    "starts one here. Without it, runs stay in this machine's processes.",
+)
+@click.option(
+    "--retries",
+    type=int,
+    default=None,
+    help="With --ray: reruns of a run whose worker was lost (default 2).",
 )
 @click.option(
     "--dtype",
@@ -599,7 +623,10 @@ def study_command(
     policies: tuple[str, ...],
     epochs: int,
     lr: float,
-    jobs: int,
+    net_sizes: tuple[str, ...],
+    jobs: int | None,
+    ray_mode: str | None,
+    retries: int | None,
     dtype: str,
     engine: str | None,
     threads: int | None,
@@ -610,7 +637,16 @@ def study_command(
     Writes OUT/results.csv (one row per run; an interrupted study resumes), OUT/summary.csv,
     OUT/summary.md and OUT/delta_vs_demos.png.
     """
-    from ngf_rt.train.study import run_study, summarise, write_summary
+    from ngf_rt.train.study import StudyRunsFailed, run_study, summarise, write_summary
+
+    if ray_mode is not None:
+        from ngf_rt.train.study_ray import import_ray
+
+        try:
+            import_ray()
+        except ImportError as e:
+            raise click.UsageError(str(e)) from None
+    net_sizes = tuple(dict.fromkeys(net_sizes))
 
     robot, ds = _load(data, task)
     n_train = len(ds.train)
@@ -620,10 +656,12 @@ def study_command(
             f"{too_big} > the {n_train} training demos of {data}", param_hint="--demos"
         )
     out = out or Path("runs") / f"study_{ds.task}"
-    total = len(sizes) * len(policies) * seeds
+    total = len(net_sizes) * len(sizes) * len(policies) * seeds
+    nets = f" x {len(net_sizes)} network sizes" if len(net_sizes) > 1 else ""
+    where = f", on Ray ({ray_mode})" if ray_mode else ""
     click.echo(
-        f"study {ds.task}: {len(policies)} policies x {len(sizes)} sizes x {seeds} seeds "
-        f"= {total} runs of {epochs} epochs -> {out}"
+        f"study {ds.task}: {len(policies)} policies x {len(sizes)} sizes{nets} x {seeds} seeds "
+        f"= {total} runs of {epochs} epochs -> {out}{where}"
     )
 
     import time
@@ -634,42 +672,72 @@ def study_command(
         nonlocal finished
         finished += 1
         elapsed = time.perf_counter() - started
+        size = "" if r.net_size == "table2" else f" ({r.net_size})"
         click.echo(
             f"  [{finished} new, {elapsed / 60:.0f} min] "
-            f"{r.policy:5s} N={r.demos:3d} seed {r.seed}: test Delta "
+            f"{r.policy:5s}{size} N={r.demos:3d} seed {r.seed}: test Delta "
             f"{r.test_delta * 1e3:.2f} mm, train {r.train_delta * 1e3:.2f} mm "
             f"({r.seconds:.0f} s)"
         )
         sys.stdout.flush()
 
-    rows = run_study(
-        data=data,
-        task=ds.task,
-        policies=policies,
-        sizes=sizes,
-        seeds=seeds,
-        epochs=epochs,
-        lr=lr,
-        out=out,
-        jobs=jobs,
-        dtype=dtype,
-        engine=engine,
-        threads=threads,
-        on_row=on_row,
-    )
-    table = summarise(rows, policies, sizes, epochs)
+    def on_progress(line: str) -> None:
+        click.echo(f"  progress: {line}")
+        sys.stdout.flush()
+
+    failed: StudyRunsFailed | None = None
+    try:
+        run_study(
+            data=data,
+            task=ds.task,
+            policies=policies,
+            sizes=sizes,
+            seeds=seeds,
+            epochs=epochs,
+            lr=lr,
+            out=out,
+            jobs=jobs,
+            dtype=dtype,
+            engine=engine,
+            threads=threads,
+            on_row=on_row,
+            net_sizes=net_sizes,
+            ray=ray_mode,
+            retries=retries,
+            progress=on_progress,
+        )
+    except StudyRunsFailed as e:  # summarise what finished, then say what did not
+        failed = e
+    from ngf_rt.train.study import _read_rows
+
+    rows = _read_rows(out / "results.csv")
+    table = summarise(rows, policies, sizes, epochs, net_sizes)
     title = (
         f"{ds.task}: {epochs} epochs, lr {lr:g}, {seeds} seeds, test set {len(ds.test)} "
         f"demos ({data.name})"
     )
-    from ngf_rt.train.metrics import reference_deltas
+    from ngf_rt.train.metrics import NOISE_FLOOR, noise_floor, reference_deltas
 
     references = {n: reference_deltas(robot, ds.train[:n], ds.test) for n in sizes}
+    floor, how = noise_floor(robot, ds)
+    if floor is not None:
+        for n in sizes:
+            references[n][NOISE_FLOOR] = floor
+    notes = [f"*reference: {NOISE_FLOOR}*: {how}."]
     paths = write_summary(
-        table, out, policies=policies, sizes=sizes, title=title, references=references
+        table,
+        out,
+        policies=policies,
+        sizes=sizes,
+        title=title,
+        references=references,
+        notes=notes,
+        task=ds.task,
     )
     click.echo(paths["md"].read_text())
     click.echo(f"-> {paths['csv']}, {paths['md']}, {paths['png']}")
+    if failed is not None:
+        raise click.ClickException(str(failed))
 
 
 def register(group: click.Group) -> None:

@@ -18,6 +18,7 @@ alone, shared by every path (and by the trainer's torch value, tested equal).
 
 from __future__ import annotations
 
+import re
 import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -34,6 +35,7 @@ __all__ = [
     "delta_from_rollouts",
     "evaluate",
     "fk_positions",
+    "noise_floor",
     "reference_deltas",
     "runtime_rollouts",
 ]
@@ -181,6 +183,8 @@ def evaluate(
 
 
 REFERENCES = ("stand still", "mean demo", "nearest demo")
+#: The reference row `noise_floor` gives (not from `reference_deltas`: it needs the generator).
+NOISE_FLOOR = "noise floor"
 
 
 def _replay(q0: np.ndarray, source: np.ndarray, steps: int) -> np.ndarray:
@@ -225,3 +229,91 @@ def reference_deltas(
         preds["mean demo"].append(_replay(q[0], mean, steps))
         preds["nearest demo"].append(_replay(q[0], tq[near], steps))
     return {k: delta_from_rollouts(robot, v, demos_q, frames)[0] for k, v in preds.items()}
+
+
+#: Expert re-draws per test demonstration behind the noise floor (their Deltas are averaged).
+NOISE_DRAWS = 4
+
+
+def _noise_seed(seed: int, draw: int, attempt: int) -> int:
+    """The expert's noise seed of one re-draw of a demonstration (its own 63-bit stream)."""
+    ss = np.random.SeedSequence([int(seed), 0x6E6F6973, int(draw), int(attempt)])
+    return int(ss.generate_state(1, np.uint64)[0] >> np.uint64(1))
+
+
+def noise_floor(
+    robot: ngf_rt.Robot,
+    demo_set: Any,
+    *,
+    draws: int = NOISE_DRAWS,
+    frames: Sequence[str] = FK_FRAMES,
+) -> tuple[float | None, str]:
+    """The expert's noise floor on the test split: (Delta or None, how it was got or why not).
+
+    For each test demonstration, the scene (object pose, palm target, plan) and the start
+    state are kept and the expert demonstrates it again with `draws` other noise seeds
+    (timing, waypoint and path noise, hand amplitudes drawn anew, `expert.redemonstrate`;
+    a rejected re-draw is resampled, as `generate` does). Each re-draw, cut or held at its last
+    state to the demonstration's length, is scored against it with eq. (12) exactly as a
+    policy's rollouts are; the value is the mean over draws of that Delta. It is the part of
+    Delta that the expert's timing and noise make unpredictable from the scene: a policy
+    that imitated the expert perfectly, noise included, would score it. (A predictor of the
+    expert's *average* motion can score below it: for independent noise, two draws differ by
+    about sqrt(2) times a draw's distance from the mean.)
+
+    Needs the file's own generator: the set's `source` must name `ngf_rt.demos.expert`, and the
+    expert must still reproduce the stored test demonstrations bit for bit from their seeds
+    (same robot, generator and settings), else the row is absent and the string says why.
+    """
+    from ngf_rt.demos.expert import ExpertConfig, redemonstrate
+    from ngf_rt.demos.scenes import TASKS
+
+    src = dict(getattr(demo_set, "source", None) or {})
+    if src.get("generator") != "ngf_rt.demos.expert":
+        how = src.get("importer") or src.get("generator")
+        what = f"imported data ({how})" if how else "data of unknown origin"
+        return None, f"not computed: {what}, no generator to re-demonstrate its scenes with"
+    task, test = str(demo_set.task), list(demo_set.test)
+    if task not in TASKS or not test or draws < 1:
+        return None, f"not computed: task {task!r} or no test demonstrations"
+    cfg = ExpertConfig()
+    if abs(float(demo_set.dt) - cfg.dt) > 1e-12:
+        return None, f"not computed: dt {demo_set.dt} is not the expert's {cfg.dt}"
+    count = int(src.get("n_test", len(test)))
+    slots = []
+    for d in test:
+        m = re.fullmatch(r"test_(\d+)", str(d.name))
+        if m is None:
+            return None, f"not computed: {d.name!r} is not a generated test demonstration's name"
+        slots.append(("test", int(m.group(1)), count, int(d.seed)))
+    own = redemonstrate(task, slots, [None] * len(slots), robot=robot, config=cfg)
+    for d, o in zip(test, own):
+        if o.q.shape != d.q.shape or not np.allclose(o.q, d.q, rtol=0.0, atol=1e-9):
+            return None, (
+                f"not computed: the expert no longer reproduces {d.name} from its seed (the robot, "
+                "the generator or its settings changed since the file was written)"
+            )
+    demos_q = [np.asarray(d.q, dtype=np.float64) for d in test]
+    deltas = []
+    for k in range(int(draws)):
+        got: dict[int, np.ndarray] = {}
+        attempt = 0
+        while len(got) < len(test):
+            todo = [i for i in range(len(test)) if i not in got]
+            if attempt >= cfg.max_attempts:
+                names = [test[i].name for i in todo]
+                raise RuntimeError(f"noise floor: re-draws of {names} rejected {attempt} times")
+            seeds: list[int | None] = [_noise_seed(slots[i][3], k, attempt) for i in todo]
+            outs = redemonstrate(task, [slots[i] for i in todo], seeds, robot=robot, config=cfg)
+            for i, o in zip(todo, outs):
+                if o.ok:
+                    got[i] = _replay(demos_q[i][0], o.q, demos_q[i].shape[0] - 1)
+            attempt += 1
+        rollouts = [got[i] for i in range(len(test))]
+        deltas.append(delta_from_rollouts(robot, rollouts, demos_q, frames)[0])
+    per_draw = ", ".join(f"{1e3 * v:.1f}" for v in deltas)
+    how = (
+        f"mean over {draws} expert re-draws of each of the {len(test)} test demonstrations "
+        f"(same scene and start, new timing and noise): {per_draw} mm"
+    )
+    return float(np.mean(deltas)), how

@@ -7,6 +7,20 @@ training ones. The seed changes the initial parameters only. Results go to `resu
 (one row per run, written as each run finishes, so an interrupted study resumes where it
 stopped), `summary.csv` and `summary.md` (mean and sample std of test Delta per policy and
 size) and `delta_vs_demos.png` (mean +- 1 std band per policy).
+
+Engines: runs go one after another (`jobs=1`), to a local process pool (`jobs > 1`), or to
+Ray (`ray="auto"` joins a running cluster, `ray="local"` starts one here; `study_ray`). Each
+run is `run_one(spec)`, a function of its spec and the data alone, so every engine writes the
+same rows (but `seconds`). Rows are appended by this process as runs finish, once per key
+(policy, demos, seed, epochs, net_size). A run that fails outright (an exception, or with
+Ray a worker lost more often than the retries allow) gets no row: the study finishes the
+others, then raises `StudyRunsFailed` naming it, and running the study again retries it.
+A run that trains but diverges is a result: its row says so in `status`.
+
+Network sizes (`net_sizes`): "table2" (the default: Table 2, `trainer.default_hidden`) or the
+Appendix J ablation's "small" / "median" / "large" (Table 4, `trainer.network_size`); the
+row's `net_size` records it. `results.csv` files written before that column existed read
+as "table2", and rows appended to them keep their columns.
 """
 
 from __future__ import annotations
@@ -16,7 +30,7 @@ import json
 import math
 import time
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Callable
@@ -25,7 +39,20 @@ import numpy as np
 
 from ngf_rt._atomic import atomic_path, write_text
 
-__all__ = ["RunSpec", "StudyRow", "run_one", "run_study", "summarise", "write_summary"]
+__all__ = [
+    "DEFAULT_NET_SIZE",
+    "RunSpec",
+    "StudyProgress",
+    "StudyRow",
+    "StudyRunsFailed",
+    "run_one",
+    "run_study",
+    "summarise",
+    "write_summary",
+]
+
+#: The network size of a row that names none (Table 2; files written before `net_size`).
+DEFAULT_NET_SIZE = "table2"
 
 RESULT_FIELDS = (
     "policy",
@@ -40,6 +67,7 @@ RESULT_FIELDS = (
     "policy_file",
     "source",
     "status",
+    "net_size",
 )
 
 
@@ -59,10 +87,13 @@ class RunSpec:
     dtype: str = "float64"
     engine: str | None = None  # None: rust for ngf/rmp/nn (TrainConfig's rule)
     engine_threads: int | None = None  # rust engine workers (None: every core)
+    net_size: str = DEFAULT_NET_SIZE  # "table2", or Table 4's "small" / "median" / "large"
 
 
 @dataclass
 class StudyRow:
+    """One line of `results.csv`: what a run was and what it scored."""
+
     policy: str
     demos: int
     seed: int
@@ -75,6 +106,7 @@ class StudyRow:
     policy_file: str
     source: str
     status: str = "ok"  # or why the run failed (e.g. the rollouts diverged)
+    net_size: str = DEFAULT_NET_SIZE
 
 
 def run_one(spec: RunSpec) -> StudyRow:
@@ -84,7 +116,7 @@ def run_one(spec: RunSpec) -> StudyRow:
     import ngf_rt
     from ngf_rt.demos import load_demos
     from ngf_rt.train.metrics import evaluate
-    from ngf_rt.train.trainer import EXPORTABLE, TrainConfig, Trainer
+    from ngf_rt.train.trainer import EXPORTABLE, TrainConfig, Trainer, network_size
 
     torch.set_num_threads(max(1, int(spec.threads)))
     robot = ngf_rt.Robot(ngf_rt.default_urdf())
@@ -96,6 +128,7 @@ def run_one(spec: RunSpec) -> StudyRow:
         lr=spec.lr,
         seed=spec.seed,
         demos=spec.demos,
+        hidden=network_size(spec.policy, spec.task, spec.net_size),
         dtype="float64" if spec.policy in EXPORTABLE else spec.dtype,
         engine=spec.engine if spec.policy in EXPORTABLE else None,
     )
@@ -118,6 +151,7 @@ def run_one(spec: RunSpec) -> StudyRow:
             policy_file="",
             source="",
             status=f"failed at epoch {trainer.epoch + 1}: {e}".replace("\n", " ")[:200],
+            net_size=spec.net_size,
         )
         Path(spec.out_dir).mkdir(parents=True, exist_ok=True)
         write_text(Path(spec.out_dir) / "result.json", json.dumps(asdict(row), indent=1))
@@ -140,59 +174,153 @@ def run_one(spec: RunSpec) -> StudyRow:
         seconds=seconds,
         policy_file=str(path),
         source=test.source,
+        net_size=spec.net_size,
     )
     write_text(out / "result.json", json.dumps(asdict(row), indent=1))
     return row
 
 
-def _key(r: StudyRow | RunSpec) -> tuple[str, int, int, int]:
-    """What identifies a run in `results.csv`: (policy, demos, seed, epochs)."""
-    return (r.policy, r.demos, r.seed, r.epochs)
+Key = tuple[str, int, int, int, str]
+
+
+def _key(r: StudyRow | RunSpec) -> Key:
+    """What identifies a run in `results.csv`: (policy, demos, seed, epochs, net_size)."""
+    return (r.policy, r.demos, r.seed, r.epochs, r.net_size)
 
 
 def _read_rows(path: Path) -> list[StudyRow]:
-    """The rows of `results.csv`, the first one of each (policy, demos, seed, epochs)."""
+    """The rows of `results.csv`, the first one of each key (a file without `net_size`, from
+    before the size ablation, is all "table2")."""
     if not path.exists():
         return []
     rows: list[StudyRow] = []
-    seen: set[tuple[str, int, int, int]] = set()
+    seen: set[Key] = set()
     with path.open(newline="") as fh:
         for r in csv.DictReader(fh):
-            key = (r["policy"], int(r["demos"]), int(r["seed"]), int(r["epochs"]))
-            if key in seen:
-                continue  # a duplicate (two study processes ran it): the first one counts
-            seen.add(key)
-            rows.append(
-                StudyRow(
-                    policy=r["policy"],
-                    demos=int(r["demos"]),
-                    seed=int(r["seed"]),
-                    epochs=int(r["epochs"]),
-                    lr=float(r["lr"]),
-                    test_delta=float(r["test_delta"]),
-                    train_delta=float(r["train_delta"]),
-                    final_loss=float(r["final_loss"]),
-                    seconds=float(r["seconds"]),
-                    policy_file=r["policy_file"],
-                    source=r["source"],
-                    status=r.get("status") or "ok",
-                )
+            row = StudyRow(
+                policy=r["policy"],
+                demos=int(r["demos"]),
+                seed=int(r["seed"]),
+                epochs=int(r["epochs"]),
+                lr=float(r["lr"]),
+                test_delta=float(r["test_delta"]),
+                train_delta=float(r["train_delta"]),
+                final_loss=float(r["final_loss"]),
+                seconds=float(r["seconds"]),
+                policy_file=r["policy_file"],
+                source=r["source"],
+                status=r.get("status") or "ok",
+                net_size=r.get("net_size") or DEFAULT_NET_SIZE,
             )
+            if _key(row) in seen:
+                continue  # a duplicate (two study processes ran it): the first one counts
+            seen.add(_key(row))
+            rows.append(row)
     return rows
 
 
 def _append_row(path: Path, row: StudyRow) -> None:
     """Add a row: the file is rewritten whole and renamed into place, so a kill leaves every
-    earlier row intact (an append could leave a half-written last line)."""
+    earlier row intact (an append could leave a half-written last line).
+
+    A file from before a column existed keeps its header while the row's value there is the
+    default (so a study that runs on, and the tools that read its file, see no change); a row
+    that needs the column rewrites the file with the full header, older rows defaulted.
+    """
     import io
 
     old = path.read_text() if path.exists() else ""
+    header = next(csv.reader(io.StringIO(old)), []) if old else list(RESULT_FIELDS)
+    values = asdict(row)
+    missing = [f for f in RESULT_FIELDS if f not in header]
+    if any(f != "net_size" or values[f] != DEFAULT_NET_SIZE for f in missing):
+        old_rows = list(csv.DictReader(io.StringIO(old))) if old else []
+        for r in old_rows:
+            r["net_size"] = r.get("net_size") or DEFAULT_NET_SIZE
+        header, old = list(RESULT_FIELDS), ""
+    else:
+        old_rows = []
     buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=RESULT_FIELDS)
+    w = csv.DictWriter(buf, fieldnames=header, extrasaction="ignore", restval="")
     if not old:
         w.writeheader()
-    w.writerow(asdict(row))
+    w.writerows(old_rows)
+    w.writerow(values)
     write_text(path, old + buf.getvalue())
+
+
+def _record(path: Path, row: StudyRow, on_row: Callable[[StudyRow], None] | None) -> bool:
+    """Append `row` unless its key is already there (another study process on the folder, or
+    a retried run that had finished): each key is counted once, the first row written."""
+    if _key(row) in {_key(r) for r in _read_rows(path)}:
+        return False
+    _append_row(path, row)
+    if on_row is not None:
+        on_row(row)
+    return True
+
+
+class StudyRunsFailed(RuntimeError):
+    """Runs that produced no row (an exception, or lost workers past the retries): the study
+    ran every other run first; running it again retries these."""
+
+    def __init__(self, failures: Sequence[tuple[RunSpec, str]]) -> None:
+        self.failures = list(failures)
+        lines = [
+            f"  {s.policy} N={s.demos} seed {s.seed} ({s.epochs} epochs, {s.net_size}): {why}"
+            for s, why in self.failures
+        ]
+        super().__init__(
+            f"{len(lines)} run(s) failed and have no row (run the study again to retry them):\n"
+            + "\n".join(lines)
+        )
+
+
+class StudyProgress:
+    """The line printed as runs finish: runs done / total, CPU-hours so far (the sum of the
+    rows' `seconds`), and the time to finish at this session's pace (wall time per new run,
+    so it counts however many workers run at once)."""
+
+    def __init__(self, total: int, done: Sequence[StudyRow]) -> None:
+        self.total = int(total)
+        self.done = len(done)
+        self.cpu_seconds = float(sum(r.seconds for r in done if math.isfinite(r.seconds)))
+        self.new = 0
+        self.started = time.perf_counter()
+
+    def add(self, row: StudyRow) -> str:
+        """Count a finished run; the progress line."""
+        self.done += 1
+        self.new += 1
+        if math.isfinite(row.seconds):
+            self.cpu_seconds += row.seconds
+        return self.line()
+
+    def line(self) -> str:
+        """`done/total runs, CPU-hours, estimate to finish`."""
+        left = max(self.total - self.done, 0)
+        if left == 0:
+            eta = "done"
+        elif self.new == 0:
+            eta = "? to go"
+        else:
+            eta = _duration((time.perf_counter() - self.started) / self.new * left) + " to go"
+        return f"{self.done}/{self.total} runs, {self.cpu_seconds / 3600:.2f} CPU-h, {eta}"
+
+
+def _duration(seconds: float) -> str:
+    """A readable duration for the progress line."""
+    if seconds < 90:
+        return f"{seconds:.0f} s"
+    if seconds < 5400:
+        return f"{seconds / 60:.0f} min"
+    return f"{seconds / 3600:.1f} h"
+
+
+def _run_dir(out: Path, policy: str, demos: int, seed: int, net_size: str) -> Path:
+    """A run's folder; the default size keeps the names folders had before the ablation."""
+    size = "" if net_size == DEFAULT_NET_SIZE else f"_{net_size}"
+    return out / "runs" / f"{policy}{size}_n{int(demos):03d}_s{seed}"
 
 
 def run_study(
@@ -205,19 +333,40 @@ def run_study(
     epochs: int,
     lr: float,
     out: str | Path,
-    jobs: int = 1,
+    jobs: int | None = None,
     dtype: str = "float64",
     engine: str | None = None,
     threads: int | None = None,
     on_row: Callable[[StudyRow], None] | None = None,
+    net_sizes: Sequence[str] = (DEFAULT_NET_SIZE,),
+    ray: str | None = None,
+    retries: int | None = None,
+    progress: Callable[[str], None] | None = None,
+    runner: Callable[[RunSpec], StudyRow] | None = None,
 ) -> list[StudyRow]:
-    """Run every (policy, size, seed) not already in `out/results.csv`; return all rows."""
+    """Run every (net size, policy, N, seed) not already in `out/results.csv`; return all rows.
+
+    `ray`: None (this machine: in turn, or `jobs` processes; default 1), "auto" or "local"
+    (`study_ray`; with "local", `jobs` is Ray's number of CPUs, default every core);
+    `retries`: how often Ray reruns a run whose worker was lost (default
+    `study_ray.DEFAULT_RETRIES`). `progress` receives a `StudyProgress` line after each new
+    row; `runner` replaces `run_one` (tests).
+    Raises `StudyRunsFailed` at the end if a run produced no row.
+    """
+    from ngf_rt.train.trainer import NET_SIZES
+
+    bad = [s for s in net_sizes if s not in NET_SIZES]
+    if bad:
+        raise ValueError(f"unknown network size(s) {bad}; known: {list(NET_SIZES)}")
+    run = runner if runner is not None else run_one
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     results = out / "results.csv"
-    done = _read_rows(results)
-    have = {_key(r) for r in done}
-    specs = [
+    if threads is not None:
+        engine_threads: int | None = threads
+    else:  # one thread per run when runs share the machine; every core for a lone run
+        engine_threads = None if ((jobs or 1) <= 1 and ray is None) else 1
+    planned = [
         RunSpec(
             data=str(data),
             policy=pol,
@@ -225,68 +374,134 @@ def run_study(
             seed=s,
             epochs=int(epochs),
             lr=float(lr),
-            out_dir=str(out / "runs" / f"{pol}_n{int(n):03d}_s{s}"),
+            out_dir=str(_run_dir(out, pol, int(n), s, size)),
             task=task,
             dtype=dtype,
             engine=engine,
-            engine_threads=threads if threads is not None else (None if jobs <= 1 else 1),
+            engine_threads=engine_threads,
+            net_size=size,
         )
+        for size in net_sizes
         for n in sizes
         for pol in policies
         for s in range(int(seeds))
-        if (pol, int(n), s, int(epochs)) not in have
     ]
-    if jobs <= 1:
+    wanted = {_key(p) for p in planned}
+    done = [r for r in _read_rows(results) if _key(r) in wanted]
+    have = {_key(r) for r in done}
+    specs = [p for p in planned if _key(p) not in have]
+    meter = StudyProgress(len(planned), done)
+
+    def finished(row: StudyRow) -> None:
+        if on_row is not None:
+            on_row(row)
+        if progress is not None:
+            progress(meter.add(row))
+
+    failures: list[tuple[RunSpec, str]] = []
+    if ray is not None:
+        from ngf_rt.train.study_ray import DEFAULT_RETRIES, run_specs
+
+        failures = run_specs(
+            specs,
+            results=results,
+            mode=ray,
+            cpus=jobs,
+            runner=run,
+            on_row=finished,
+            retries=DEFAULT_RETRIES if retries is None else retries,
+        )
+    elif (jobs or 1) <= 1:
         for spec in specs:
             # another study process on the same folder may have finished this run meanwhile
             if _key(spec) in {_key(r) for r in _read_rows(results)}:
                 continue
-            row = run_one(spec)
-            _append_row(results, row)
-            if on_row is not None:
-                on_row(row)
+            try:
+                row = run(spec)
+            except Exception as e:  # reported with the others at the end
+                failures.append((spec, f"{type(e).__name__}: {e}"))
+                continue
+            _record(results, row, finished)
     else:
         import multiprocessing as mp
 
         with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as pool:
-            for row in pool.map(run_one, specs):
-                _append_row(results, row)
-                if on_row is not None:
-                    on_row(row)
+            futures = {pool.submit(run, spec): spec for spec in specs}
+            for fut in as_completed(futures):
+                try:
+                    row = fut.result()
+                except Exception as e:  # reported with the others at the end
+                    failures.append((futures[fut], f"{type(e).__name__}: {e}"))
+                    continue
+                _record(results, row, finished)
+    if failures:
+        raise StudyRunsFailed(failures)
     return _read_rows(results)  # with what other processes on this folder added
 
 
 def summarise(
-    rows: Sequence[StudyRow], policies: Sequence[str], sizes: Sequence[int], epochs: int
+    rows: Sequence[StudyRow],
+    policies: Sequence[str],
+    sizes: Sequence[int],
+    epochs: int,
+    net_sizes: Sequence[str] = (DEFAULT_NET_SIZE,),
 ) -> list[dict[str, Any]]:
-    """Mean and sample std (ddof = 1; 0 for one seed) of test and train Delta per cell.
+    """Mean and sample std (ddof = 1; 0 for one seed) of test and train Delta per cell, a cell
+    being (net size, policy, N).
 
     Failed runs (diverged rollouts) are left out of the statistics and counted in `failed`.
     """
     table = []
-    for pol in policies:
-        for n in sizes:
-            runs = [r for r in rows if r.policy == pol and r.demos == n and r.epochs == epochs]
-            cell = [r for r in runs if r.status == "ok" and math.isfinite(r.test_delta)]
-            test = np.array([r.test_delta for r in cell])
-            train = np.array([r.train_delta for r in cell])
-
-            def sd(x: np.ndarray) -> float:
-                return float(x.std(ddof=1)) if x.size > 1 else 0.0
-
-            table.append(
-                {
-                    "policy": pol,
-                    "demos": int(n),
-                    "seeds": int(test.size),
-                    "failed": len(runs) - len(cell),
-                    "test_delta_mean": float(test.mean()) if test.size else math.nan,
-                    "test_delta_std": sd(test),
-                    "train_delta_mean": float(train.mean()) if train.size else math.nan,
-                    "train_delta_std": sd(train),
-                }
-            )
+    for size in net_sizes:
+        for pol in policies:
+            for n in sizes:
+                key = (pol, int(n), int(epochs), size)
+                runs = [r for r in rows if (r.policy, r.demos, r.epochs, r.net_size) == key]
+                cell = [r for r in runs if r.status == "ok" and math.isfinite(r.test_delta)]
+                test = np.array([r.test_delta for r in cell])
+                train = np.array([r.train_delta for r in cell])
+                table.append(
+                    {
+                        "net_size": size,
+                        "policy": pol,
+                        "demos": int(n),
+                        "seeds": int(test.size),
+                        "failed": len(runs) - len(cell),
+                        "test_delta_mean": float(test.mean()) if test.size else math.nan,
+                        "test_delta_std": _sd(test),
+                        "train_delta_mean": float(train.mean()) if train.size else math.nan,
+                        "train_delta_std": _sd(train),
+                    }
+                )
     return table
+
+
+def _sd(x: np.ndarray) -> float:
+    """Sample std (ddof = 1), 0 for a single value: the spread over seeds of one cell."""
+    return float(x.std(ddof=1)) if x.size > 1 else 0.0
+
+
+_REFERENCE_NOTES = {
+    "stand still": "*stand still* holds q_0",
+    "mean demo": "*mean demo* replays the mean training displacement",
+    "nearest demo": "*nearest demo* replays the training demonstration with the nearest features",
+    "noise floor": "*noise floor* scores the expert itself, re-demonstrating each test scene "
+    "with other timing and noise (`metrics.noise_floor`)",
+}
+
+
+def _size_label(size: str, policies: Sequence[str], task: str | None) -> str:
+    """`small: ngf (64, 32), nn (128, 64)`: a size's name and the networks it means."""
+    if task is None:
+        return size
+    from ngf_rt.train.trainer import network_size
+
+    def show(h: Any) -> str:
+        if isinstance(h, dict):
+            return ", ".join(f"{k} {show(v)}" for k, v in h.items())
+        return str(tuple(h)) if isinstance(h, (list, tuple)) else str(h)
+
+    return f"{size}: " + "; ".join(f"{p} {show(network_size(p, task, size))}" for p in policies)
 
 
 def write_summary(
@@ -297,11 +512,15 @@ def write_summary(
     sizes: Sequence[int],
     title: str,
     references: dict[int, dict[str, float]] | None = None,
+    notes: Sequence[str] = (),
+    task: str | None = None,
 ) -> dict[str, Path]:
     """`summary.csv`, `summary.md` (test Delta in mm, mean +- std) and `delta_vs_demos.png`.
 
-    `references`: per size N, Delta of policy-free references (`metrics.reference_deltas`),
-    shown as extra table rows and dashed grey lines.
+    `references`: per size N, Delta of policy-free references (`metrics.reference_deltas`,
+    `metrics.noise_floor`), shown as extra table rows and dashed grey lines; `notes`: lines
+    added below the table (e.g. why a reference is absent). With several network sizes in
+    `table`, one table and one panel per size (`task` names the networks in the headings).
     """
     out = Path(out)
     paths = {
@@ -313,47 +532,57 @@ def write_summary(
         w = csv.DictWriter(fh, fieldnames=list(table[0].keys()))
         w.writeheader()
         w.writerows(table)
-    cell = {(r["policy"], r["demos"]): r for r in table}
+    net_sizes = list(dict.fromkeys(r.get("net_size", DEFAULT_NET_SIZE) for r in table))
+    cell = {(r.get("net_size", DEFAULT_NET_SIZE), r["policy"], r["demos"]): r for r in table}
+    ref_names = sorted({k for v in (references or {}).values() for k in v})
     lines = [
         f"{title}",
         "",
         "Test imitation error Delta (eq. 12), mm, mean +- std over seeds (n = seeds per cell)",
-        "",
-        "| policy | " + " | ".join(f"N = {n}" for n in sizes) + " |",
-        "|---|" + "---:|" * len(sizes),
     ]
-    for pol in policies:
-        vals = []
-        for n in sizes:
-            r = cell[(pol, n)]
-            failed = f", {r['failed']} failed" if r.get("failed") else ""
-            if r["seeds"] == 0:
-                vals.append("-" + (f" ({r['failed']} failed)" if r.get("failed") else ""))
-            else:
-                m, s = 1e3 * r["test_delta_mean"], 1e3 * r["test_delta_std"]
-                vals.append(f"{m:.1f} +- {s:.1f} (n={r['seeds']}{failed})")
-        lines.append(f"| {pol} | " + " | ".join(vals) + " |")
-    ref_names = sorted({k for v in (references or {}).values() for k in v})
-    for name in ref_names:
-        vals = [
-            f"{1e3 * references[n][name]:.1f}" if references and n in references else "-"
-            for n in sizes
-        ]
-        lines.append(f"| *reference: {name}* | " + " | ".join(vals) + " |")
-    best = []
-    for n in sizes:
-        cands = [(cell[(p, n)]["test_delta_mean"], p) for p in policies if cell[(p, n)]["seeds"]]
-        if cands:
-            best.append(f"N = {n}: {min(cands)[1]}")
-    lines += ["", "Lowest mean test Delta: " + ", ".join(best)]
-    if ref_names:
+    for size in net_sizes:
+        lines.append("")
+        if len(net_sizes) > 1 or size != DEFAULT_NET_SIZE:
+            lines += [f"Network size {_size_label(size, policies, task)}", ""]
         lines += [
-            "",
-            "References (no learning, same test set): *stand still* holds q_0; *mean demo* "
-            "replays the mean training displacement; *nearest demo* replays the training "
-            "demonstration with the nearest features.",
+            "| policy | " + " | ".join(f"N = {n}" for n in sizes) + " |",
+            "|---|" + "---:|" * len(sizes),
         ]
-    lines.append("")
+        for pol in policies:
+            vals = []
+            for n in sizes:
+                r = cell[(size, pol, n)]
+                failed = f", {r['failed']} failed" if r.get("failed") else ""
+                if r["seeds"] == 0:
+                    vals.append("-" + (f" ({r['failed']} failed)" if r.get("failed") else ""))
+                else:
+                    m, sd = 1e3 * r["test_delta_mean"], 1e3 * r["test_delta_std"]
+                    vals.append(f"{m:.1f} +- {sd:.1f} (n={r['seeds']}{failed})")
+            lines.append(f"| {pol} | " + " | ".join(vals) + " |")
+        for name in ref_names:
+            vals = [
+                f"{1e3 * references[n][name]:.1f}"
+                if references and n in references and name in references[n]
+                else "-"
+                for n in sizes
+            ]
+            lines.append(f"| *reference: {name}* | " + " | ".join(vals) + " |")
+        best = []
+        for n in sizes:
+            cands = [
+                (cell[(size, p, n)]["test_delta_mean"], p)
+                for p in policies
+                if cell[(size, p, n)]["seeds"]
+            ]
+            if cands:
+                best.append(f"N = {n}: {min(cands)[1]}")
+        lines += ["", "Lowest mean test Delta: " + ", ".join(best)]
+    if ref_names:
+        said = "; ".join(
+            _REFERENCE_NOTES.get(n, f"*{n}*") for n in REFERENCE_ORDER if n in ref_names
+        )
+        lines += ["", f"References (no learning, same test set): {said}."]
+    lines += [*([""] if notes else []), *notes, ""]
     write_text(paths["md"], "\n".join(lines))
 
     import matplotlib
@@ -361,31 +590,37 @@ def write_summary(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6, 4))
-    for pol in policies:
-        rows = [cell[(pol, n)] for n in sizes if cell[(pol, n)]["seeds"]]
-        if not rows:
-            continue
-        x = np.array([r["demos"] for r in rows])
-        m = 1e3 * np.array([r["test_delta_mean"] for r in rows])
-        s = 1e3 * np.array([r["test_delta_std"] for r in rows])
-        ax.plot(x, m, marker="o", label=pol.upper())
-        ax.fill_between(x, m - s, m + s, alpha=0.2)
-    styles = {"mean demo": ":", "nearest demo": "--"}
-    for name in ref_names:
-        if name not in styles or not references:
-            continue  # "stand still" is far above the policies: it would squash the plot
-        xs = [n for n in sizes if n in references]
-        ys = [1e3 * references[n][name] for n in xs]
-        ax.plot(xs, ys, color="grey", ls=styles[name], lw=1.2, label=f"ref: {name}")
-    ax.set_xlabel("number of training demonstrations")
-    ax.set_ylabel("test imitation error Delta (mm)")
-    ax.set_xticks(list(sizes))
-    ax.set_title(title, fontsize=9)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, ncol=2, loc="upper right")
+    panels = len(net_sizes)
+    fig, axes = plt.subplots(1, panels, figsize=(6 * panels, 4), sharey=True, squeeze=False)
+    styles = {"mean demo": ":", "nearest demo": "--", "noise floor": "-."}
+    for ax, size in zip(axes[0], net_sizes):
+        for pol in policies:
+            rows = [cell[(size, pol, n)] for n in sizes if cell[(size, pol, n)]["seeds"]]
+            if not rows:
+                continue
+            x = np.array([r["demos"] for r in rows])
+            m = 1e3 * np.array([r["test_delta_mean"] for r in rows])
+            sd = 1e3 * np.array([r["test_delta_std"] for r in rows])
+            ax.plot(x, m, marker="o", label=pol.upper())
+            ax.fill_between(x, m - sd, m + sd, alpha=0.2)
+        for name in ref_names:
+            if name not in styles or not references:
+                continue  # "stand still" is far above the policies: it would squash the plot
+            xs = [n for n in sizes if n in references and name in references[n]]
+            ys = [1e3 * references[n][name] for n in xs]
+            ax.plot(xs, ys, color="grey", ls=styles[name], lw=1.2, label=f"ref: {name}")
+        ax.set_xlabel("number of training demonstrations")
+        ax.set_xticks(list(sizes))
+        ax.set_title(title if panels == 1 else f"{title}\nnetwork size {size}", fontsize=9)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, ncol=2, loc="upper right")
+    axes[0][0].set_ylabel("test imitation error Delta (mm)")
     fig.tight_layout()
     with atomic_path(paths["png"]) as tmp:
         fig.savefig(tmp, dpi=120, format="png")
     plt.close(fig)
     return paths
+
+
+#: The order the references are explained in below a table.
+REFERENCE_ORDER = ("stand still", "mean demo", "nearest demo", "noise floor")

@@ -61,6 +61,7 @@ __all__ = [
     "ENGINES",
     "EXPORTABLE",
     "LAMBDA",
+    "NET_SIZES",
     "POLICY_BUILDERS",
     "TrainConfig",
     "Trainer",
@@ -68,6 +69,7 @@ __all__ = [
     "default_hidden",
     "load_trained",
     "multi_step_loss",
+    "network_size",
     "save_trained",
 ]
 
@@ -92,6 +94,41 @@ def default_hidden(kind: str, task: str) -> Any:
     if kind not in _TABLE2:
         raise ValueError(f"unknown policy kind {kind!r}; known: {list(POLICY_BUILDERS)}")
     return _TABLE2[kind]["small" if task == "tray" else "large"]
+
+
+#: The network-size ablation of Appendix J (Table 4, run on the first task), by name; NDP:
+#: Fig. 13b's [128, 64] / [256, 128] / [512, 256] with 5 / 10 / 20 RBFs. "table2" is
+#: `default_hidden`, what training uses unless told otherwise.
+NET_SIZES = ("table2", "small", "median", "large")
+_TABLE4: dict[str, dict[str, Any]] = {
+    "ngf": {"small": (64, 32), "median": (128, 64), "large": (256, 128)},
+    "rmp": {"small": (64, 32), "median": (128, 64), "large": (256, 128)},
+    "nn": {"small": (128, 64), "median": (256, 128), "large": (512, 256)},
+    "lstm": {
+        "small": {"hidden": 128, "head": ()},
+        "median": {"hidden": 256, "head": (128, 64)},
+        "large": {"hidden": 512, "head": (256, 128)},
+    },
+    "ndp": {
+        "small": {"hidden": (128, 64), "n_basis": 5},
+        "median": {"hidden": (256, 128), "n_basis": 10},
+        "large": {"hidden": (512, 256), "n_basis": 20},
+    },
+}
+
+
+def network_size(kind: str, task: str, size: str = "table2") -> Any:
+    """`TrainConfig.hidden` of a named size: "table2" (Table 2 for the task) or Table 4's
+    "small" / "median" / "large" (the same for every task: the paper ran the ablation on
+    the first one). Why a name: a study row records it, and the same name means the same
+    networks in every row."""
+    if size == "table2":
+        return default_hidden(kind, task)
+    if size not in NET_SIZES:
+        raise ValueError(f"unknown network size {size!r}; known: {list(NET_SIZES)}")
+    if kind not in _TABLE4:
+        raise ValueError(f"unknown policy kind {kind!r}; known: {list(POLICY_BUILDERS)}")
+    return _TABLE4[kind][size]
 
 
 @dataclass
@@ -314,7 +351,9 @@ def _build_ndp(
 ) -> nn.Module:
     from ngf_rt.train.data import STD_FLOOR
 
-    policy = NDPPolicy(robot.dof, n_p, hidden=tuple(config.hidden), seed=config.seed)
+    h = config.hidden  # (widths) or {"hidden": (widths), "n_basis": k} (Table 4's sizes)
+    widths, n_basis = (h["hidden"], int(h["n_basis"])) if isinstance(h, dict) else (h, 10)
+    policy = NDPPolicy(robot.dof, n_p, hidden=tuple(widths), n_basis=n_basis, seed=config.seed)
     stats = statistics(demos, dt)
     q0 = np.stack([np.asarray(d.q)[0] for d in demos])
     mean = np.concatenate([q0.mean(0), stats["p"][0]])
