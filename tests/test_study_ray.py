@@ -237,7 +237,7 @@ def test_noise_floor_is_regenerated_and_below_nearest_demo(robot, pick, monkeypa
     # by hand: the same re-draws, scored with eq. (12) and averaged
     test = pick.test
     slots = [("test", i, 2, d.seed) for i, d in enumerate(test)]
-    deltas = []
+    deltas, draws = [], []
     for k in range(2):
         outs = real("pick", slots, [metrics._noise_seed(d.seed, k, 0) for d in test])
         assert all(o.ok for o in outs)  # (none rejected for this set)
@@ -246,7 +246,13 @@ def test_noise_floor_is_regenerated_and_below_nearest_demo(robot, pick, monkeypa
             assert not np.array_equal(o.q[: len(d.q)], d.q[: len(o.q)])
         ro = [metrics._replay(d.q[0], o.q, d.steps) for o, d in zip(outs, test)]
         deltas.append(metrics.delta_from_rollouts(robot, ro, [d.q for d in test])[0])
+        draws.append(ro)
     assert floor == pytest.approx(np.mean(deltas), rel=1e-12)
+    # and the Delta of the re-draws' mean motion, a floor for a policy that predicts it
+    mean = [np.mean([r[i] for r in draws], axis=0) for i in range(len(test))]
+    mean_delta = metrics.delta_from_rollouts(robot, mean, [d.q for d in test])[0]
+    assert "time-indexed mean" in how and f"scores {1e3 * mean_delta:.1f} mm" in how
+    assert mean_delta < floor
 
 
 def test_noise_floor_is_absent_with_a_reason(robot, pick):

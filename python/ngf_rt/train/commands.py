@@ -719,7 +719,10 @@ def study_command(
     from ngf_rt.train.metrics import NOISE_FLOOR, noise_floor, reference_deltas
 
     references = {n: reference_deltas(robot, ds.train[:n], ds.test) for n in sizes}
-    floor, how = noise_floor(robot, ds)
+    try:
+        floor, how = noise_floor(robot, ds)
+    except (RuntimeError, ValueError) as e:  # a reference must not cost the study's summary
+        floor, how = None, f"not computed: {e}"
     if floor is not None:
         for n in sizes:
             references[n][NOISE_FLOOR] = floor

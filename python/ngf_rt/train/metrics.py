@@ -232,7 +232,7 @@ def reference_deltas(
 
 
 #: Expert re-draws per test demonstration behind the noise floor (their Deltas are averaged).
-NOISE_DRAWS = 4
+NOISE_DRAWS = 8
 
 
 def _noise_seed(seed: int, draw: int, attempt: int) -> int:
@@ -257,9 +257,11 @@ def noise_floor(
     state to the demonstration's length, is scored against it with eq. (12) exactly as a
     policy's rollouts are; the value is the mean over draws of that Delta. It is the part of
     Delta that the expert's timing and noise make unpredictable from the scene: a policy
-    that imitated the expert perfectly, noise included, would score it. (A predictor of the
-    expert's *average* motion can score below it: for independent noise, two draws differ by
-    about sqrt(2) times a draw's distance from the mean.)
+    that imitated the expert perfectly, noise included, would score it. It is not a lower
+    bound: a policy that predicts the expert's *average* motion scores below it (for
+    independent noise two draws differ by about sqrt(2) times a draw's distance from the
+    mean), so the string also gives the Delta of the re-draws' time-indexed mean, an estimate
+    (high by the draws' finite number) of that lower floor.
 
     Needs the file's own generator: the set's `source` must name `ngf_rt.demos.expert`, and the
     expert must still reproduce the stored test demonstrations bit for bit from their seeds
@@ -294,7 +296,7 @@ def noise_floor(
                 "the generator or its settings changed since the file was written)"
             )
     demos_q = [np.asarray(d.q, dtype=np.float64) for d in test]
-    deltas = []
+    deltas, redraws = [], []
     for k in range(int(draws)):
         got: dict[int, np.ndarray] = {}
         attempt = 0
@@ -309,11 +311,15 @@ def noise_floor(
                 if o.ok:
                     got[i] = _replay(demos_q[i][0], o.q, demos_q[i].shape[0] - 1)
             attempt += 1
-        rollouts = [got[i] for i in range(len(test))]
-        deltas.append(delta_from_rollouts(robot, rollouts, demos_q, frames)[0])
+        redraws.append([got[i] for i in range(len(test))])
+        deltas.append(delta_from_rollouts(robot, redraws[-1], demos_q, frames)[0])
+    average = [np.mean([r[i] for r in redraws], axis=0) for i in range(len(test))]
+    mean_motion = delta_from_rollouts(robot, average, demos_q, frames)[0]
     per_draw = ", ".join(f"{1e3 * v:.1f}" for v in deltas)
     how = (
         f"mean over {draws} expert re-draws of each of the {len(test)} test demonstrations "
-        f"(same scene and start, new timing and noise): {per_draw} mm"
+        f"(same scene and start, new timing and noise): {per_draw} mm; the re-draws' "
+        f"time-indexed mean (the expert's average motion, what a policy that predicts it "
+        f"can reach; high by the finite number of draws) scores {1e3 * mean_motion:.1f} mm"
     )
     return float(np.mean(deltas)), how
