@@ -340,3 +340,25 @@ def test_progress_line():
     meter.started -= 600  # ten minutes for the next run: 10 min for the last one
     assert meter.add(done[0]) == "3/4 runs, 1.50 CPU-h, 10 min to go"
     assert meter.add(done[0]).endswith("2.00 CPU-h, done")
+
+
+def test_ray_auto_without_a_cluster_says_what_to_do(monkeypatch):
+    from ngf_rt.train import study_ray
+
+    class NoCluster:
+        """A ray that finds no cluster (what ray.init(address="auto") does then)."""
+
+        @staticmethod
+        def is_initialized():
+            return False
+
+        @staticmethod
+        def init(**kw):
+            raise ConnectionError("Could not find any running Ray instance.")
+
+    monkeypatch.setattr(study_ray, "import_ray", lambda: NoCluster)
+    spec = study.RunSpec("d.h5", "ngf", 10, 0, 5, 1e-3, "o", "pick")
+    with pytest.raises(ConnectionError, match="--ray auto found no Ray cluster.*ray start --head"):
+        study_ray.run_specs([spec], results=Path("unused.csv"), mode="auto", runner=fake_row)
+    # nothing to run: no cluster needed
+    assert study_ray.run_specs([], results=Path("unused.csv"), mode="auto", runner=fake_row) == []

@@ -708,6 +708,8 @@ def study_command(
         )
     except StudyRunsFailed as e:  # summarise what finished, then say what did not
         failed = e
+    except ConnectionError as e:  # --ray auto without a cluster
+        raise click.ClickException(str(e)) from None
     from ngf_rt.train.study import _read_rows
 
     rows = _read_rows(out / "results.csv")

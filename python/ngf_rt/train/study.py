@@ -305,7 +305,9 @@ class StudyProgress:
             eta = "? to go"
         else:
             eta = _duration((time.perf_counter() - self.started) / self.new * left) + " to go"
-        return f"{self.done}/{self.total} runs, {self.cpu_seconds / 3600:.2f} CPU-h, {eta}"
+        hours = self.cpu_seconds / 3600
+        cpu = f"{hours:.2f}" if hours >= 0.1 else f"{hours:.3f}"
+        return f"{self.done}/{self.total} runs, {cpu} CPU-h, {eta}"
 
 
 def _duration(seconds: float) -> str:

@@ -61,7 +61,14 @@ def _connect(ray: Any, mode: str, cpus: int | None) -> bool:
     if ray.is_initialized():
         return False
     if mode == "auto":
-        ray.init(address="auto", logging_level="WARNING")
+        try:
+            ray.init(address="auto", logging_level="WARNING")
+        except ConnectionError as e:
+            raise ConnectionError(
+                f"--ray auto found no Ray cluster to join ({e}); start one (`ray start --head`, "
+                "then `ray start --address HEAD:6379` on each worker machine), set RAY_ADDRESS, "
+                "or use --ray local"
+            ) from None
     else:
         ray.init(
             address="local",
@@ -93,6 +100,8 @@ def run_specs(
     """
     if retries < 0:
         raise ValueError(f"retries must be >= 0, got {retries}")
+    if not specs:
+        return []  # every run has its row: no cluster needed
     ray = import_ray()
     started = _connect(ray, mode, cpus)
     failures: list[tuple[RunSpec, str]] = []
