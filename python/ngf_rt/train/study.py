@@ -241,7 +241,10 @@ def _append_row(path: Path, row: StudyRow) -> None:
     else:
         old_rows = []
     buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=header, extrasaction="ignore", restval="")
+    # "\n" like the earlier lines (read_text turns their "\r\n" into "\n"): one line ending
+    w = csv.DictWriter(
+        buf, fieldnames=header, extrasaction="ignore", restval="", lineterminator="\n"
+    )
     if not old:
         w.writeheader()
     w.writerows(old_rows)
