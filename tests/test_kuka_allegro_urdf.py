@@ -81,3 +81,29 @@ def test_palm_mount_and_masses() -> None:
     hand = sum(m for n, m in masses.items() if not n.startswith("iiwa_"))
     assert abs(arm - 27.11193) < 1e-9  # the reference iiwa7 links
     assert abs(hand - 0.9549) < 1e-9  # allegro_right_hand.urdf
+
+
+def test_every_inertia_is_physically_valid(kuka_allegro: ngf_rt.Robot) -> None:
+    """Positive definite, and the principal moments satisfy A + B >= C (what MuJoCo and any
+    rigid body need); the four upstream distal finger tensors that did not are balanced by
+    urdf/generate.py."""
+    tree = kuka_allegro.kinematic_tree()
+    checked = 0
+    for name, mass, inertia in zip(tree["link_names"], tree["mass"], tree["inertia"], strict=True):
+        if mass == 0.0:  # the named palm frame: no body
+            assert name == "palm"
+            continue
+        np.testing.assert_array_equal(inertia, inertia.T, err_msg=name)
+        lo, mid, hi = np.linalg.eigvalsh(inertia)
+        assert lo > 0.0, name
+        assert lo + mid >= hi * (1.0 - 1e-12), (name, lo, mid, hi)
+        checked += 1
+    assert checked == 29
+    balanced = [
+        link.get("name")
+        for link in ET.parse(URDF, ET.XMLParser(target=ET.TreeBuilder(insert_comments=True)))
+        .getroot()
+        .iter("link")
+        if any("balanced" in (c.text or "") for c in link.iter(ET.Comment))
+    ]
+    assert balanced == [f"{f}_link_3" for f in FINGERS]

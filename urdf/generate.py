@@ -458,12 +458,53 @@ def shape_xml(shape: Shape) -> str:
     return f'<capsule radius="{num(shape.radius)}" length="{num(shape.length)}"/>'
 
 
+def principal_moments(inertia: tuple[float, float, float, float, float, float]) -> list[float]:
+    """Eigenvalues (ascending) of the symmetric 3 x 3 tensor ixx, ixy, ixz, iyy, iyz, izz
+    (the closed-form trigonometric solution; standard library only)."""
+    a, b, c, d, e, f = inertia
+    p1 = b * b + c * c + e * e
+    mean = (a + d + f) / 3.0
+    if p1 == 0.0:
+        return sorted((a, d, f))
+    p2 = (a - mean) ** 2 + (d - mean) ** 2 + (f - mean) ** 2 + 2.0 * p1
+    p = math.sqrt(p2 / 6.0)
+    # det((I - mean) / p) / 2, clamped into [-1, 1] against rounding
+    ba, bd, bf = (a - mean) / p, (d - mean) / p, (f - mean) / p
+    bb, bc, be = b / p, c / p, e / p
+    r = 0.5 * (ba * (bd * bf - be * be) - bb * (bb * bf - be * bc) + bc * (bb * be - bd * bc))
+    phi = math.acos(max(-1.0, min(1.0, r))) / 3.0
+    hi = mean + 2.0 * p * math.cos(phi)
+    lo = mean + 2.0 * p * math.cos(phi + 2.0 * math.pi / 3.0)
+    return sorted((lo, 3.0 * mean - hi - lo, hi))
+
+
+def balanced(ine: Inertial) -> Inertial:
+    """`ine`, or, where its principal moments break the triangle inequality (A + B < C: no
+    rigid body has such a tensor; MuJoCo refuses it), the same mass and centre of mass with
+    all three moments set to their mean and no products: MuJoCo's `balanceinertia` rule.
+
+    Why this correction: it keeps the mass, the centre of mass and the trace (the sum of the
+    moments), and it only touches the distal finger links of the upstream Allegro data
+    (index / middle / ring / thumb link 3, ~1e-6 kg m^2), whose dynamics the drive model's
+    reflected rotor inertia (1e-3 kg m^2) dominates anyway.
+    """
+    lo, mid, hi = principal_moments(ine.inertia)
+    if lo > 0.0 and lo + mid >= hi:
+        return ine
+    m = (lo + mid + hi) / 3.0
+    note = (
+        f"balanced: the upstream tensor's principal moments {lo:.4g}, {mid:.4g}, {hi:.4g} "
+        "break A + B >= C; all three set to their mean (MuJoCo's balanceinertia)"
+    )
+    return Inertial(ine.mass, ine.xyz, (m, 0.0, 0.0, m, 0.0, m), note)
+
+
 def link_xml(link: Link) -> list[str]:
     if link.inertial is None and not link.collisions:
         return [f'  <link name="{link.name}"/>']
     lines = [f'  <link name="{link.name}">']
     if link.inertial is not None:
-        ine = link.inertial
+        ine = balanced(link.inertial)
         names = ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")
         tensor = " ".join(f'{n}="{num(v)}"' for n, v in zip(names, ine.inertia, strict=True))
         lines.append("    <inertial>")

@@ -235,9 +235,10 @@
   </joint>
   <link name="index_link_3">
     <inertial>
+      <!-- balanced: the upstream tensor's principal moments 2.301e-06, 3.485e-06, 7.266e-06 break A + B >= C; all three set to their mean (MuJoCo's balanceinertia) -->
       <origin xyz="0 0 0" rpy="0 0 0"/>
       <mass value="0.0096"/>
-      <inertia ixx="4.701248e-06" ixy="1.255968e-06" ixz="1.2936e-06" iyy="3.649312e-06" iyz="1.7622e-06" izz="4.701248e-06"/>
+      <inertia ixx="4.350602666666666e-06" ixy="0" ixz="0" iyy="4.350602666666666e-06" iyz="0" izz="4.350602666666666e-06"/>
     </inertial>
     <collision>
       <origin xyz="0 0 0.01335" rpy="0 0 0"/>
@@ -323,9 +324,10 @@
   </joint>
   <link name="middle_link_3">
     <inertial>
+      <!-- balanced: the upstream tensor's principal moments 2.301e-06, 3.485e-06, 7.266e-06 break A + B >= C; all three set to their mean (MuJoCo's balanceinertia) -->
       <origin xyz="0 0 0" rpy="0 0 0"/>
       <mass value="0.0096"/>
-      <inertia ixx="4.701248e-06" ixy="1.255968e-06" ixz="1.2936e-06" iyy="3.649312e-06" iyz="1.7622e-06" izz="4.701248e-06"/>
+      <inertia ixx="4.350602666666666e-06" ixy="0" ixz="0" iyy="4.350602666666666e-06" iyz="0" izz="4.350602666666666e-06"/>
     </inertial>
     <collision>
       <origin xyz="0 0 0.01335" rpy="0 0 0"/>
@@ -411,9 +413,10 @@
   </joint>
   <link name="ring_link_3">
     <inertial>
+      <!-- balanced: the upstream tensor's principal moments 2.301e-06, 3.485e-06, 7.266e-06 break A + B >= C; all three set to their mean (MuJoCo's balanceinertia) -->
       <origin xyz="0 0 0" rpy="0 0 0"/>
       <mass value="0.0096"/>
-      <inertia ixx="4.701248e-06" ixy="1.255968e-06" ixz="1.2936e-06" iyy="3.649312e-06" iyz="1.7622e-06" izz="4.701248e-06"/>
+      <inertia ixx="4.350602666666666e-06" ixy="0" ixz="0" iyy="4.350602666666666e-06" iyz="0" izz="4.350602666666666e-06"/>
     </inertial>
     <collision>
       <origin xyz="0 0 0.01335" rpy="0 0 0"/>
@@ -499,9 +502,10 @@
   </joint>
   <link name="thumb_link_3">
     <inertial>
+      <!-- balanced: the upstream tensor's principal moments 8.237e-06, 2.786e-05, 4.45e-05 break A + B >= C; all three set to their mean (MuJoCo's balanceinertia) -->
       <origin xyz="0 0 0" rpy="0 0 0"/>
       <mass value="0.0388"/>
-      <inertia ixx="3.29223173333e-05" ixy="8.042076e-06" ixz="5.2283e-06" iyy="1.47493026667e-05" iyz="1.1283525e-05" izz="3.29223173333e-05"/>
+      <inertia ixx="2.6864645777766665e-05" ixy="0" ixz="0" iyy="2.6864645777766665e-05" iyz="0" izz="2.6864645777766665e-05"/>
     </inertial>
     <collision>
       <origin xyz="0 0 0.02115" rpy="0 0 0"/>

@@ -13,6 +13,7 @@ import click
 import numpy as np
 
 import ngf_rt
+from ngf_rt.sim.commands import register as _register_sim
 from ngf_rt.train.commands import register as _register_training
 
 
@@ -298,6 +299,7 @@ def demos_import(source: Path, output: Path, task: str | None, dt: float | None)
 
 # `ngf train`, `ngf eval`, `ngf study` (torch is imported inside them, not here).
 _register_training(main)
+_register_sim(main)
 
 if __name__ == "__main__":
     main()

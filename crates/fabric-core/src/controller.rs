@@ -254,8 +254,14 @@ pub struct Command {
 
 /// A controller: immutable configuration and policy, plus the desired state and buffers.
 pub struct Controller {
-    policy: Policy,
-    pdata: PolicyData,
+    /// `None` for a tracking-only controller ([`Controller::tracking`]).
+    policy: Option<Policy>,
+    pdata: Option<PolicyData>,
+    model: Model,
+    /// The policy's dt (s); 0 without a policy.
+    policy_dt: f64,
+    /// The last accepted policy acceleration.
+    qdd: Vec<f64>,
     kin: Data,
     cfg: ControllerConfig,
     p: Vec<f64>,
@@ -277,19 +283,34 @@ pub struct Controller {
 impl Controller {
     /// Builds a controller; `cfg` must fit the policy's robot ([`ControllerConfig::validate`]).
     pub fn new(policy: Policy, cfg: ControllerConfig) -> Result<Self, String> {
-        let n = policy.dof();
-        cfg.validate(n)?;
         if cfg.integration == Integration::PolicyDt && policy.file.dt < cfg.period {
             return Err(format!(
                 "integration at the policy's dt ({} s) needs dt >= the control period ({} s)",
                 policy.file.dt, cfg.period
             ));
         }
+        let model = policy.model().clone();
+        Self::build(Some(policy), model, cfg)
+    }
+
+    /// A controller without a policy, for [`Controller::track`] only (replaying recorded
+    /// trajectories through the same safety layer and PD); [`Controller::step`] on it latches
+    /// a policy fault. Its feature vector is empty.
+    pub fn tracking(model: &Model, cfg: ControllerConfig) -> Result<Self, String> {
+        Self::build(None, model.clone(), cfg)
+    }
+
+    fn build(policy: Option<Policy>, model: Model, cfg: ControllerConfig) -> Result<Self, String> {
+        let n = model.dof();
+        cfg.validate(n)?;
         let z = || vec![0.0; n];
         Ok(Controller {
-            pdata: policy.data(),
-            kin: Data::new(policy.model()),
-            p: vec![0.0; policy.n_features()],
+            pdata: policy.as_ref().map(Policy::data),
+            kin: Data::new(&model),
+            p: vec![0.0; policy.as_ref().map_or(0, Policy::n_features)],
+            policy_dt: policy.as_ref().map_or(0.0, |p| p.file.dt),
+            qdd: z(),
+            model,
             q_d: z(),
             qd_d: z(),
             seg_q: [z(), z()],
@@ -317,9 +338,19 @@ impl Controller {
         &self.cfg
     }
 
-    /// The policy.
-    pub fn policy(&self) -> &Policy {
-        &self.policy
+    /// The policy (`None` for a tracking-only controller).
+    pub fn policy(&self) -> Option<&Policy> {
+        self.policy.as_ref()
+    }
+
+    /// Degrees of freedom of the robot.
+    pub fn dof(&self) -> usize {
+        self.model.dof()
+    }
+
+    /// Length of the feature vector `p`.
+    pub fn n_features(&self) -> usize {
+        self.p.len()
     }
 
     /// Current fault bits (latched until [`Controller::reset`]).
@@ -330,7 +361,7 @@ impl Controller {
     /// Starts from measured `(q, qd)` with features `p`; clears any fault. The desired state
     /// starts at the measurement, clamped into the limits.
     pub fn reset(&mut self, q: &[f64], qd: &[f64], p: &[f64]) -> Result<(), EvalError> {
-        let n = self.policy.dof();
+        let n = self.model.dof();
         crate::kinematics::check_len("q", q, n)?;
         crate::kinematics::check_len("qd", qd, n)?;
         crate::kinematics::check_len("p", p, self.p.len())?;
@@ -362,21 +393,20 @@ impl Controller {
         } else {
             (&self.seg_q[0], &self.seg_qd[0])
         };
-        if self
-            .policy
-            .acceleration(&mut self.pdata, q, qd, &self.p)
-            .is_err()
-        {
+        let (Some(policy), Some(pdata)) = (&self.policy, &mut self.pdata) else {
+            return Err(fault::POLICY); // a tracking-only controller has no policy to step
+        };
+        if policy.acceleration(pdata, q, qd, &self.p).is_err() {
             return Err(fault::POLICY);
         }
-        if self
-            .pdata
+        if pdata
             .qdd
             .iter()
             .any(|a| a.abs() > self.cfg.max_acceleration)
         {
             return Err(fault::ACCELERATION);
         }
+        self.qdd.copy_from_slice(&pdata.qdd);
         Ok(())
     }
 
@@ -384,11 +414,11 @@ impl Controller {
     fn policy_segment(&mut self) {
         match self.policy_accel(0) {
             Ok(()) => {
-                let dt = self.policy.file.dt;
+                let dt = self.policy_dt;
                 for i in 0..self.q_d.len() {
                     self.seg_q[1][i] = self.seg_q[0][i] + self.seg_qd[0][i] * dt;
-                    self.seg_qd[1][i] = self.seg_qd[0][i] + self.pdata.qdd[i] * dt;
-                    self.seg_qdd[i] = self.pdata.qdd[i];
+                    self.seg_qd[1][i] = self.seg_qd[0][i] + self.qdd[i] * dt;
+                    self.seg_qdd[i] = self.qdd[i];
                 }
             }
             Err(f) => self.fault |= f,
@@ -403,8 +433,8 @@ impl Controller {
                     let t = self.cfg.period;
                     for i in 0..n {
                         self.q_d[i] += self.qd_d[i] * t;
-                        self.qd_d[i] += self.pdata.qdd[i] * t;
-                        self.cmd.qdd[i] = self.pdata.qdd[i];
+                        self.qd_d[i] += self.qdd[i] * t;
+                        self.cmd.qdd[i] = self.qdd[i];
                     }
                 }
                 Err(f) => self.fault |= f,
@@ -413,7 +443,7 @@ impl Controller {
                 if p_changed {
                     self.policy_segment(); // new features: re-plan the current segment now
                 }
-                let dt = self.policy.file.dt;
+                let dt = self.policy_dt;
                 self.seg_time += self.cfg.period;
                 while self.fault == 0 && self.seg_time >= dt {
                     self.seg_time -= dt;
@@ -459,6 +489,37 @@ impl Controller {
         if self.fault == 0 {
             self.advance(p_changed);
         }
+        self.finish(q, qd, input_ok)
+    }
+
+    /// One tick that tracks a given desired state `(q_ref, qd_ref)` instead of the policy's
+    /// (replaying a recorded trajectory, e.g. a demonstration): the same safety layer (limits,
+    /// braking envelope, faults, effort clamp) and PD + gravity as [`Controller::step`]; the
+    /// policy is not evaluated and its desired state is replaced by the reference. A
+    /// non-finite or wrong-length reference latches an input fault. Allocation-free.
+    pub fn track(&mut self, q: &[f64], qd: &[f64], q_ref: &[f64], qd_ref: &[f64]) -> &Command {
+        let n = self.q_d.len();
+        let input_ok = q.len() == n && qd.len() == n && q.iter().chain(qd).all(|v| v.is_finite());
+        let ref_ok = q_ref.len() == n
+            && qd_ref.len() == n
+            && q_ref.iter().chain(qd_ref).all(|v| v.is_finite());
+        if !(input_ok && ref_ok) {
+            self.fault |= fault::INPUT;
+        } else if (0..n).any(|i| q[i] < self.cfg.hard_lower[i] || q[i] > self.cfg.hard_upper[i]) {
+            self.fault |= fault::LIMIT;
+        }
+        if self.fault == 0 {
+            self.q_d.copy_from_slice(q_ref);
+            self.qd_d.copy_from_slice(qd_ref);
+            self.cmd.qdd.fill(0.0);
+        }
+        self.finish(q, qd, input_ok)
+    }
+
+    /// The part of a tick after the desired state is known: hold on a fault, clamp into the
+    /// limits, the braking envelope, PD + gravity, the effort clamp.
+    fn finish(&mut self, q: &[f64], qd: &[f64], input_ok: bool) -> &Command {
+        let n = self.q_d.len();
         let mut lim = 0u8;
         if self.fault != 0 {
             // Hold the last valid desired position, at rest.
@@ -515,7 +576,7 @@ impl Controller {
             self.hold_q.copy_from_slice(&self.q_d);
         }
         // Gravity at the measurement, or at the held position when the measurement is unusable.
-        let model = self.policy.model();
+        let model = &self.model;
         let gq: &[f64] = if input_ok { q } else { &self.q_d };
         let g_ok = gravity_torques(model, &mut self.kin, gq, &mut self.cmd.tau).is_ok();
         for i in 0..n {

@@ -13,6 +13,7 @@
 
 pub mod controller;
 pub mod data;
+pub mod drive;
 pub mod error;
 pub mod jacobian;
 pub(crate) mod kernels;
@@ -35,6 +36,7 @@ mod urdf;
 
 pub use controller::{Command, Controller, ControllerConfig, Integration};
 pub use data::Data;
+pub use drive::DriveModel;
 pub use error::{EvalError, ModelError, PolicyError};
 pub use jacobian::{frame_jacobian, point_jacobian};
 pub use kinematics::{

@@ -1,19 +1,23 @@
 //! Plants a controller can drive: the [`Plant`] trait (the hook for a real robot driver) and a
 //! simulated plant, the robot's rigid-body joint-space dynamics from the URDF inertias.
 //!
-//! Simulated dynamics: `(M(q) + diag(armature)) qdd = tau - C(q, qd) qd - g(q) - b qd`, with
-//! `M` from RNEA columns, integrated by semi-implicit Euler in `substeps` per period. Armature
-//! (reflected rotor inertia) and viscous friction `b` are documented defaults: without them the
-//! Allegro links (grams, ~1e-6 kg m^2) would be far stiffer than any 1 kHz loop can hold, which
-//! is not how the geared real hand behaves.
+//! Simulated dynamics: `(M(q) + diag(armature)) qdd = tau - C(q, qd) qd - g(q) - b qd - f(qd)`,
+//! with `M` from RNEA columns, integrated by semi-implicit Euler in `substeps` per period.
+//! Armature, viscous friction `b` and dry friction `f` are the [`DriveModel`] (its module says
+//! why they are needed); dry friction is smoothed here as `friction * tanh(qd / DRY_FRICTION_SPEED)`
+//! (MuJoCo treats it as a constraint: the two agree away from rest).
 
 use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::linalg::cholesky::llt;
 use faer::{MatMut, Par};
 
 use crate::data::Data;
+use crate::drive::DriveModel;
 use crate::model::Model;
 use crate::rnea::rnea;
+
+/// Speed (rad/s) below which the smoothed dry friction fades out linearly.
+pub const DRY_FRICTION_SPEED: f64 = 0.01;
 
 /// What a control loop talks to: a simulation or a real robot's driver.
 pub trait Plant {
@@ -31,10 +35,8 @@ pub struct SimulatedPlant {
     pub q: Vec<f64>,
     /// Joint velocities.
     pub qd: Vec<f64>,
-    /// Reflected rotor inertia added to the mass matrix diagonal, kg m^2.
-    pub armature: Vec<f64>,
-    /// Viscous joint friction, N m s / rad.
-    pub friction: Vec<f64>,
+    /// Armature, damping and dry friction per joint.
+    pub drive: DriveModel,
     period: f64,
     substeps: usize,
     mass: Vec<f64>,
@@ -47,43 +49,34 @@ pub struct SimulatedPlant {
 }
 
 impl SimulatedPlant {
-    /// A plant at rest at `q0`. Defaults: armature 0.5 kg m^2 on arm joints (about a harmonic
-    /// drive's reflected rotor inertia) and 1e-3 on the hand; friction 1 and 0.01 N m s/rad (for
-    /// a robot other than the 23-DOF reference: 0.01 and 0.1 everywhere); 4 substeps.
+    /// A plant at rest at `q0` with the robot's default drive model
+    /// ([`DriveModel::default_for`]) and 4 substeps per `period`.
     pub fn new(model: &Model, q0: &[f64], period: f64) -> Self {
+        Self::with_drive(model, q0, period, DriveModel::default_for(model))
+            .expect("the default drive model fits its model")
+    }
+
+    /// A plant at rest at `q0` with the given drive model; refused (with the reason) where
+    /// the drive's lengths or `q0`'s are not the model's DOF or a value is negative.
+    pub fn with_drive(
+        model: &Model,
+        q0: &[f64],
+        period: f64,
+        drive: DriveModel,
+    ) -> Result<Self, String> {
         let n = model.dof();
-        let reference = n == 23 && model.joint_names[0] == "iiwa_joint_1";
-        let armature = (0..n)
-            .map(|i| {
-                if !reference {
-                    0.01
-                } else if i < 7 {
-                    0.5
-                } else {
-                    1e-3
-                }
-            })
-            .collect();
-        let friction = (0..n)
-            .map(|i| {
-                if !reference {
-                    0.1
-                } else if i < 7 {
-                    1.0
-                } else {
-                    0.01
-                }
-            })
-            .collect();
+        drive.validate(n)?;
+        if q0.len() != n {
+            return Err(format!("q0 has {} values for {n} joints", q0.len()));
+        }
         let req = llt::factor::cholesky_in_place_scratch::<f64>(n, Par::Seq, Default::default())
             .or(llt::solve::solve_in_place_scratch::<f64>(n, 1, Par::Seq));
-        SimulatedPlant {
+        Ok(SimulatedPlant {
             model: model.clone(),
             data: Data::new(model),
             q: q0.to_vec(),
             qd: vec![0.0; n],
-            armature,
-            friction,
+            drive,
             period,
             substeps: 4,
             mass: vec![0.0; n * n],
@@ -93,7 +86,7 @@ impl SimulatedPlant {
             col: vec![0.0; n],
             gravity: vec![0.0; n],
             stack: MemBuffer::new(req),
-        }
+        })
     }
 
     /// Joint accelerations for torques `tau` at the current state, into `self.rhs`.
@@ -103,7 +96,9 @@ impl SimulatedPlant {
         // Bias: C(q, qd) qd + g(q).
         rnea(model, data, &self.q, &self.qd, &self.zero, &mut self.rhs).expect("sizes");
         for i in 0..n {
-            self.rhs[i] = tau[i] - self.rhs[i] - self.friction[i] * self.qd[i];
+            let qd = self.qd[i];
+            let dry = self.drive.friction[i] * (qd / DRY_FRICTION_SPEED).tanh();
+            self.rhs[i] = tau[i] - self.rhs[i] - self.drive.damping[i] * qd - dry;
         }
         // Column j of M(q) = RNEA(q, 0, e_j) - g(q).
         rnea(
@@ -122,7 +117,7 @@ impl SimulatedPlant {
             for i in 0..n {
                 self.mass[i * n + j] = self.col[i] - self.gravity[i];
             }
-            self.mass[j * n + j] += self.armature[j];
+            self.mass[j * n + j] += self.drive.armature[j];
         }
         // Symmetrise away rounding so the Cholesky sees an exactly symmetric matrix.
         for i in 0..n {

@@ -109,7 +109,7 @@ pub fn run_loop(
     ticks: u64,
     realtime: bool,
 ) -> LoopStats {
-    let n = controller.policy().dof();
+    let n = controller.dof();
     let period_ns = (controller.config().period * 1e9).round() as i128;
     let mut q = vec![0.0; n];
     let mut qd = vec![0.0; n];

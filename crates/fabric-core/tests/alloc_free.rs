@@ -204,6 +204,26 @@ fn controller_ticks_do_not_allocate() {
     }
 }
 
+#[test]
+fn tracking_ticks_do_not_allocate() {
+    use fabric_core::controller::ControllerConfig;
+    let model = common::kuka_allegro();
+    let mut rng = common::Rng(4);
+    let mut c =
+        fabric_core::Controller::tracking(&model, ControllerConfig::defaults(&model)).unwrap();
+    let q = common::inside_limits(&model, rng.vec(23, -0.5, 0.5));
+    let qd = rng.vec(23, -0.2, 0.2);
+    let q_ref = common::inside_limits(&model, rng.vec(23, -0.5, 0.5));
+    c.reset(&q, &qd, &[]).unwrap();
+    let bad = vec![f64::NAN; 23];
+    let before = allocations();
+    for _ in 0..200 {
+        std::hint::black_box(c.track(&q, &qd, &q_ref, &qd).tau[0]);
+    }
+    std::hint::black_box(c.track(&q, &qd, &bad, &qd).tau[0]); // the fault path too
+    assert_eq!(allocations() - before, 0);
+}
+
 /// "No locks in the tick": the runtime's source has no synchronisation primitive at all.
 #[test]
 fn runtime_source_has_no_locks() {

@@ -322,3 +322,93 @@ fn integration_modes_end_close() {
     // Euler at 1 ms vs at 1/60 s: first-order methods, so the gap is O(dt) times the motion.
     assert!(gap > 0.0 && gap < 0.1, "{gap}");
 }
+
+/// `track` runs the same safety layer and PD on a given desired state: it equals `step`'s
+/// formula on a reachable reference, clamps an out-of-limit one, faults on a bad one; a
+/// tracking-only controller's `step` faults ("policy").
+#[test]
+fn tracking_a_reference() {
+    let model = common::kuka_allegro();
+    let cfg = ControllerConfig::defaults(&model);
+    let mut c = Controller::tracking(&model, cfg.clone()).unwrap();
+    let n = model.dof();
+    let q = home(n);
+    let qd = vec![0.0; n];
+    c.reset(&q, &qd, &[]).unwrap();
+    let mut q_ref = q.clone();
+    q_ref[1] += 0.01;
+    let mut g = vec![0.0; n];
+    let mut kin = fabric_core::Data::new(&model);
+    fabric_core::gravity_torques(&model, &mut kin, &q, &mut g).unwrap();
+    let cmd = c.track(&q, &qd, &q_ref, &qd).clone();
+    assert_eq!(cmd.fault, 0);
+    for i in 0..n {
+        let want = cfg.kp[i] * (q_ref[i] - q[i]) + g[i];
+        assert!(
+            (cmd.tau[i] - want).abs() <= 1e-12 * want.abs().max(1.0),
+            "joint {i}"
+        );
+    }
+    // a reference past a limit is clamped into the margined limits
+    q_ref[3] = 10.0;
+    let cmd = c.track(&q, &qd, &q_ref, &qd).clone();
+    assert!(cmd.q[3] <= cfg.upper[3] && cmd.fault == 0);
+    // a non-finite reference latches an input fault and holds
+    q_ref[3] = f64::NAN;
+    let cmd = c.track(&q, &qd, &q_ref, &qd).clone();
+    assert_eq!(cmd.fault & fault::INPUT, fault::INPUT);
+    assert!(cmd.tau.iter().all(|t| t.is_finite()));
+    // no policy to step
+    c.reset(&q, &qd, &[]).unwrap();
+    assert_eq!(c.step(&q, &qd, None).fault & fault::POLICY, fault::POLICY);
+    assert!(c.policy().is_none() && c.n_features() == 0);
+}
+
+/// The drive model: stated defaults, validated lengths and signs, used by the plant.
+#[test]
+fn drive_model_defaults_and_validation() {
+    use fabric_core::DriveModel;
+    let model = common::kuka_allegro();
+    let d = DriveModel::default_for(&model);
+    assert_eq!(d.armature[0], 0.5);
+    assert_eq!(d.armature[7], 1e-3);
+    assert_eq!(d.damping[6], 1.0);
+    assert_eq!(d.damping[22], 0.01);
+    assert!(d.friction.iter().all(|f| *f == 0.0));
+    let q0 = home(model.dof());
+    let mut bad = d.clone();
+    bad.damping.pop();
+    let e = SimulatedPlant::with_drive(&model, &q0, 1e-3, bad)
+        .err()
+        .unwrap();
+    assert!(e.contains("damping has 22 values for 23 joints"), "{e}");
+    let mut bad = d.clone();
+    bad.armature[4] = -1.0;
+    let e = SimulatedPlant::with_drive(&model, &q0, 1e-3, bad)
+        .err()
+        .unwrap();
+    assert!(e.contains("armature[4]"), "{e}");
+    assert!(SimulatedPlant::with_drive(&model, &q0[..5], 1e-3, d.clone()).is_err());
+    // friction opposes motion: a joint coasting with dry friction slows faster
+    let mut free = SimulatedPlant::with_drive(&model, &q0, 1e-3, d.clone()).unwrap();
+    let mut dry = d.clone();
+    dry.friction[6] = 0.5;
+    let mut rough = SimulatedPlant::with_drive(&model, &q0, 1e-3, dry).unwrap();
+    for p in [&mut free, &mut rough] {
+        p.qd[6] = 1.0;
+    }
+    let mut g = vec![0.0; model.dof()];
+    let mut kin = fabric_core::Data::new(&model);
+    for _ in 0..20 {
+        for p in [&mut free, &mut rough] {
+            fabric_core::gravity_torques(&model, &mut kin, &p.q.clone(), &mut g).unwrap();
+            p.apply(&g);
+        }
+    }
+    assert!(
+        rough.qd[6] < free.qd[6] - 1e-3,
+        "{} vs {}",
+        rough.qd[6],
+        free.qd[6]
+    );
+}

@@ -63,6 +63,8 @@ fn names(bits: u8, table: &[(u8, &'static str)]) -> Vec<&'static str> {
 /// `Controller(policy, robot=None, period=1e-3, kp=None, kd=None, position_margin=0.02,
 /// max_acceleration=1000.0, integration="control_period")`; `integration="policy_dt"` steps the
 /// policy at its training dt and interpolates. Defaults are documented in `docs/controller.md`.
+/// `Controller(None, robot)` is a tracking-only controller: `track` replays a given desired
+/// state through the same safety layer and PD; `step` on it faults ("policy").
 #[pyclass(module = "ngf_rt", frozen)]
 pub struct Controller {
     inner: Mutex<fc::Controller>,
@@ -77,7 +79,7 @@ impl Controller {
     #[pyo3(signature = (policy, robot=None, *, period=1e-3, kp=None, kd=None, position_margin=0.02, max_acceleration=1000.0, integration="control_period"))]
     #[allow(clippy::too_many_arguments)]
     fn new(
-        policy: &Bound<'_, Policy>,
+        policy: Option<&Bound<'_, Policy>>,
         robot: Option<&Bound<'_, Robot>>,
         period: f64,
         kp: Option<&Bound<'_, PyAny>>,
@@ -86,15 +88,22 @@ impl Controller {
         max_acceleration: f64,
         integration: &str,
     ) -> PyResult<Self> {
-        let policy = policy.get().policy.clone();
-        let model = policy.model();
-        if let Some(r) = robot {
-            if r.get().model.urdf_sha256 != model.urdf_sha256 {
+        let policy = policy.map(|p| p.get().policy.clone());
+        let model = match (&policy, robot) {
+            (Some(p), Some(r)) if r.get().model.urdf_sha256 != p.model().urdf_sha256 => {
                 return Err(PyValueError::new_err(
                     "robot is not the robot the policy was loaded for (different URDF); load the policy with urdf=robot",
                 ));
             }
-        }
+            (Some(p), _) => p.model().clone(),
+            (None, Some(r)) => r.get().model.clone(),
+            (None, None) => {
+                return Err(PyValueError::new_err(
+                    "a controller needs a policy, or a robot for a tracking-only controller (Controller(None, robot))",
+                ))
+            }
+        };
+        let model = &model;
         let n = model.dof();
         let mut cfg = ControllerConfig::defaults(model);
         cfg.period = period;
@@ -120,8 +129,12 @@ impl Controller {
                 )))
             }
         };
-        let np = policy.n_features();
-        let inner = fc::Controller::new(policy, cfg).map_err(PyValueError::new_err)?;
+        let inner = match policy {
+            Some(p) => fc::Controller::new(p, cfg),
+            None => fc::Controller::tracking(model, cfg),
+        }
+        .map_err(PyValueError::new_err)?;
+        let np = inner.n_features();
         Ok(Controller {
             inner: Mutex::new(inner),
             n,
@@ -131,19 +144,27 @@ impl Controller {
     }
 
     /// Starts from the measured state with features p; clears any fault.
+    /// `p` may be left out only by a tracking-only controller (it has no features).
+    #[pyo3(signature = (q, qd, p=None))]
     fn reset(
         &self,
         py: Python<'_>,
         q: &Bound<'_, PyAny>,
         qd: &Bound<'_, PyAny>,
-        p: &Bound<'_, PyAny>,
+        p: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<()> {
-        let (q, qd, p) = (
-            vector(q, "q", self.n)?,
-            vector(qd, "qd", self.n)?,
-            vector(p, "p", self.np)?,
-        );
-        let (q, qd, p) = (q.as_slice()?, qd.as_slice()?, p.as_slice()?);
+        let p = match p {
+            Some(p) => vector(p, "p", self.np)?.as_slice()?.to_vec(),
+            None if self.np == 0 => Vec::new(),
+            None => {
+                return Err(PyValueError::new_err(format!(
+                    "reset needs the policy's {} features p",
+                    self.np
+                )))
+            }
+        };
+        let (q, qd) = (vector(q, "q", self.n)?, vector(qd, "qd", self.n)?);
+        let (q, qd, p) = (q.as_slice()?, qd.as_slice()?, p.as_slice());
         py.detach(|| {
             self.inner
                 .lock()
@@ -166,56 +187,25 @@ impl Controller {
         qd: &Bound<'py, PyAny>,
         p: Option<&Bound<'py, PyAny>>,
     ) -> PyResult<Command> {
-        let to_vec = |o: &Bound<'py, PyAny>, what: &str| -> PyResult<Vec<f64>> {
-            let arr = numpy::PyArrayLike1::<f64, numpy::AllowTypeChange>::extract(o.as_borrowed())
-                .map_err(|e| {
-                    PyValueError::new_err(format!("{what} must be a 1-D array of floats ({e})"))
-                })?;
-            Ok(arr.as_array().to_vec())
-        };
-        let (q, qd) = (to_vec(q, "q")?, to_vec(qd, "qd")?);
-        let p = p.map(|p| to_vec(p, "p")).transpose()?;
-        let (cq, cqd, cqdd, ctau, f, l) = py.detach(|| {
-            let mut c = self.inner.lock().unwrap_or_else(|e| e.into_inner());
-            let t0 = std::time::Instant::now();
-            let cmd = c.step(&q, &qd, p.as_deref());
-            let dt = t0.elapsed().as_nanos() as u64;
-            self.last_tick_ns
-                .store(dt, std::sync::atomic::Ordering::Relaxed);
-            (
-                cmd.q.clone(),
-                cmd.qd.clone(),
-                cmd.qdd.clone(),
-                cmd.tau.clone(),
-                cmd.fault,
-                cmd.limited,
-            )
-        });
-        Ok(Command {
-            q: PyArray1::from_vec(py, cq).unbind(),
-            qd: PyArray1::from_vec(py, cqd).unbind(),
-            qdd: PyArray1::from_vec(py, cqdd).unbind(),
-            tau: PyArray1::from_vec(py, ctau).unbind(),
-            fault: f != 0,
-            fault_reasons: names(
-                f,
-                &[
-                    (fault::POLICY, "policy"),
-                    (fault::ACCELERATION, "acceleration"),
-                    (fault::INPUT, "input"),
-                    (fault::LIMIT, "limit"),
-                ],
-            ),
-            limited: names(
-                l,
-                &[
-                    (limited::POSITION, "position"),
-                    (limited::VELOCITY, "velocity"),
-                    (limited::EFFORT, "effort"),
-                    (limited::BRAKING, "braking"),
-                ],
-            ),
-        })
+        let (q, qd) = (array_arg(q, "q")?, array_arg(qd, "qd")?);
+        let p = p.map(|p| array_arg(p, "p")).transpose()?;
+        Ok(self.tick(py, |c| c.step(&q, &qd, p.as_deref())))
+    }
+
+    /// One tick that tracks the given desired state `(q_ref, qd_ref)` instead of the policy's
+    /// (replaying a recorded trajectory, e.g. a demonstration): the same safety layer and
+    /// PD + gravity as `step`, the policy not evaluated. A bad reference is an input fault.
+    fn track<'py>(
+        &self,
+        py: Python<'py>,
+        q: &Bound<'py, PyAny>,
+        qd: &Bound<'py, PyAny>,
+        q_ref: &Bound<'py, PyAny>,
+        qd_ref: &Bound<'py, PyAny>,
+    ) -> PyResult<Command> {
+        let (q, qd) = (array_arg(q, "q")?, array_arg(qd, "qd")?);
+        let (qr, qdr) = (array_arg(q_ref, "q_ref")?, array_arg(qd_ref, "qd_ref")?);
+        Ok(self.tick(py, |c| c.track(&q, &qd, &qr, &qdr)))
     }
 
     /// Nanoseconds the Rust tick itself took in the last `step` (the rest of a Python call is
@@ -320,4 +310,64 @@ pub fn run_loop<'py>(
     d.set_item("setup", stats.setup.clone())?;
     d.set_item("report", stats.report())?;
     Ok(d)
+}
+
+/// A 1-D float array argument (lists and other dtypes converted), or a `ValueError` naming it.
+fn array_arg(o: &Bound<'_, PyAny>, what: &str) -> PyResult<Vec<f64>> {
+    let arr = numpy::PyArrayLike1::<f64, numpy::AllowTypeChange>::extract(o.as_borrowed())
+        .map_err(|e| {
+            PyValueError::new_err(format!("{what} must be a 1-D array of floats ({e})"))
+        })?;
+    Ok(arr.as_array().to_vec())
+}
+
+impl Controller {
+    /// Runs one Rust tick without the GIL, times it, and converts its command.
+    fn tick(
+        &self,
+        py: Python<'_>,
+        run: impl FnOnce(&mut fc::Controller) -> &fc::Command + Send,
+    ) -> Command {
+        let (cq, cqd, cqdd, ctau, f, l) = py.detach(|| {
+            let mut c = self.inner.lock().unwrap_or_else(|e| e.into_inner());
+            let t0 = std::time::Instant::now();
+            let cmd = run(&mut c);
+            let dt = t0.elapsed().as_nanos() as u64;
+            self.last_tick_ns
+                .store(dt, std::sync::atomic::Ordering::Relaxed);
+            (
+                cmd.q.clone(),
+                cmd.qd.clone(),
+                cmd.qdd.clone(),
+                cmd.tau.clone(),
+                cmd.fault,
+                cmd.limited,
+            )
+        });
+        Command {
+            q: PyArray1::from_vec(py, cq).unbind(),
+            qd: PyArray1::from_vec(py, cqd).unbind(),
+            qdd: PyArray1::from_vec(py, cqdd).unbind(),
+            tau: PyArray1::from_vec(py, ctau).unbind(),
+            fault: f != 0,
+            fault_reasons: names(
+                f,
+                &[
+                    (fault::POLICY, "policy"),
+                    (fault::ACCELERATION, "acceleration"),
+                    (fault::INPUT, "input"),
+                    (fault::LIMIT, "limit"),
+                ],
+            ),
+            limited: names(
+                l,
+                &[
+                    (limited::POSITION, "position"),
+                    (limited::VELOCITY, "velocity"),
+                    (limited::EFFORT, "effort"),
+                    (limited::BRAKING, "braking"),
+                ],
+            ),
+        }
+    }
 }

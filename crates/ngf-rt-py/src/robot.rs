@@ -20,15 +20,17 @@ pub struct Robot {
     pub(crate) model: Model,
     data: Mutex<Data>,
     source: String,
+    urdf: String,
 }
 
 impl Robot {
-    fn from_model(model: Model, source: String) -> Self {
+    fn from_model(model: Model, source: String, urdf: String) -> Self {
         let data = Mutex::new(Data::new(&model));
         Robot {
             model,
             data,
             source,
+            urdf,
         }
     }
 
@@ -97,7 +99,10 @@ impl Robot {
     fn new(py: Python<'_>, path: std::path::PathBuf) -> PyResult<Self> {
         let model = Model::from_urdf_file(&path).map_err(model_err)?;
         warn_about(py, &model)?;
-        Ok(Self::from_model(model, path.display().to_string()))
+        // the text the model was built from (read again: the loader streams it)
+        let text = std::fs::read(&path)?;
+        let text = String::from_utf8_lossy(&text).into_owned();
+        Ok(Self::from_model(model, path.display().to_string(), text))
     }
 
     /// Builds a robot from URDF text.
@@ -105,7 +110,14 @@ impl Robot {
     fn from_string(py: Python<'_>, urdf: &str) -> PyResult<Self> {
         let model = Model::from_urdf_str(urdf).map_err(model_err)?;
         warn_about(py, &model)?;
-        Ok(Self::from_model(model, "<string>".into()))
+        Ok(Self::from_model(model, "<string>".into(), urdf.to_owned()))
+    }
+
+    /// The URDF text the robot was built from (for tools that rebuild it elsewhere: the MuJoCo
+    /// scene of `ngf_rt.sim` does).
+    #[getter]
+    fn urdf(&self) -> &str {
+        &self.urdf
     }
 
     /// What was odd but readable in the URDF (each also issued as a `UserWarning` on load).
@@ -473,6 +485,19 @@ impl Robot {
             "inertia",
             PyArray1::from_slice(py, &inertia).reshape([l, 3, 3])?,
         )?;
+        Ok(out)
+    }
+
+    /// The robot's default drive model (what the motors and gears add to the URDF's rigid
+    /// bodies; fabric-core `drive.rs` states it once): a dict of (n,) float64 arrays
+    /// `armature` (kg m^2), `damping` (N m s/rad) and `friction` (dry, N m), used by the
+    /// simulated plant of `run_loop` and by the MuJoCo scene of `ngf_rt.sim`.
+    fn default_drive<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let drive = fc::DriveModel::default_for(&self.model);
+        let out = PyDict::new(py);
+        out.set_item("armature", PyArray1::from_slice(py, &drive.armature))?;
+        out.set_item("damping", PyArray1::from_slice(py, &drive.damping))?;
+        out.set_item("friction", PyArray1::from_slice(py, &drive.friction))?;
         Ok(out)
     }
 

@@ -1,0 +1,228 @@
+"""Click commands `ngf sim replay | eval | render` (registered on the `ngf` group by cli.py).
+
+MuJoCo is imported inside the commands, so `ngf` works without the `sim` extra and says how
+to install it when a `sim` command is run without it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import click
+
+_SPLIT = click.option(
+    "--split",
+    type=click.Choice(["test", "train", "all"]),
+    default="test",
+    show_default=True,
+    help="Which demonstrations' scenes to run.",
+)
+_DATA = click.option(
+    "--data",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    required=True,
+    help="Demonstration set (HDF5).",
+)
+_LIMIT = click.option("--limit", type=click.IntRange(min=1), help="At most this many scenes.")
+_JSON = click.option(
+    "--json",
+    "json_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="Write one record per episode (demo, attempt, success, safe, fault, ...) here.",
+)
+
+
+def _need_mujoco() -> None:
+    try:
+        import mujoco  # noqa: F401
+    except ImportError as e:
+        raise click.ClickException("the sim commands need MuJoCo: pip install 'ngf_rt[sim]'") from e
+
+
+def _load(data: Path) -> Any:
+    import ngf_rt
+    from ngf_rt.demos import load_demos
+
+    robot = ngf_rt.Robot(ngf_rt.default_urdf())
+    try:
+        return robot, load_demos(data, robot=robot)
+    except ValueError as e:
+        raise click.ClickException(f"{data}: {e}") from e
+
+
+def _table(results: Sequence[Any]) -> None:
+    click.echo(
+        f"{'demo':<10} {'try':>3} {'success':>7} {'safe':>5} {'fault':>5} "
+        f"{'track err':>9} {'clearance':>9} {'sim s':>6}  unsafe"
+    )
+    for r in results:
+        click.echo(
+            f"{r.demo:<10} {r.attempt:>3} {str(r.success):>7} {str(r.safe):>5} "
+            f"{str(r.fault):>5} {r.max_tracking_error:>9.4f} {r.min_table_clearance:>9.4f} "
+            f"{r.seconds:>6.2f}  {', '.join(r.unsafe_reasons)}"
+        )
+
+
+def _write_json(path: Path | None, results: Sequence[Any], extra: dict[str, Any]) -> None:
+    if path is None:
+        return
+    from ngf_rt._atomic import write_text
+
+    doc = {**extra, "episodes": [r.to_json() for r in results]}
+    write_text(path, json.dumps(doc, indent=1) + "\n")
+    click.echo(f"wrote {path}")
+
+
+def _progress(total: int, label: str) -> Any:
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=label, unit="episode", leave=False)
+
+
+@click.group("sim")
+def sim() -> None:
+    """Closed-loop evaluation in MuJoCo: replays, policy episodes, renders."""
+
+
+@sim.command("replay")
+@_DATA
+@_SPLIT
+@_LIMIT
+@_JSON
+def replay_cmd(data: Path, split: str, limit: int | None, json_path: Path | None) -> None:
+    """Track the demonstrations' recorded trajectories through the controller in MuJoCo.
+
+    The check that the scene and the task definitions fit the demonstrations.
+    """
+    _need_mujoco()
+    from ngf_rt.sim.evaluate import replay_demos, summarise
+
+    robot, ds = _load(data)
+    n = len(ds.test if split == "test" else ds.train if split == "train" else ds.demos)
+    bar = _progress(min(n, limit or n), f"replay {ds.task}")
+    results = replay_demos(
+        ds, split=split, robot=robot, limit=limit, on_episode=lambda r: bar.update()
+    )
+    bar.close()
+    _table(results)
+    click.echo(f"replay {ds.task}: {summarise(results).row()}")
+    _write_json(json_path, results, {"command": "replay", "data": str(data), "task": ds.task})
+
+
+@sim.command("eval")
+@click.argument("policy", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@_DATA
+@_SPLIT
+@click.option("--attempts", type=click.IntRange(1, 5), default=2, show_default=True)
+@click.option(
+    "--integration",
+    type=click.Choice(["control_period", "policy_dt"]),
+    default="control_period",
+    show_default=True,
+    help="The policy every tick, or at its own dt with interpolation.",
+)
+@_LIMIT
+@_JSON
+def eval_cmd(
+    policy: Path,
+    data: Path,
+    split: str,
+    attempts: int,
+    integration: str,
+    limit: int | None,
+    json_path: Path | None,
+) -> None:
+    """Run POLICY in closed loop on the data set's scenes (first and second attempt)."""
+    _need_mujoco()
+    import ngf_rt
+    from ngf_rt.sim.evaluate import evaluate_policy, summarise
+
+    robot, ds = _load(data)
+    try:
+        pol = ngf_rt.Policy.load(policy, urdf=robot)
+    except ValueError as e:
+        raise click.ClickException(f"{policy}: {e}") from e
+    n = len(ds.test if split == "test" else ds.train if split == "train" else ds.demos)
+    bar = _progress(min(n, limit or n), f"eval {ds.task}")
+    results = evaluate_policy(
+        pol,
+        ds,
+        split=split,
+        attempts=attempts,
+        integration=integration,
+        robot=robot,
+        limit=limit,
+        on_episode=lambda r: bar.update() if r.attempt == 1 else None,
+    )
+    bar.close()
+    _table(results)
+    click.echo(f"eval {pol.kind} on {ds.task}: {summarise(results).row()}")
+    _write_json(
+        json_path,
+        results,
+        {"command": "eval", "policy": str(policy), "data": str(data), "task": ds.task},
+    )
+
+
+@sim.command("render")
+@_DATA
+@click.option("--demo", "demo_name", help="Demonstration name (default: the split's first).")
+@_SPLIT
+@click.option(
+    "--policy",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    help="Render this policy's episode (default: the demonstration's replay).",
+)
+@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), required=True)
+def render_cmd(
+    data: Path, demo_name: str | None, split: str, policy: Path | None, output: Path
+) -> None:
+    """Render one episode to OUTPUT: an image strip (.png) or a video (.mp4)."""
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    _need_mujoco()
+    import ngf_rt
+    from ngf_rt.demos.scenes import matrix_from_pose7
+    from ngf_rt.sim.episode import SETTLE_SECONDS
+    from ngf_rt.sim.evaluate import record_episode, render_episode
+    from ngf_rt.sim.scene import build_scene
+
+    if output.suffix.lower() not in (".png", ".mp4"):
+        raise click.ClickException(f"OUTPUT must end in .png or .mp4, not {output.suffix!r}")
+    robot, ds = _load(data)
+    demos = ds.demos if split == "all" else (ds.train if split == "train" else ds.test)
+    try:
+        d = ds[demo_name] if demo_name else demos[0]
+    except (KeyError, IndexError) as e:
+        raise click.ClickException(f"no demonstration {demo_name or '(empty split)'}") from e
+    scene = build_scene(robot, ds.task, matrix_from_pose7(d.features[:7]))
+    episode: dict[str, Any] = {
+        "features": d.features,
+        "q0": d.q[0],
+        "seconds": d.steps * ds.dt + SETTLE_SECONDS,
+        "demo": d.name,
+    }
+    if policy is not None:
+        episode["policy"] = ngf_rt.Policy.load(policy, urdf=robot)
+    else:
+        episode["reference"] = (d.q, ds.dt)
+    result, frames = record_episode(scene, **episode)
+    try:
+        render_episode(scene, output, frames=frames)
+    except Exception as e:  # the GL back end is the usual failure: say which and how
+        raise click.ClickException(
+            f"rendering failed ({e}); headless rendering needs EGL (Debian: libegl1 "
+            "libegl-mesa0) with MUJOCO_GL=egl, or OSMesa (libosmesa6) with MUJOCO_GL=osmesa"
+        ) from e
+    click.echo(
+        f"{d.name}: success {result.success}, safe {result.safe}; wrote {output} "
+        f"({len(frames)} frames)"
+    )
+
+
+def register(group: click.Group) -> None:
+    """Add `sim` to `group` (the `ngf` CLI)."""
+    group.add_command(sim)

@@ -1,0 +1,240 @@
+"""Evaluations over a demonstration set: replays, policy episodes with a second attempt, the
+tray's yaw table, reactivity, and rendering.
+
+The protocol of the paper: each test scene (a demonstration's object pose and features) is one
+episode from the demonstration's start posture (home); a failed first attempt gets a second one
+from home with the object left where the first attempt put it (the features updated to its new
+pose, `retarget`). Episodes run for the demonstration's duration plus `SETTLE_SECONDS`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import ngf_rt
+from ngf_rt.demos.dataset import Demo, DemoSet
+from ngf_rt.demos.scenes import matrix_from_pose7
+from ngf_rt.sim.episode import (
+    SETTLE_SECONDS,
+    EpisodeResult,
+    Perturbation,
+    retarget,
+    run_episode,
+)
+from ngf_rt.sim.scene import SimScene, build_scene
+
+__all__ = [
+    "Summary",
+    "evaluate_policy",
+    "record_episode",
+    "render_episode",
+    "replay_demos",
+    "summarise",
+    "tray_table",
+]
+
+
+def _demos(ds: DemoSet, split: str, limit: int | None) -> list[Demo]:
+    if split not in ("train", "test", "all"):
+        raise ValueError(f"split must be 'train', 'test' or 'all', got {split!r}")
+    demos = ds.demos if split == "all" else (ds.train if split == "train" else ds.test)
+    if not demos:
+        raise ValueError(f"the data set has no {split} demonstrations")
+    return demos[:limit] if limit is not None else demos
+
+
+def _scene_for(ds: DemoSet, demo: Demo, robot: ngf_rt.Robot) -> SimScene:
+    return build_scene(robot, ds.task, matrix_from_pose7(demo.features[:7]))
+
+
+def replay_demos(
+    ds: DemoSet,
+    *,
+    split: str = "test",
+    robot: ngf_rt.Robot | None = None,
+    limit: int | None = None,
+    on_episode: Callable[[EpisodeResult], None] | None = None,
+) -> list[EpisodeResult]:
+    """Each demonstration's recorded trajectory tracked through a tracking-only
+    `ngf_rt.Controller` in MuJoCo: the check that the scene and the task definitions fit the
+    demonstrations (a replay that fails means the scene, the expert or a definition is wrong)."""
+    robot = robot or ngf_rt.Robot(ngf_rt.default_urdf())
+    out = []
+    for d in _demos(ds, split, limit):
+        scene = _scene_for(ds, d, robot)
+        r = run_episode(
+            scene,
+            features=d.features,
+            q0=d.q[0],
+            seconds=d.steps * ds.dt + SETTLE_SECONDS,
+            reference=(d.q, ds.dt),
+            demo=d.name,
+        )
+        out.append(r)
+        if on_episode is not None:
+            on_episode(r)
+    return out
+
+
+def evaluate_policy(
+    policy: ngf_rt.Policy,
+    ds: DemoSet,
+    *,
+    split: str = "test",
+    attempts: int = 2,
+    integration: str = "control_period",
+    robot: ngf_rt.Robot | None = None,
+    limit: int | None = None,
+    perturbation: Perturbation | None = None,
+    on_episode: Callable[[EpisodeResult], None] | None = None,
+) -> list[EpisodeResult]:
+    """The policy in closed loop on each scene of `split`: a first attempt, and up to
+    `attempts - 1` more for scenes not yet solved (from home, the object where the last attempt
+    left it). One record per attempt run."""
+    if attempts < 1:
+        raise ValueError(f"attempts must be >= 1, got {attempts}")
+    if robot is None:
+        robot = ngf_rt.Robot(ngf_rt.default_urdf())
+    if list(policy.joint_names) != list(robot.joint_names):
+        raise ValueError("the policy's joints are not the robot's")
+    out = []
+    for d in _demos(ds, split, limit):
+        scene = _scene_for(ds, d, robot)
+        p = np.asarray(d.features, dtype=np.float64)
+        for a in range(1, attempts + 1):
+            r = run_episode(
+                scene,
+                features=p,
+                q0=d.q[0],
+                seconds=d.steps * ds.dt + SETTLE_SECONDS,
+                policy=policy,
+                integration=integration,
+                perturbation=perturbation if a == 1 else None,
+                demo=d.name,
+                attempt=a,
+            )
+            out.append(r)
+            if on_episode is not None:
+                on_episode(r)
+            if r.success:
+                break
+            # the object stays where this attempt left it; the robot goes home
+            p = retarget(ds.task, p, scene.object_pose())
+    return out
+
+
+@dataclass
+class Summary:
+    """Rates over the scenes of an evaluation (each scene counted once)."""
+
+    scenes: int
+    first_attempt: float  # success rate of attempt 1
+    after_second: float  # success rate within two attempts
+    safe: float  # share of scenes whose every attempt was safe
+    faults: int  # episodes with a controller fault
+
+    def row(self) -> str:
+        """One line for the command's table."""
+        return (
+            f"{self.scenes} scenes: success {100 * self.first_attempt:.0f} % first attempt, "
+            f"{100 * self.after_second:.0f} % within two; safe {100 * self.safe:.0f} %; "
+            f"{self.faults} faulted episodes"
+        )
+
+
+def summarise(results: Sequence[EpisodeResult]) -> Summary:
+    """Success after the first and second attempt, and the safe-deploy rate, per scene."""
+    by_demo: dict[str, list[EpisodeResult]] = {}
+    for r in results:
+        by_demo.setdefault(r.demo, []).append(r)
+    n = len(by_demo)
+    if n == 0:
+        return Summary(0, math.nan, math.nan, math.nan, 0)
+    first = sum(rs[0].success for rs in by_demo.values())
+    second = sum(any(r.success for r in rs if r.attempt <= 2) for rs in by_demo.values())
+    safe = sum(all(r.safe for r in rs) for rs in by_demo.values())
+    faults = sum(r.fault for r in results)
+    return Summary(n, first / n, second / n, safe / n, faults)
+
+
+def tray_table(results: Iterable[EpisodeResult], yaws: dict[str, float]) -> dict[float, str]:
+    """The paper's Table 1 cell per test yaw (deg): "S" succeeded at the first attempt, "F"
+    succeeded only after a failure, "U" unsuccessful; several scenes of one yaw are joined."""
+    by_demo: dict[str, list[EpisodeResult]] = {}
+    for r in results:
+        by_demo.setdefault(r.demo, []).append(r)
+    out: dict[float, str] = {}
+    for demo, rs in by_demo.items():
+        cell = "S" if rs[0].success else ("F" if any(r.success for r in rs) else "U")
+        yaw = round(yaws[demo], 1)
+        out[yaw] = out.get(yaw, "") + cell
+    return dict(sorted(out.items()))
+
+
+def render_episode(
+    scene: SimScene,
+    out: str | Path,
+    *,
+    frames: Sequence[np.ndarray],
+    fps: float = 30.0,
+    width: int = 480,
+    height: int = 360,
+) -> Path:
+    """Write recorded MuJoCo states (`qpos` vectors) as an image strip (`.png`, up to 6 frames
+    side by side) or a video (`.mp4`, needs imageio-ffmpeg). Headless: set `MUJOCO_GL=egl`
+    (or `osmesa`) before importing mujoco; `ngf sim render` does."""
+    import mujoco
+
+    out = Path(out)
+    renderer = mujoco.Renderer(scene.model, height, width)
+    cam = mujoco.MjvCamera()
+    cam.lookat[:] = (0.55, 0.0, 0.2)
+    cam.distance, cam.azimuth, cam.elevation = 1.7, 150.0, -25.0
+    images = []
+    d = mujoco.MjData(scene.model)
+    for qpos in frames:
+        d.qpos[:] = qpos
+        mujoco.mj_forward(scene.model, d)
+        renderer.update_scene(d, cam)
+        images.append(renderer.render().copy())
+    renderer.close()
+    if out.suffix.lower() == ".png":
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        pick = np.linspace(0, len(images) - 1, min(6, len(images))).round().astype(int)
+        strip = np.concatenate([images[i] for i in pick], axis=1)
+        plt.imsave(out, strip)
+    elif out.suffix.lower() == ".mp4":
+        try:
+            import imageio.v2 as imageio
+        except ImportError as e:  # pragma: no cover - optional
+            raise RuntimeError("writing .mp4 needs imageio and imageio-ffmpeg") from e
+        imageio.mimsave(out, images, fps=fps)
+    else:
+        raise ValueError(f"render writes .png or .mp4, not {out.suffix!r}")
+    return out
+
+
+def record_episode(
+    scene: SimScene, every: float = 1.0 / 30.0, **episode: Any
+) -> tuple[EpisodeResult, list[np.ndarray]]:
+    """`run_episode(scene, **episode)`, also keeping MuJoCo's `qpos` every `every` seconds
+    (for `render_episode`)."""
+    frames: list[np.ndarray] = []
+    stride = max(1, round(every / float(episode.get("period", 1e-3))))
+
+    def keep(tick: int, s: SimScene) -> None:
+        if tick % stride == 0:
+            frames.append(s.data.qpos.copy())
+
+    r = run_episode(scene, observer=keep, **episode)
+    return r, frames

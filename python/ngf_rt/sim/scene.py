@@ -1,0 +1,379 @@
+"""The MuJoCo scene: the robot from its URDF, its drive model, the table and a task's object.
+
+Why build from the URDF the Robot read (not a hand-written MJCF): the simulated robot is then the
+same rigid bodies, limits and collision primitives as the runtime's `Robot`, for any URDF it
+accepts; the drive model (armature, damping, dry friction) comes from `Robot.default_drive()`,
+the one the Rust `SimulatedPlant` uses (fabric-core `drive.rs`), unless one is given.
+
+World = the robot's root link; the table top is the plane z = 0 (as in `ngf_rt.demos.scenes`).
+Objects carry physical properties (`OBJECTS`): YCB masses and sizes for the sugar box and the
+coffee can, a stated mass for the toolbox tray. Contact friction is stated in `FRICTION`.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import numpy.typing as npt
+
+import ngf_rt
+from ngf_rt.demos.collision import Box, Capsule, Cylinder, Primitive
+from ngf_rt.demos.scenes import TASKS, quat_from_matrix, scene_geometry
+
+__all__ = ["FRICTION", "OBJECTS", "ObjectSpec", "SimScene", "build_scene"]
+
+
+@dataclass(frozen=True)
+class ObjectSpec:
+    """A task object's physical properties (the geometry is the scene's, `scene_geometry`)."""
+
+    name: str
+    mass: float  # kg
+    source: str
+
+
+#: The task objects. Sizes are the scenes' (`PICK_BOX`, `PUSH_RADIUS` x `PUSH_HEIGHT`,
+#: `tray_shapes`); masses from the YCB object set (Calli et al. 2015: 004 sugar box 514 g,
+#: 002 master chef can 414 g) and, for the toolbox tray (not a YCB object), our own figure for
+#: an empty plastic tray of its size.
+OBJECTS: dict[str, ObjectSpec] = {
+    "pick": ObjectSpec("sugar box", 0.514, "YCB 004_sugar_box"),
+    "push": ObjectSpec("coffee can", 0.414, "YCB 002_master_chef_can"),
+    "tray": ObjectSpec("toolbox tray", 0.40, "stated: empty plastic tray, 0.36 x 0.20 x 0.06 m"),
+}
+
+#: Sliding friction coefficients (MuJoCo takes the larger of a contact's two geoms): rubber
+#: fingertips and palm on cardboard / metal / plastic 1.0; objects on the table 0.5; the robot's
+#: arm links 0.5. Torsional and rolling friction: MuJoCo's defaults (0.005, 0.0001).
+FRICTION: dict[str, float] = {"hand": 1.0, "object": 0.5, "table": 0.5, "arm": 0.5}
+
+#: Robot links this many moving joints apart or fewer (ancestor and descendant) do not collide
+#: in the scene: their primitives meet around the joints between them by design.
+NEIGHBOUR_JOINTS = 3
+
+#: The table: a slab under z = 0, large enough for every scene's range.
+TABLE_HALF_SIZE = (1.2, 1.2, 0.02)
+
+
+@dataclass
+class SimScene:
+    """A compiled scene and the maps between MuJoCo's indices and the Robot's.
+
+    `qpos_adr[i]` / `dof_adr[i]`: the MuJoCo addresses of the Robot's joint i (`joint_names`
+    order). Geoms are grouped by role: `robot_geoms` (every geom of a robot body, the base's
+    included), `hand_geoms` (bodies below `hand_root`), `table_geom`, `object_geoms`,
+    `obstacle_geoms` (the toolbox body). `excluded_pairs`: robot body pairs that do not
+    collide: kinematic neighbours (`NEIGHBOUR_JOINTS`) and pairs whose primitives touch in the
+    reference posture `q_home`; every other robot-robot contact is a self-contact.
+    """
+
+    model: mujoco.MjModel
+    data: mujoco.MjData
+    robot: ngf_rt.Robot
+    task: str | None
+    joint_names: list[str]
+    qpos_adr: np.ndarray
+    dof_adr: np.ndarray
+    robot_geoms: frozenset[int]
+    hand_geoms: frozenset[int]
+    table_geom: int
+    object_geoms: frozenset[int]
+    obstacle_geoms: frozenset[int]
+    object_body: int  # -1 without an object
+    object_qpos_adr: int  # -1 without an object
+    drive: dict[str, np.ndarray]
+    excluded_pairs: frozenset[tuple[str, str]] = field(default_factory=frozenset)
+
+    @property
+    def timestep(self) -> float:
+        """MuJoCo's step, s."""
+        return float(self.model.opt.timestep)
+
+    def set_robot_state(self, q: npt.ArrayLike, qd: npt.ArrayLike | None = None) -> None:
+        """Puts the robot at `q` (and `qd`, default rest) and recomputes positions."""
+        q = np.asarray(q, dtype=np.float64)
+        self.data.qpos[self.qpos_adr] = q
+        self.data.qvel[self.dof_adr] = 0.0 if qd is None else np.asarray(qd, dtype=np.float64)
+        mujoco.mj_forward(self.model, self.data)
+
+    def robot_state(self) -> tuple[np.ndarray, np.ndarray]:
+        """Measured (q, qd) of the robot, in the Robot's joint order (copies)."""
+        return self.data.qpos[self.qpos_adr].copy(), self.data.qvel[self.dof_adr].copy()
+
+    def set_object_pose(self, pose: np.ndarray) -> None:
+        """Puts the object at the (4, 4) `pose`, at rest."""
+        if self.object_qpos_adr < 0:
+            raise ValueError("this scene has no object")
+        a = self.object_qpos_adr
+        self.data.qpos[a : a + 3] = pose[:3, 3]
+        self.data.qpos[a + 3 : a + 7] = quat_from_matrix(pose[:3, :3])
+        jnt = self.model.body_jntadr[self.object_body]
+        dof = self.model.jnt_dofadr[jnt]
+        self.data.qvel[dof : dof + 6] = 0.0
+        mujoco.mj_forward(self.model, self.data)
+
+    def object_pose(self) -> np.ndarray:
+        """The object's current (4, 4) pose in world."""
+        if self.object_body < 0:
+            raise ValueError("this scene has no object")
+        t = np.eye(4)
+        t[:3, :3] = self.data.xmat[self.object_body].reshape(3, 3)
+        t[:3, 3] = self.data.xpos[self.object_body]
+        return t
+
+
+def _add_primitive(
+    body: mujoco.MjsBody, shape: Primitive, name: str, friction: float, rgba: Sequence[float]
+) -> mujoco.MjsGeom:
+    """A MuJoCo geom for one of the scenes' primitives, at its pose in `body`'s frame."""
+    g = body.add_geom()
+    g.name = name
+    g.pos = shape.pose[:3, 3]
+    g.quat = quat_from_matrix(shape.pose[:3, :3])
+    if isinstance(shape, Box):
+        g.type = mujoco.mjtGeom.mjGEOM_BOX
+        g.size = 0.5 * np.asarray(shape.size)
+    elif isinstance(shape, Cylinder):
+        g.type = mujoco.mjtGeom.mjGEOM_CYLINDER
+        g.size = [shape.radius, 0.5 * shape.height, 0.0]
+    elif isinstance(shape, Capsule):
+        g.type = mujoco.mjtGeom.mjGEOM_CAPSULE
+        g.size = [shape.radius, 0.5 * shape.length, 0.0]
+    else:  # pragma: no cover - the scenes use only these primitives
+        raise TypeError(f"no MuJoCo geom for {type(shape).__name__}")
+    g.friction = [friction, 0.005, 0.0001]
+    g.rgba = list(rgba)
+    return g
+
+
+def _descendants(model: mujoco.MjModel, root: int) -> set[int]:
+    """Body `root` and every body below it."""
+    out = {root}
+    for b in range(root + 1, model.nbody):
+        if model.body_parentid[b] in out:
+            out.add(b)
+    return out
+
+
+def build_scene(
+    robot: ngf_rt.Robot | str | Path | None = None,
+    task: str | None = None,
+    object_pose: np.ndarray | None = None,
+    *,
+    drive: Mapping[str, npt.ArrayLike] | None = None,
+    timestep: float = 5e-4,
+    hand_root: str = "palm_link",
+    q_home: npt.ArrayLike | None = None,
+) -> SimScene:
+    """Compile a MuJoCo scene: the robot (default: the bundled one), the table, and for a
+    `task` ("pick", "push", "tray") its object at `object_pose` (and the toolbox body for
+    the tray).
+
+    `drive` (keys `armature`, `damping`, `friction`; (n,) each) overrides the robot's default
+    drive model. `timestep` is MuJoCo's step (the controller's 1 ms period is a whole number
+    of them; 0.5 ms by default, for stiff finger contacts). `hand_root`: the link whose
+    subtree is the hand (its geoms get the hand's friction). `q_home`: the posture in which
+    touching robot geoms are recorded as allowed self-contacts (default: mid-range, clamped to
+    0 where 0 is inside the limits).
+    """
+    if robot is None:
+        robot = ngf_rt.Robot(ngf_rt.default_urdf())
+    elif not isinstance(robot, ngf_rt.Robot):
+        robot = ngf_rt.Robot(robot)
+    if task is not None and task not in TASKS:
+        raise ValueError(f"unknown task {task!r}; expected one of {', '.join(TASKS)}")
+    if task is not None and object_pose is None:
+        raise ValueError(f"task {task!r} needs the object's initial pose (object_pose)")
+    if not (timestep > 0.0 and np.isfinite(timestep)):
+        raise ValueError(f"timestep must be a positive number of seconds, got {timestep!r}")
+    n = robot.dof
+    names = list(robot.joint_names)
+    drv = {k: np.asarray(v, dtype=np.float64) for k, v in robot.default_drive().items()}
+    if drive is not None:
+        unknown = set(drive) - set(drv)
+        if unknown:
+            raise ValueError(f"unknown drive keys {sorted(unknown)}; expected {sorted(drv)}")
+        for k, v in drive.items():
+            a = np.asarray(v, dtype=np.float64).reshape(-1)
+            if a.shape != (n,) or not np.all(np.isfinite(a)) or np.any(a < 0):
+                raise ValueError(f"drive {k!r} must be {n} finite values >= 0")
+            drv[k] = a
+
+    spec = mujoco.MjSpec.from_string(_urdf_text(robot))
+    spec.option.timestep = float(timestep)
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    spec.option.gravity = [0.0, 0.0, -9.81]
+    by_name = {j.name: j for j in spec.joints}
+    missing = [nm for nm in names if nm not in by_name]
+    if missing:
+        raise ValueError(f"MuJoCo's URDF import lost the joints {missing}")
+    for i, nm in enumerate(names):
+        j = by_name[nm]
+        j.armature = float(drv["armature"][i])
+        j.damping = [float(drv["damping"][i]), 0.0, 0.0]  # linear term only
+        j.frictionloss = float(drv["friction"][i])
+    world = spec.worldbody
+    table = world.add_geom()
+    table.name = "table"
+    table.type = mujoco.mjtGeom.mjGEOM_BOX
+    table.size = list(TABLE_HALF_SIZE)
+    table.pos = [0.0, 0.0, -TABLE_HALF_SIZE[2]]
+    table.friction = [FRICTION["table"], 0.005, 0.0001]
+    table.rgba = [0.55, 0.45, 0.35, 1.0]
+    light = world.add_light()
+    light.pos = [0.5, 0.0, 2.0]
+    light.dir = [0.0, 0.0, -1.0]
+    if task is not None:
+        assert object_pose is not None
+        shapes, obstacles = scene_geometry(task, np.eye(4))
+        _, obstacles = scene_geometry(task, np.asarray(object_pose, dtype=np.float64))
+        body = world.add_body()
+        body.name = "object"
+        body.add_freejoint()
+        spec_obj = OBJECTS[task]
+        for idx, shape in enumerate(shapes):
+            _add_primitive(body, shape, f"object_{idx}", FRICTION["object"], (0.9, 0.7, 0.2, 1))
+        # mass from the stated total, spread by volume over the shapes (uniform density)
+        vols = [_volume(shape) for shape in shapes]
+        for g, v in zip(body.geoms, vols, strict=True):
+            g.mass = spec_obj.mass * v / sum(vols)
+        for idx, shape in enumerate(obstacles):
+            _add_primitive(world, shape, f"obstacle_{idx}", FRICTION["object"], (0.3, 0.3, 0.6, 1))
+
+    model = spec.compile()
+    if q_home is None:
+        lim = np.asarray(robot.position_limits)
+        q_home = np.clip(0.0, lim[:, 0], lim[:, 1])
+    excluded = _touching_robot_bodies(model, robot, q_home) | _neighbours(robot, NEIGHBOUR_JOINTS)
+    for b1, b2 in sorted(excluded):
+        ex = spec.add_exclude()
+        ex.bodyname1, ex.bodyname2 = b1, b2
+    model = spec.compile()
+    data = mujoco.MjData(model)
+    jid = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, nm) for nm in names]
+    qpos_adr = np.array([model.jnt_qposadr[j] for j in jid], dtype=np.int64)
+    dof_adr = np.array([model.jnt_dofadr[j] for j in jid], dtype=np.int64)
+    object_body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "object")
+    link_names = set(robot.kinematic_tree()["link_names"])
+    robot_bodies = {b for b in range(1, model.nbody) if model.body(b).name in link_names}
+    hand_body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, hand_root)
+    hand_bodies = _descendants(model, hand_body) if hand_body >= 0 else set()
+    robot_geoms = frozenset(g for g in range(model.ngeom) if model.geom_bodyid[g] in robot_bodies)
+    hand_geoms = frozenset(g for g in robot_geoms if model.geom_bodyid[g] in hand_bodies)
+    for g in robot_geoms:
+        model.geom_friction[g, 0] = FRICTION["hand"] if g in hand_geoms else FRICTION["arm"]
+    geom_name = lambda g: mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g) or ""  # noqa: E731
+    object_geoms = frozenset(
+        g for g in range(model.ngeom) if object_body >= 0 and model.geom_bodyid[g] == object_body
+    )
+    obstacle_geoms = frozenset(
+        g for g in range(model.ngeom) if geom_name(g).startswith("obstacle_")
+    )
+    object_qpos_adr = (
+        int(model.jnt_qposadr[model.body_jntadr[object_body]]) if object_body >= 0 else -1
+    )
+    scene = SimScene(
+        model=model,
+        data=data,
+        robot=robot,
+        task=task,
+        joint_names=names,
+        qpos_adr=qpos_adr,
+        dof_adr=dof_adr,
+        robot_geoms=robot_geoms,
+        hand_geoms=hand_geoms,
+        table_geom=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "table"),
+        object_geoms=object_geoms,
+        obstacle_geoms=obstacle_geoms,
+        object_body=object_body,
+        object_qpos_adr=object_qpos_adr,
+        drive=drv,
+        excluded_pairs=frozenset(excluded),
+    )
+    if object_body >= 0:
+        assert object_pose is not None
+        scene.set_object_pose(np.asarray(object_pose, dtype=np.float64))
+    else:
+        mujoco.mj_forward(model, data)
+    return scene
+
+
+def _neighbours(robot: ngf_rt.Robot, joints: int) -> set[tuple[str, str]]:
+    """Link pairs (ancestor, descendant) with at most `joints` moving joints between them:
+    kinematic neighbours whose primitives meet around the joints. Why 3: the bundled robot's
+    arm capsules are conservative (round caps past the joints), and the Allegro's thumb base,
+    opposing in the grasps, sweeps through the caps of iiwa links 6 and 7 (1 and 3 joints up)
+    where the real hand clears the wrist."""
+    tree = robot.kinematic_tree()
+    names, parent, kind = list(tree["link_names"]), tree["parent"], list(tree["kind"])
+    out: set[tuple[str, str]] = set()
+    for k in range(len(names)):
+        moving, a = 0, k
+        while parent[a] >= 0:
+            moving += kind[a] != "fixed"
+            a = int(parent[a])
+            if moving > joints:
+                break
+            out.add((min(names[a], names[k]), max(names[a], names[k])))
+    return out
+
+
+def _touching_robot_bodies(
+    model: mujoco.MjModel, robot: ngf_rt.Robot, q_home: npt.ArrayLike
+) -> set[tuple[str, str]]:
+    """Robot body pairs whose primitives touch in `q_home`: neighbouring links whose
+    collision primitives overlap at the joint by design (they cannot collide there), so the
+    scene excludes them from contact. Other objects are moved away while probing."""
+    data = mujoco.MjData(model)
+    link_names = set(robot.kinematic_tree()["link_names"])
+    for j, nm in enumerate(robot.joint_names):
+        jid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, nm)
+        data.qpos[model.jnt_qposadr[jid]] = np.asarray(q_home, dtype=np.float64)[j]
+    obj = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "object")
+    if obj >= 0:
+        a = model.jnt_qposadr[model.body_jntadr[obj]]
+        data.qpos[a : a + 3] = (5.0, 5.0, 1.0)
+    mujoco.mj_forward(model, data)
+    out: set[tuple[str, str]] = set()
+    for c in data.contact[: data.ncon]:
+        b1 = model.body(model.geom_bodyid[c.geom1]).name
+        b2 = model.body(model.geom_bodyid[c.geom2]).name
+        if c.dist <= 0.0 and b1 in link_names and b2 in link_names:
+            out.add((min(b1, b2), max(b1, b2)))
+    return out
+
+
+def contact_pairs(scene: SimScene) -> list[tuple[int, int]]:
+    """The geom pairs (smaller id first) in contact now (penetrating or touching)."""
+    d = scene.data
+    return [
+        (min(int(c.geom1), int(c.geom2)), max(int(c.geom1), int(c.geom2)))
+        for c in d.contact[: d.ncon]
+        if c.dist <= 0.0
+    ]
+
+
+def _urdf_text(robot: ngf_rt.Robot) -> str:
+    """The robot's URDF with MuJoCo's import options: visual meshes dropped, every link kept
+    as a body (a fixed joint welds it to its parent), so geoms keep their link."""
+    text = robot.urdf
+    opts = '<mujoco><compiler discardvisual="true" fusestatic="false"/></mujoco>'
+    m = re.search(r"<robot\b[^>]*>", text)
+    if m is None:
+        raise ValueError("the URDF has no <robot> element")
+    return text[: m.end()] + opts + text[m.end() :]
+
+
+def _volume(s: Primitive) -> float:
+    if isinstance(s, Box):
+        return float(np.prod(s.size))
+    if isinstance(s, Cylinder):
+        return float(np.pi * s.radius**2 * s.height)
+    if isinstance(s, Capsule):
+        return float(np.pi * s.radius**2 * s.length + 4.0 / 3.0 * np.pi * s.radius**3)
+    raise TypeError(type(s).__name__)  # pragma: no cover
