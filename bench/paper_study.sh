@@ -9,7 +9,17 @@ cd "$(dirname "$0")/.."
 out=runs/study_pick_paper
 kept=docs/results/study_pick_paper/results.csv
 mkdir -p "$out" "$(dirname "$kept")"
-[ -f data/pick.h5 ] || ngf demos generate --task pick --n 80 --test 20 --seed 0 -o data/pick.h5
+# The study's data set is pinned (docs/results/study_pick_paper/pick.h5.gz, its sha256 below):
+# the expert has changed since it was generated (the pick grasp's squeeze, issue 11), and
+# every row must come from the same demonstrations.
+pinned=docs/results/study_pick_paper/pick.h5.gz
+sha=4e98a29b40cdd174454fbb093cc1680799caf7f9af237244f45ab393e1576c41
+mkdir -p data
+[ -f data/pick.h5 ] || gunzip -c "$pinned" > data/pick.h5
+if [ "$(sha256sum data/pick.h5 | cut -d' ' -f1)" != "$sha" ]; then
+  echo "data/pick.h5 is not the study's data set (sha256 $sha); move it away and rerun" >&2
+  exit 1
+fi
 if [ -f "$kept" ] && [ ! -f "$out/results.csv" ]; then cp "$kept" "$out/results.csv"; fi
 commit_rows() {
   if [ -f "$out/results.csv" ] && ! cmp -s "$out/results.csv" "$kept"; then

@@ -177,6 +177,7 @@ def test_replay_tray(robot: ngf_rt.Robot, sets: dict) -> None:
     results = replay_demos(sets["tray"], robot=robot)
     s = summarise(results)
     assert s.first_attempt >= 0.8, [(r.demo, r.success, r.unsafe_reasons) for r in results]
+    assert s.safe >= 0.8, [(r.demo, r.unsafe_reasons) for r in results]
     yaws = {
         d.name: math.degrees(math.atan2(*matrix_from_pose7(d.features[:7])[[1, 0], 0]))
         for d in sets["tray"].test
@@ -186,24 +187,18 @@ def test_replay_tray(robot: ngf_rt.Robot, sets: dict) -> None:
     assert len(table) == 9  # the nine test yaws, -10 ... 130 deg
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="issue 11, open: replayed pushes end 2-6 cm beside the target (the can slides "
-    "along the flat fingers); 40 % reach the 3 cm tolerance",
-)
 def test_replay_push(robot: ngf_rt.Robot, sets: dict) -> None:
-    s = summarise(replay_demos(sets["push"], robot=robot))
-    assert s.first_attempt >= 0.9
+    results = replay_demos(sets["push"], robot=robot)
+    s = summarise(results)
+    assert s.first_attempt >= 0.9, [(r.demo, r.success, r.object_final[:2]) for r in results]
+    assert s.safe >= 0.9, [(r.demo, r.unsafe_reasons) for r in results]
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="issue 11, open: the expert's pick grasp (thumb on the far face's top edge, soft "
-    "Kp 3 fingers) lets the 514 g box pivot out of the hand; no replay lifts it",
-)
 def test_replay_pick(robot: ngf_rt.Robot, sets: dict) -> None:
-    s = summarise(replay_demos(sets["pick"], robot=robot))
-    assert s.first_attempt >= 0.9
+    results = replay_demos(sets["pick"], robot=robot)
+    s = summarise(results)
+    assert s.first_attempt >= 0.9, [(r.demo, r.success, r.object_final[2]) for r in results]
+    assert s.safe >= 0.9, [(r.demo, r.unsafe_reasons) for r in results]
 
 
 def test_success_definitions(robot: ngf_rt.Robot, sets: dict) -> None:

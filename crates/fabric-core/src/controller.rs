@@ -102,21 +102,24 @@ pub const DEFAULT_MAX_ACCELERATION: f64 = 1000.0;
 
 impl ControllerConfig {
     /// Defaults for `model`: period 1 ms; Kp 600, 600, 500, 400, 250, 150, 50 N m/rad on the
-    /// seven iiwa joints and 3 N m/rad on hand joints (Kd 40, 40, 30, 25, 15, 10, 5 and 0.05);
+    /// seven iiwa joints and 3 N m/rad on hand joints (Kd 80, 80, 60, 50, 30, 20, 10 and 0.05:
+    /// about critically damped with the drive model's armature; half of that, the earlier
+    /// default, left the arm ringing with ~2 cm overshoot at the end of a reach in MuJoCo);
     /// for a robot that is not the 23-DOF reference, Kp 100 / Kd 10 on every joint. Position
     /// limits shrunk by [`DEFAULT_POSITION_MARGIN`] (never past the middle of the range),
     /// velocity and effort limits from the URDF, `max_acceleration`
     /// [`DEFAULT_MAX_ACCELERATION`], policy stepped every tick. Braking envelope: deceleration
     /// 5 rad/s^2 on the arm and 200 rad/s^2 on the hand (the iiwa brakes at >= 25 rad/s^2 on
     /// its effort limits with its rotor inertia; the Allegro's geared joints far faster), brake
-    /// gain 20 Kd (so `gain * period / inertia` stays below 1 with the drive model's armature);
-    /// other robots 5 rad/s^2 and 20 Kd everywhere.
+    /// gain 800, 800, 600, 500, 300, 200, 100 on the arm (10 Kd) and 20 Kd on the hand (so
+    /// `gain * period / inertia` stays below 2 with the drive model's armature); other robots
+    /// 5 rad/s^2 and 20 Kd everywhere.
     pub fn defaults(model: &Model) -> Self {
         let n = model.dof();
         let reference = n == 23 && model.joint_names[0] == "iiwa_joint_1";
         let (kp, kd) = if reference {
             let mut kp = vec![600.0, 600.0, 500.0, 400.0, 250.0, 150.0, 50.0];
-            let mut kd = vec![40.0, 40.0, 30.0, 25.0, 15.0, 10.0, 5.0];
+            let mut kd = vec![80.0, 80.0, 60.0, 50.0, 30.0, 20.0, 10.0];
             kp.resize(n, 3.0);
             kd.resize(n, 0.05);
             (kp, kd)
@@ -126,7 +129,11 @@ impl ControllerConfig {
         let deceleration = (0..n)
             .map(|i| if reference && i >= 7 { 200.0 } else { 5.0 })
             .collect();
-        let brake_gain = kd.iter().map(|k| 20.0 * k).collect();
+        let brake_gain = kd
+            .iter()
+            .enumerate()
+            .map(|(i, k)| if reference && i < 7 { 10.0 * k } else { 20.0 * k })
+            .collect();
         let mut cfg = ControllerConfig {
             period: 1e-3,
             kp,

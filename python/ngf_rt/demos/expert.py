@@ -86,7 +86,7 @@ class ExpertConfig:
     lag the planned palm path; `final_pos`/`final_rot` (1 mm, 0.01 rad) make the last state
     the task's target; `clearance` 5 mm is the free-space distance to table, obstacles and
     object (above the 3.5 mm that the 1 cm box sampling needs, see `collision`);
-    `max_penetration` 1.5 cm is how far commanded fingers may go into the grasped object
+    `max_penetration` 2 cm is how far commanded fingers may go into the grasped object
     (commanding past the surface is how a position-controlled hand squeezes).
     """
 
@@ -111,7 +111,7 @@ class ExpertConfig:
     final_pos: float = 0.001
     final_rot: float = 0.01
     clearance: float = 0.005
-    max_penetration: float = 0.015
+    max_penetration: float = 0.02
     max_attempts: int = 40
 
 

@@ -276,10 +276,11 @@ def _pick(rng: np.random.Generator, split: str, index: int, count: int) -> Scene
     box_y = r_box[:, 1]
     r_palm = frame_from_axes(box_y, (0.0, 0.0, -1.0))  # palm normal +box_y, fingers down
     # The box centre in the palm frame: half its thickness past the palm surface plus the
-    # gap; centred across the fingers; its top 1.5 cm above the finger bases, so that the
+    # gap; centred across the fingers; its top 1.0 cm above the finger bases, so that the
     # thumb (which reaches no lower than the finger bases) presses the far face just below
-    # the top edge while the straight fingertips stay 1.2 cm above the table.
-    c = np.array([0.011 + PICK_GAP + 0.5 * PICK_BOX[1], 0.0, 0.5 * PICK_BOX[2] - 0.015])
+    # the top edge while the straight fingertips stay 1.7 cm above the table (a tracking
+    # controller's lag at the end of the approach takes a few mm of that in MuJoCo).
+    c = np.array([0.011 + PICK_GAP + 0.5 * PICK_BOX[1], 0.0, 0.5 * PICK_BOX[2] - 0.010])
     grasp = pose_matrix(r_palm, t_obj[:3, 3] - r_palm @ c)
     # above the box (fingertips 4 cm over its top) and 2 cm back from the face: the
     # approach comes down beside the face with the thumb reaching over the top
@@ -288,7 +289,10 @@ def _pick(rng: np.random.Generator, split: str, index: int, count: int) -> Scene
     syn = HandSynergies(
         open=HAND_OPEN,
         pre=_hand([0.0, -0.05, 0.0, 0.0], [1.0, 0.3, 0.5, 0.4]),
-        close=_hand([0.0, 0.05, 0.05, 0.05], [0.95, 0.55, 1.1, 0.7]),
+        # the thumb's closed posture lies ~2 cm inside the box's far face: the squeeze that
+        # makes a PD-driven hand (Kp 3) hold the 514 g box (MuJoCo replays: 0 of 10 lifted
+        # with a thumb that closed only onto the face)
+        close=_hand([0.0, 0.05, 0.05, 0.05], [0.95, 0.7, 1.4, 0.9]),
     )
     segs = (
         Segment("reach", pre, 2.0, pre=1.0, close=0.0, waypoint_noise=0.01, path_noise=0.02),

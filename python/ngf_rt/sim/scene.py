@@ -56,6 +56,9 @@ FRICTION: dict[str, float] = {"hand": 1.0, "object": 0.5, "table": 0.5, "arm": 0
 #: in the scene: their primitives meet around the joints between them by design.
 NEIGHBOUR_JOINTS = 3
 
+#: MuJoCo's ratio of frictional to normal constraint impedance (see `build_scene`).
+IMPRATIO = 10.0
+
 #: The table: a slab under z = 0, large enough for every scene's range.
 TABLE_HALF_SIZE = (1.2, 1.2, 0.02)
 
@@ -208,6 +211,11 @@ def build_scene(
     spec.option.timestep = float(timestep)
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     spec.option.gravity = [0.0, 0.0, -9.81]
+    # grasps: elliptic friction cones and a high impedance ratio (friction as stiff as the
+    # normal direction), MuJoCo's recommended settings for holding objects in a hand; with the
+    # default pyramidal cones and ratio 1 a pinched box creeps out of the fingers
+    spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
+    spec.option.impratio = IMPRATIO
     by_name = {j.name: j for j in spec.joints}
     missing = [nm for nm in names if nm not in by_name]
     if missing:
