@@ -345,3 +345,107 @@ def test_sim_commands(robot: ngf_rt.Robot, sets: dict, tmp_path: Path) -> None:
     assert img.shape[1] == 6 * 480 and img.std() > 0.01  # six frames, not a blank image
     res = runner.invoke(main, ["sim", "render", "--data", str(data), "-o", str(tmp_path / "x.gif")])
     assert res.exit_code != 0 and ".png or .mp4" in res.output
+
+
+def test_parallel_evaluation_equals_one_process(
+    robot: ngf_rt.Robot, sets: dict, tmp_path: Path
+) -> None:
+    from ngf_rt.sim.evaluate import evaluate_files
+
+    data = save_demos(tmp_path / "push.h5", sets["push"])
+    policy = export(build(robot, "ngf", seed=6), tmp_path / "ngf.safetensors")
+    one = evaluate_files(data, policy, limit=3, attempts=2, jobs=1)
+    two = evaluate_files(data, policy, limit=3, attempts=2, jobs=2)
+
+    def strip(rs):  # noqa: ANN001, ANN202
+        return [{k: v for k, v in r.to_json().items() if k != "wall_seconds"} for r in rs]
+
+    assert strip(one) == strip(two)
+    assert [r.demo for r in one if r.attempt == 1] == [d.name for d in sets["push"].test[:3]]
+
+
+def test_reactivity_moves_the_object_and_the_features(
+    robot: ngf_rt.Robot, sets: dict, tmp_path: Path
+) -> None:
+    """The perturbation moves the object at its time and the controller gets the new
+    features (the pick target moves with the box), in the first attempt only."""
+    from ngf_rt.sim.episode import Perturbation
+
+    policy = ngf_rt.Policy.load(
+        export(build(robot, "ngf", seed=7), tmp_path / "p.safetensors"), robot
+    )
+    d = sets["push"].test[0]
+    start = matrix_from_pose7(d.features[:7])
+    seen = {}
+
+    def watch(tick, s):  # noqa: ANN001, ANN202
+        if tick in (499, 500):
+            seen[tick] = s.object_pose()[:3, 3].copy()
+
+    scene = build_scene(robot, "push", start)
+    run_episode(
+        scene,
+        features=d.features,
+        q0=d.q[0],
+        seconds=0.6,
+        policy=policy,
+        perturbation=Perturbation(0.5, (0.06, -0.02, 0.0)),
+        observer=watch,
+    )
+    np.testing.assert_allclose(seen[499][:2], start[:2, 3], atol=2e-3)
+    np.testing.assert_allclose(seen[500][:2] - start[:2, 3], (0.06, -0.02), atol=2e-3)
+
+
+def test_study_sim_adds_closed_loop_rates(robot: ngf_rt.Robot, sets: dict, tmp_path: Path) -> None:
+    data = save_demos(tmp_path / "push.h5", sets["push"])
+    out = tmp_path / "study"
+    res = CliRunner().invoke(
+        main,
+        [
+            "study",
+            "--data",
+            str(data),
+            "--demos",
+            "2",
+            "--seeds",
+            "1",
+            "--epochs",
+            "2",
+            "--policies",
+            "ngf",
+            "lstm",
+            "--sim",
+            "-o",
+            str(out),
+        ],
+    )
+    assert res.exit_code == 0, res.output
+    from ngf_rt.train.study_sim import read_sim_rows
+
+    rows = read_sim_rows(out / "sim.csv")
+    assert [(r.policy, r.demos, r.scenes) for r in rows] == [("ngf", 2, 10)]  # lstm: torch-only
+    assert 0.0 <= rows[0].first_attempt <= rows[0].after_second <= 1.0
+    assert (out / "sim_success.png").stat().st_size > 1000
+    assert "| ngf | 2 | 1 |" in (out / "sim_summary.md").read_text()
+    # a second call resumes: nothing to evaluate again
+    res = CliRunner().invoke(
+        main,
+        [
+            "study",
+            "--data",
+            str(data),
+            "--demos",
+            "2",
+            "--seeds",
+            "1",
+            "--epochs",
+            "2",
+            "--policies",
+            "ngf",
+            "lstm",
+            "--sim",
+            "-o",
+            str(out),
+        ],
+    )
+    assert res.exit_code == 0 and "sim ngf" not in res.output

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -88,29 +89,59 @@ def sim() -> None:
     """Closed-loop evaluation in MuJoCo: replays, policy episodes, renders."""
 
 
+_JOBS = click.option(
+    "--jobs",
+    type=click.IntRange(min=1),
+    default=1,
+    show_default=True,
+    help="Worker processes, one scene each (records do not depend on it).",
+)
+
+
+def _count(data: Path, split: str, limit: int | None) -> tuple[Any, int]:
+    _, ds = _load(data)
+    n = len(ds.test if split == "test" else ds.train if split == "train" else ds.demos)
+    return ds, min(n, limit or n)
+
+
 @sim.command("replay")
 @_DATA
 @_SPLIT
 @_LIMIT
+@_JOBS
 @_JSON
-def replay_cmd(data: Path, split: str, limit: int | None, json_path: Path | None) -> None:
+def replay_cmd(
+    data: Path, split: str, limit: int | None, jobs: int, json_path: Path | None
+) -> None:
     """Track the demonstrations' recorded trajectories through the controller in MuJoCo.
 
     The check that the scene and the task definitions fit the demonstrations.
     """
     _need_mujoco()
-    from ngf_rt.sim.evaluate import replay_demos, summarise
+    from ngf_rt.sim.evaluate import evaluate_files, summarise
 
-    robot, ds = _load(data)
-    n = len(ds.test if split == "test" else ds.train if split == "train" else ds.demos)
-    bar = _progress(min(n, limit or n), f"replay {ds.task}")
-    results = replay_demos(
-        ds, split=split, robot=robot, limit=limit, on_episode=lambda r: bar.update()
+    ds, n = _count(data, split, limit)
+    bar = _progress(n, f"replay {ds.task}")
+    t0 = time.perf_counter()
+    results = evaluate_files(
+        data, None, split=split, limit=limit, jobs=jobs, on_scene=lambda rs: bar.update()
     )
+    wall = time.perf_counter() - t0
     bar.close()
     _table(results)
     click.echo(f"replay {ds.task}: {summarise(results).row()}")
+    _rate(results, wall, jobs)
     _write_json(json_path, results, {"command": "replay", "data": str(data), "task": ds.task})
+
+
+def _rate(results: Sequence[Any], wall: float, jobs: int) -> None:
+    sim_s = sum(r.seconds for r in results)
+    ep_wall = sum(r.wall_seconds for r in results)
+    click.echo(
+        f"{len(results)} episodes in {wall:.1f} s ({jobs} process{'es' if jobs > 1 else ''}): "
+        f"{60 * len(results) / wall:.1f} episodes/min; {sim_s / ep_wall:.2f} simulated s per "
+        "wall s per episode (controller + MuJoCo)"
+    )
 
 
 @sim.command("eval")
@@ -125,7 +156,23 @@ def replay_cmd(data: Path, split: str, limit: int | None, json_path: Path | None
     show_default=True,
     help="The policy every tick, or at its own dt with interpolation.",
 )
+@click.option(
+    "--move-object",
+    nargs=2,
+    type=float,
+    metavar="DX DY",
+    help="Reactivity: move the object by (DX, DY) m during the first attempt ...",
+)
+@click.option(
+    "--at",
+    "move_at",
+    type=click.FloatRange(min=0.0),
+    default=1.0,
+    show_default=True,
+    help="... at this time (s); the features follow at once.",
+)
 @_LIMIT
+@_JOBS
 @_JSON
 def eval_cmd(
     policy: Path,
@@ -133,39 +180,72 @@ def eval_cmd(
     split: str,
     attempts: int,
     integration: str,
+    move_object: tuple[float, float] | None,
+    move_at: float,
     limit: int | None,
+    jobs: int,
     json_path: Path | None,
 ) -> None:
-    """Run POLICY in closed loop on the data set's scenes (first and second attempt)."""
+    """Run POLICY in closed loop on the data set's scenes (first and second attempt).
+
+    For a tray data set the table of the paper's Table 1 follows: per test yaw, S (success at
+    the first attempt), F (after a failure) or U (unsuccessful).
+    """
     _need_mujoco()
+    import math
+
     import ngf_rt
-    from ngf_rt.sim.evaluate import evaluate_policy, summarise
+    from ngf_rt.sim.episode import Perturbation
+    from ngf_rt.sim.evaluate import evaluate_files, summarise, tray_table
 
     robot, ds = _load(data)
     try:
         pol = ngf_rt.Policy.load(policy, urdf=robot)
     except ValueError as e:
         raise click.ClickException(f"{policy}: {e}") from e
-    n = len(ds.test if split == "test" else ds.train if split == "train" else ds.demos)
-    bar = _progress(min(n, limit or n), f"eval {ds.task}")
-    results = evaluate_policy(
-        pol,
-        ds,
+    perturbation = (
+        Perturbation(move_at, (move_object[0], move_object[1], 0.0)) if move_object else None
+    )
+    ds, n = _count(data, split, limit)
+    bar = _progress(n, f"eval {ds.task}")
+    t0 = time.perf_counter()
+    results = evaluate_files(
+        data,
+        policy,
         split=split,
         attempts=attempts,
         integration=integration,
-        robot=robot,
         limit=limit,
-        on_episode=lambda r: bar.update() if r.attempt == 1 else None,
+        jobs=jobs,
+        perturbation=perturbation,
+        on_scene=lambda rs: bar.update(),
     )
+    wall = time.perf_counter() - t0
     bar.close()
     _table(results)
     click.echo(f"eval {pol.kind} on {ds.task}: {summarise(results).row()}")
-    _write_json(
-        json_path,
-        results,
-        {"command": "eval", "policy": str(policy), "data": str(data), "task": ds.task},
-    )
+    _rate(results, wall, jobs)
+    extra: dict[str, Any] = {
+        "command": "eval",
+        "policy": str(policy),
+        "data": str(data),
+        "task": ds.task,
+        "attempts": attempts,
+        "integration": integration,
+    }
+    if perturbation is not None:
+        extra["move_object"] = {"offset": list(perturbation.offset), "at": move_at}
+    if ds.task == "tray":
+        from ngf_rt.demos.scenes import matrix_from_pose7
+
+        yaws = {
+            d.name: math.degrees(math.atan2(*matrix_from_pose7(d.features[:7])[[1, 0], 0]))
+            for d in ds.demos
+        }
+        table = tray_table(results, yaws)
+        click.echo("tray yaw (deg): " + "  ".join(f"{y:g}:{c}" for y, c in table.items()))
+        extra["tray_table"] = {f"{y:g}": c for y, c in table.items()}
+    _write_json(json_path, results, extra)
 
 
 @sim.command("render")

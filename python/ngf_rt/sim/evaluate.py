@@ -31,6 +31,7 @@ from ngf_rt.sim.scene import SimScene, build_scene
 
 __all__ = [
     "Summary",
+    "evaluate_files",
     "evaluate_policy",
     "record_episode",
     "render_episode",
@@ -127,6 +128,81 @@ def evaluate_policy(
             # the object stays where this attempt left it; the robot goes home
             p = retarget(ds.task, p, scene.object_pose())
     return out
+
+
+def evaluate_files(
+    data: str | Path,
+    policy: str | Path | None = None,
+    *,
+    split: str = "test",
+    attempts: int = 2,
+    integration: str = "control_period",
+    limit: int | None = None,
+    jobs: int = 1,
+    perturbation: Perturbation | None = None,
+    on_scene: Callable[[list[EpisodeResult]], None] | None = None,
+) -> list[EpisodeResult]:
+    """`evaluate_policy` (or `replay_demos` without a policy) from files, one scene per task
+    over `jobs` worker processes (MuJoCo and the controller are single-threaded; each scene
+    is independent and deterministic, so the records equal a one-process run's, in the same
+    order). `on_scene` gets each scene's records as it finishes."""
+    from ngf_rt.demos import load_demos
+
+    robot = ngf_rt.Robot(ngf_rt.default_urdf())
+    ds = load_demos(data, robot=robot)
+    names = [d.name for d in _demos(ds, split, limit)]
+    tasks = [
+        (str(data), None if policy is None else str(policy), n, attempts, integration, perturbation)
+        for n in names
+    ]
+    out: list[EpisodeResult] = []
+    if jobs <= 1:
+        for t in tasks:
+            rs = _scene_worker(t)
+            out += rs
+            if on_scene is not None:
+                on_scene(rs)
+        return out
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as pool:
+        for rs in pool.map(_scene_worker, tasks):
+            out += rs
+            if on_scene is not None:
+                on_scene(rs)
+    return out
+
+
+_WORKER_CACHE: dict[tuple[str, str | None], tuple[Any, Any, Any]] = {}
+
+
+def _scene_worker(
+    task: tuple[str, str | None, str, int, str, Perturbation | None],
+) -> list[EpisodeResult]:
+    """One scene's episodes in a worker (robot, data and policy loaded once per process)."""
+    from ngf_rt.demos import load_demos
+
+    data, policy_path, name, attempts, integration, perturbation = task
+    key = (data, policy_path)
+    if key not in _WORKER_CACHE:
+        robot = ngf_rt.Robot(ngf_rt.default_urdf())
+        ds = load_demos(data, robot=robot)
+        pol = None if policy_path is None else ngf_rt.Policy.load(policy_path, urdf=robot)
+        _WORKER_CACHE[key] = (robot, ds, pol)
+    robot, ds, pol = _WORKER_CACHE[key]
+    one = DemoSet(ds.task, ds.dt, ds.joint_names, ds.feature_names, ds.urdf_sha256, [ds[name]])
+    if pol is None:
+        return replay_demos(one, split="all", robot=robot)
+    return evaluate_policy(
+        pol,
+        one,
+        split="all",
+        attempts=attempts,
+        integration=integration,
+        robot=robot,
+        perturbation=perturbation,
+    )
 
 
 @dataclass

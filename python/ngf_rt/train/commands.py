@@ -609,6 +609,12 @@ def eval_command(
     help="Rust engine worker threads per run (default: every core with --jobs 1, else 1).",
 )
 @click.option(
+    "--sim",
+    is_flag=True,
+    help="Also run each exported ngf / rmp / nn policy in MuJoCo (ngf_rt.sim, first and second "
+    "attempt on the test scenes): OUT/sim.csv, sim_summary.md, sim_success.png.",
+)
+@click.option(
     "-o",
     "--out",
     type=click.Path(file_okay=False, path_type=Path),
@@ -630,6 +636,7 @@ def study_command(
     dtype: str,
     engine: str | None,
     threads: int | None,
+    sim: bool,
     out: Path | None,
 ) -> None:
     """Sample-efficiency study: test Delta per policy and number of demonstrations.
@@ -741,8 +748,40 @@ def study_command(
     )
     click.echo(paths["md"].read_text())
     click.echo(f"-> {paths['csv']}, {paths['md']}, {paths['png']}")
+    if sim:
+        _study_sim(rows, out, data, policies, sizes, jobs or 1)
     if failed is not None:
         raise click.ClickException(str(failed))
+
+
+def _study_sim(
+    rows: Sequence[Any],
+    out: Path,
+    data: Path,
+    policies: Sequence[str],
+    sizes: Sequence[int],
+    jobs: int,
+) -> None:
+    """`ngf study --sim`: closed-loop rates of the study's runtime policies (study_sim.py)."""
+    try:
+        import mujoco  # noqa: F401
+    except ImportError as e:
+        raise click.ClickException("--sim needs MuJoCo: pip install 'ngf_rt[sim]'") from e
+    from ngf_rt.train.study_sim import evaluate_study, write_sim_summary
+
+    def said(r: Any) -> None:
+        click.echo(
+            f"  sim {r.policy:<5} N={r.demos:>3} seed {r.seed}: success {100 * r.first_attempt:.0f}"
+            f" % / {100 * r.after_second:.0f} % (1st / within 2), safe {100 * r.safe:.0f} %"
+        )
+
+    sim_rows = evaluate_study(rows, out, data, jobs=jobs, on_row=said)
+    if not sim_rows:
+        click.echo("--sim: no ngf / rmp / nn policy file to run (lstm and ndp are torch-only)")
+        return
+    paths = write_sim_summary(sim_rows, out, policies=policies, sizes=sizes)
+    click.echo(paths["md"].read_text())
+    click.echo(f"-> {paths['md']}, {paths['png']}")
 
 
 def register(group: click.Group) -> None:
