@@ -270,8 +270,10 @@ def render_episode(
     out = Path(out)
     renderer = mujoco.Renderer(scene.model, height, width)
     cam = mujoco.MjvCamera()
-    cam.lookat[:] = (0.55, 0.0, 0.2)
-    cam.distance, cam.azimuth, cam.elevation = 1.7, 150.0, -25.0
+    # between the robot's shoulder and the object's start, from the front-left
+    target = scene.object_pose()[:3, 3] if scene.object_body >= 0 else np.array([0.55, 0, 0])
+    cam.lookat[:] = 0.6 * target + 0.4 * np.array([0.0, 0.0, 0.6])
+    cam.distance, cam.azimuth, cam.elevation = 1.25, 215.0, -18.0
     images = []
     d = mujoco.MjData(scene.model)
     for qpos in frames:
