@@ -270,6 +270,94 @@ unsafe fn outer_accumulate_avx512(
     outer_accumulate_generic(g_t, outputs, x, active, d)
 }
 
+/// `sum_k x[k]` over 32 fixed lanes (four 8-lane vectors), then a fixed reduction tree: the
+/// floor benchmark's pass over a network's weights (every weight read once).
+#[inline(always)]
+fn sum_generic(x: &[f64]) -> f64 {
+    let mut acc = [0.0f64; 32];
+    let mut chunks = x.chunks_exact(32);
+    for c in &mut chunks {
+        for k in 0..32 {
+            acc[k] += c[k];
+        }
+    }
+    let mut lanes = [0.0f64; 8];
+    for k in 0..8 {
+        lanes[k] = (acc[k] + acc[k + 8]) + (acc[k + 16] + acc[k + 24]);
+    }
+    let tail: f64 = chunks.remainder().iter().sum();
+    reduce8(&lanes, tail)
+}
+
+/// [`sum_generic`] with explicit vectors: four zmm registers hold its 32 lanes.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn sum_avx512(x: &[f64]) -> f64 {
+    use std::arch::x86_64::*;
+    let full = x.len() / 32 * 32;
+    let p = x.as_ptr();
+    let mut acc = [_mm512_setzero_pd(); 4];
+    let mut c = 0;
+    while c < full {
+        for r in 0..4 {
+            // SAFETY: c + 32 <= full <= x.len().
+            acc[r] = _mm512_add_pd(acc[r], unsafe { _mm512_loadu_pd(p.add(c + 8 * r)) });
+        }
+        c += 32;
+    }
+    let mut l = [[0.0f64; 8]; 4];
+    for r in 0..4 {
+        unsafe { _mm512_storeu_pd(l[r].as_mut_ptr(), acc[r]) };
+    }
+    let mut lanes = [0.0f64; 8];
+    for k in 0..8 {
+        lanes[k] = (l[0][k] + l[1][k]) + (l[2][k] + l[3][k]);
+    }
+    reduce8(&lanes, x[full..].iter().sum())
+}
+
+/// [`sum_generic`] with explicit vectors: eight ymm registers hold its 32 lanes.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn sum_avx2(x: &[f64]) -> f64 {
+    use std::arch::x86_64::*;
+    let full = x.len() / 32 * 32;
+    let p = x.as_ptr();
+    let mut acc = [_mm256_setzero_pd(); 8];
+    let mut c = 0;
+    while c < full {
+        for r in 0..8 {
+            // SAFETY: c + 32 <= full <= x.len().
+            acc[r] = _mm256_add_pd(acc[r], unsafe { _mm256_loadu_pd(p.add(c + 4 * r)) });
+        }
+        c += 32;
+    }
+    let mut l = [0.0f64; 32];
+    for r in 0..8 {
+        unsafe { _mm256_storeu_pd(l.as_mut_ptr().add(4 * r), acc[r]) };
+    }
+    let mut lanes = [0.0f64; 8];
+    for k in 0..8 {
+        lanes[k] = (l[k] + l[k + 8]) + (l[k + 16] + l[k + 24]);
+    }
+    reduce8(&lanes, x[full..].iter().sum())
+}
+
+/// `sum_k x[k]` with the widest vectors this CPU has (the same bits on every path).
+#[inline]
+pub(crate) fn sum(x: &[f64]) -> f64 {
+    #[cfg(target_arch = "x86_64")]
+    {
+        // SAFETY: `simd()` reports only extensions this CPU has.
+        match simd() {
+            Simd::Avx512 => return unsafe { sum_avx512(x) },
+            Simd::Avx2 => return unsafe { sum_avx2(x) },
+            Simd::Portable => {}
+        }
+    }
+    sum_generic(x)
+}
+
 /// The widest vector extension of this CPU that the kernels use.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(crate) enum Simd {
@@ -414,6 +502,19 @@ mod tests {
                     assert_eq!(g3, g1);
                 }
             }
+            // the floor's sum: every variant the same bits
+            let s0 = sum_generic(&w);
+            assert_eq!(sum(&w), s0);
+            #[cfg(target_arch = "x86_64")]
+            {
+                if std::arch::is_x86_feature_detected!("avx2") {
+                    assert_eq!(unsafe { sum_avx2(&w) }, s0);
+                }
+                if std::arch::is_x86_feature_detected!("avx512f") {
+                    assert_eq!(unsafe { sum_avx512(&w) }, s0);
+                }
+            }
+            assert!((s0 - w.iter().sum::<f64>()).abs() < 1e-9);
             // and both are the plain formulas
             for o in 0..outputs {
                 let want: f64 = b[o] + (0..inputs).map(|j| w[j * outputs + o] * x[j]).sum::<f64>();

@@ -44,7 +44,7 @@ pub use kinematics::{
 };
 pub use model::{AxisKind, FrameId, JointKind, Link, Model, GRAVITY};
 pub use plant::{Plant, SimulatedPlant};
-pub use policy::{Policy, PolicyData};
+pub use policy::{Part, Policy, PolicyData};
 pub use policy_file::{PolicyFile, PolicyKind};
 pub use rnea::{gravity_torques, rnea};
 pub use rollout::{euler_step, rollout};

@@ -55,6 +55,10 @@ pub struct PolicyWork {
     pub(crate) zeros: Vec<f64>,
     pub(crate) m2: Vec<f64>,
     pub(crate) m1j1: Vec<f64>,
+    pub(crate) a2: Vec<f64>,
+    pub(crate) v: Vec<f64>,
+    pub(crate) mt: Vec<f64>,
+    pub(crate) f: Vec<f64>,
     pub(crate) stack: MemBuffer,
 }
 
@@ -93,6 +97,27 @@ pub struct PolicyData {
     pub qdd: Vec<f64>,
     /// Damping `b` of the last NGF evaluation (0 for other kinds).
     pub damping: f64,
+}
+
+/// One part of an evaluation, in the order they run (see [`Policy::run_part`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Part {
+    /// The task map: the palm's kinematics and point Jacobian; x1, J1, Jd1 qd, xd1.
+    Kinematics,
+    /// Network `slot` ([`Policy::network_names`] order): its input and forward pass.
+    Network(usize),
+    /// NGF: the potential `g = d |h_task|_e / d x1` (a backward pass through h_task).
+    Potential,
+    /// The metrics M1, M2 from their raw outputs; the task forces M1 v, M1 vf; a2.
+    Metrics,
+    /// `Mt` and the two right-hand sides `ft`, `ft_f`.
+    Pullback,
+    /// The Cholesky factorisation of `Mt`.
+    Factorise,
+    /// The two solves `Mt^-1 [ft | ft_f]`.
+    Solve,
+    /// The acceleration from the solutions (NGF: energisation, potential, damping).
+    Energise,
 }
 
 /// Network slots in [`PolicyTape::nets`], in this order per kind.
@@ -174,6 +199,63 @@ impl Policy {
         &self.model
     }
 
+    /// The kind's networks, in slot order (the tape's and [`Part::Network`]'s).
+    pub fn network_names(&self) -> &'static [&'static str] {
+        self.net_names()
+    }
+
+    /// The floor of a step's memory traffic, for benchmarks: one pass that reads every
+    /// weight and bias of the policy's networks once, summed with the kernels' SIMD width.
+    pub fn weights_sum(&self) -> f64 {
+        let mut s = 0.0;
+        for slot in 0..self.net_names().len() {
+            for l in &self.net(slot).layers {
+                s += crate::kernels::sum(&l.w_t) + crate::kernels::sum(&l.bias);
+            }
+        }
+        s
+    }
+
+    /// Runs one part of an evaluation on the buffers that a [`Policy::acceleration`] with
+    /// the same inputs filled (each part reads what the parts before it wrote, and running
+    /// it again gives the same result): what benchmarks of a step's parts time. Parts a
+    /// kind does not have do nothing. Allocation-free.
+    pub fn run_part(
+        &self,
+        d: &mut PolicyData,
+        part: Part,
+        q: &[f64],
+        qd: &[f64],
+        p: &[f64],
+    ) -> Result<(), EvalError> {
+        check_len("q", q, self.n)?;
+        check_len("qd", qd, self.n)?;
+        check_len("p", p, self.np)?;
+        let (w, t) = (&mut d.work, &mut d.tape);
+        if self.file.kind == PolicyKind::Nn {
+            match part {
+                Part::Network(0) => self.nn(w, t, &mut d.qdd, q, qd, p),
+                Part::Energise => d.qdd.copy_from_slice(t.nets[0].output()),
+                _ => {}
+            }
+            return Ok(());
+        }
+        match part {
+            Part::Kinematics => self.task_space(w, t, q, qd)?,
+            Part::Network(slot) if slot < self.net_names().len() => {
+                self.network(slot, w, t, q, qd, p)
+            }
+            Part::Network(_) => {}
+            Part::Potential => self.potential(w, t),
+            Part::Metrics => self.metrics(w, t, qd),
+            Part::Pullback => self.pullback(w, t),
+            Part::Factorise => self.factorise(w, t)?,
+            Part::Solve => self.solve(w, t),
+            Part::Energise => self.energise(t, &mut d.qdd, qd),
+        }
+        Ok(())
+    }
+
     pub(crate) fn net_names(&self) -> &'static [&'static str] {
         match self.file.kind {
             PolicyKind::Ngf => &NGF_NETS,
@@ -217,6 +299,10 @@ impl Policy {
             zeros: vec![0.0; widest],
             m2: vec![0.0; n * n],
             m1j1: vec![0.0; d1 * n],
+            a2: vec![0.0; n],
+            v: vec![0.0; d1],
+            mt: vec![0.0; n * n],
+            f: vec![0.0; 2 * n],
             stack: MemBuffer::new(req),
         }
     }
@@ -358,59 +444,97 @@ impl Policy {
         qd: &[f64],
         p: &[f64],
     ) -> Result<(), EvalError> {
+        self.task_space(w, t, q, qd)?;
+        for slot in 0..self.net_names().len() {
+            self.network(slot, w, t, q, qd, p);
+        }
+        self.potential(w, t);
+        self.metrics(w, t, qd);
+        self.pullback(w, t);
+        self.factorise(w, t)?;
+        self.solve(w, t);
+        self.energise(t, qdd, qd);
+        Ok(())
+    }
+
+    /// Part: network `slot`'s input and forward pass.
+    fn network(
+        &self,
+        slot: usize,
+        w: &mut PolicyWork,
+        t: &mut PolicyTape,
+        q: &[f64],
+        qd: &[f64],
+        p: &[f64],
+    ) {
+        let ngf = self.file.kind == PolicyKind::Ngf;
+        let u: &[f64] = match (slot, ngf) {
+            (0, true) => {
+                concat2(&mut w.u_task, &w.x1, p);
+                &w.u_task
+            }
+            (1, true) => {
+                concat2(&mut w.u_config, q, p);
+                &w.u_config
+            }
+            (0, false) | (2, _) => {
+                concat3(&mut w.u_task_vel, &w.x1, &t.xd1, p);
+                &w.u_task_vel
+            }
+            _ => {
+                concat3(&mut w.u_config_vel, q, qd, p);
+                &w.u_config_vel
+            }
+        };
+        self.net(slot)
+            .forward_record(u, &mut t.nets[slot], &mut w.active);
+    }
+
+    /// Part (NGF): the potential's task acceleration `g + Jd1 qd`, `g = d |h_task|_e / d x1`,
+    /// into `t.grad`.
+    fn potential(&self, w: &mut PolicyWork, t: &mut PolicyTape) {
+        if self.file.kind != PolicyKind::Ngf {
+            return;
+        }
+        self.net(0)
+            .norm_gradient_record(&mut t.nets[0], &mut w.active, &w.zeros, 0, &mut t.grad);
+        for r in 0..self.d1 {
+            t.grad[r] += t.jd1[r];
+        }
+    }
+
+    /// Part: M1, M2 from the metric networks, the task-space forces `w = M1 v`, `wf = M1 vf`
+    /// and the configuration-space acceleration `a2`.
+    fn metrics(&self, w: &mut PolicyWork, t: &mut PolicyTape, qd: &[f64]) {
         let (n, d1) = (self.n, self.d1);
         let ngf = self.file.kind == PolicyKind::Ngf;
-        self.task_space(w, t, q, qd)?;
-        concat3(&mut w.u_task_vel, &w.x1, &t.xd1, p);
-        concat3(&mut w.u_config_vel, q, qd, p);
-
-        // Task-space term (w = M1 (pi1 + Jd1 qd)) and, for NGF, the potential (wf).
-        self.net(2)
-            .forward_record(&w.u_task_vel, &mut t.nets[2], &mut w.active);
         metric_from_raw(t.nets[2].output(), d1, &mut t.l1, &mut t.m1);
+        metric_from_raw(t.nets[3].output(), n, &mut t.l2, &mut w.m2);
         if ngf {
-            concat2(&mut w.u_task, &w.x1, p);
-            let net = self.net(0);
-            net.forward_record(&w.u_task, &mut t.nets[0], &mut w.active);
-            net.norm_gradient_record(&mut t.nets[0], &mut w.active, &w.zeros, 0, &mut t.grad);
             let speed2 = dot(&t.xd1, &t.xd1);
             for r in 0..d1 {
-                t.wf[r] = t.grad[r] + t.jd1[r];
-                t.grad[r] = t.nets[0].output()[r] * speed2 + t.jd1[r];
+                w.v[r] = t.nets[0].output()[r] * speed2 + t.jd1[r];
             }
+            let qq = dot(qd, qd);
+            w.a2.iter_mut()
+                .zip(t.nets[1].output())
+                .for_each(|(a, h)| *a = h * qq);
+            matvec(&t.m1, d1, &w.v, &mut t.w);
+            matvec(&t.m1, d1, &t.grad, &mut t.wf);
         } else {
-            self.net(0)
-                .forward_record(&w.u_task_vel, &mut t.nets[0], &mut w.active);
             for r in 0..d1 {
                 t.grad[r] = t.nets[0].output()[r] + t.jd1[r];
             }
+            w.a2.copy_from_slice(t.nets[1].output());
+            matvec(&t.m1, d1, &t.grad, &mut t.w);
         }
-        matvec(&t.m1, d1, &t.grad, &mut t.w);
-        if ngf {
-            t.grad.copy_from_slice(&t.wf);
-            matvec(&t.m1, d1, &t.grad, &mut t.wf);
-        }
+    }
 
-        // Configuration-space term: ft2 = M2 pi2 (or M2 a2 for RMP); J2 = I, Jd2 qd = 0.
-        self.net(3)
-            .forward_record(&w.u_config_vel, &mut t.nets[3], &mut w.active);
-        metric_from_raw(t.nets[3].output(), n, &mut t.l2, &mut w.m2);
-        if ngf {
-            concat2(&mut w.u_config, q, p);
-            self.net(1)
-                .forward_record(&w.u_config, &mut t.nets[1], &mut w.active);
-            let speed2 = dot(qd, qd);
-            qdd.iter_mut()
-                .zip(t.nets[1].output())
-                .for_each(|(a, h)| *a = h * speed2);
-        } else {
-            self.net(1)
-                .forward_record(&w.u_config_vel, &mut t.nets[1], &mut w.active);
-            qdd.copy_from_slice(t.nets[1].output());
-        }
-        let accel2 = &*qdd;
-
-        // Pullback: Mt = c * J1^T M1 J1 + M2 (c = 2 for NGF: Mt_f = Mt_1), ft = J1^T w + M2 a2.
+    /// Part: the pullback `Mt = c J1^T M1 J1 + M2` (c = 2 for NGF: Mt_f = Mt_1) and the
+    /// right-hand sides `ft = J1^T w + M2 a2`, `ft_f = J1^T wf`.
+    fn pullback(&self, w: &mut PolicyWork, t: &mut PolicyTape) {
+        let (n, d1) = (self.n, self.d1);
+        let ngf = self.file.kind == PolicyKind::Ngf;
         // J1 is sparse (palm rows touch the arm, eigenspace rows the hand), so Mt is built
         // from rows of A = M1 J1 weighted by the non-zero entries of J1.
         for r in 0..d1 {
@@ -424,56 +548,65 @@ impl Policy {
             }
         }
         let scale = if ngf { 2.0 } else { 1.0 };
-        t.mt.copy_from_slice(&w.m2);
+        w.mt.copy_from_slice(&w.m2);
         for r in 0..d1 {
             let a = &w.m1j1[r * n..(r + 1) * n];
             for i in 0..n {
                 let jri = t.j1[r * n + i];
                 if jri != 0.0 {
                     let c = scale * jri;
-                    for (mt, &av) in t.mt[i * n..(i + 1) * n].iter_mut().zip(a) {
+                    for (mt, &av) in w.mt[i * n..(i + 1) * n].iter_mut().zip(a) {
                         *mt += c * av;
                     }
                 }
             }
         }
         for i in 0..n {
-            let mut ft = dot(&w.m2[i * n..(i + 1) * n], accel2);
+            let mut ft = dot(&w.m2[i * n..(i + 1) * n], &w.a2);
             let mut ftf = 0.0;
             for r in 0..d1 {
                 ft += t.j1[r * n + i] * t.w[r];
                 ftf += t.j1[r * n + i] * t.wf[r];
             }
-            t.rhs[i] = ft;
-            t.rhs[n + i] = if ngf { ftf } else { 0.0 };
+            w.f[i] = ft;
+            w.f[n + i] = if ngf { ftf } else { 0.0 };
         }
+    }
 
-        // One factorisation, two solves.
+    /// Part: the Cholesky factor of `Mt` into `t.mt`.
+    fn factorise(&self, w: &mut PolicyWork, t: &mut PolicyTape) -> Result<(), EvalError> {
+        let n = self.n;
+        t.mt.copy_from_slice(&w.mt);
         // Mt is symmetric, so its row-major buffer is also its column-major one.
         let stack = MemStack::new(&mut w.stack);
-        let mut mt = MatMut::from_column_major_slice_mut(&mut t.mt, n, n);
-        llt::factor::cholesky_in_place(
-            mt.as_mut(),
-            Default::default(),
-            Par::Seq,
-            stack,
-            Default::default(),
-        )
-        .map_err(|llt::factor::LltError::NonPositivePivot { index }| {
-            EvalError::NotPositiveDefinite(index)
-        })?;
-        let rhs = MatMut::from_column_major_slice_mut(&mut t.rhs, n, 2);
-        llt::solve::solve_in_place(mt.as_ref(), rhs, Par::Seq, stack);
+        let mt = MatMut::from_column_major_slice_mut(&mut t.mt, n, n);
+        llt::factor::cholesky_in_place(mt, Default::default(), Par::Seq, stack, Default::default())
+            .map_err(|llt::factor::LltError::NonPositivePivot { index }| {
+                EvalError::NotPositiveDefinite(index)
+            })?;
+        Ok(())
+    }
 
-        if !ngf {
+    /// Part: the two solutions `[Mt^-1 ft | Mt^-1 ft_f]` into `t.rhs`.
+    fn solve(&self, w: &mut PolicyWork, t: &mut PolicyTape) {
+        let n = self.n;
+        t.rhs.copy_from_slice(&w.f);
+        let stack = MemStack::new(&mut w.stack);
+        let l = faer::MatRef::from_column_major_slice(&t.mt, n, n);
+        let rhs = MatMut::from_column_major_slice_mut(&mut t.rhs, n, 2);
+        llt::solve::solve_in_place(l, rhs, Par::Seq, stack);
+    }
+
+    /// Part: the acceleration from the solutions (NGF: energised, plus potential and damping).
+    fn energise(&self, t: &mut PolicyTape, qdd: &mut [f64], qd: &[f64]) {
+        let n = self.n;
+        if self.file.kind != PolicyKind::Ngf {
             for i in 0..n {
                 qdd[i] = -t.rhs[i];
             }
-            return Ok(());
+            return;
         }
         // Energize (Euclidean energy qd^T qd / 2), then potential and damping.
-        self.net(4)
-            .forward_record(&w.u_config_vel, &mut t.nets[4], &mut w.active);
         let b = softplus(t.nets[4].output()[0]);
         t.damping = b;
         let qq = dot(qd, qd);
@@ -486,7 +619,6 @@ impl Policy {
             let a_geo = t.rhs[i] - qd[i] * proj;
             qdd[i] = -a_geo - t.rhs[n + i] - b * qd[i];
         }
-        Ok(())
     }
 }
 
