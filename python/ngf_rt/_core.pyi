@@ -1,6 +1,6 @@
 """Type stubs for the compiled module `ngf_rt._core` (Rust, PyO3). See the docstrings there."""
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from os import PathLike
 from typing import Any
 
@@ -144,4 +144,7 @@ def run_loop(
     integration: str = "control_period",
     q0: _Vec | None = None,
     p: _Vec | None = None,
+    kp: _Vec | None = None,
+    kd: _Vec | None = None,
+    drive: Mapping[str, _Vec] | None = None,
 ) -> dict[str, Any]: ...

@@ -13,6 +13,7 @@ import click
 import numpy as np
 
 import ngf_rt
+from ngf_rt._cli_options import ROBOT_OPTION, load_data_for, profile_option_value
 from ngf_rt.sim.commands import register as _register_sim
 from ngf_rt.train.commands import register as _register_training
 
@@ -30,9 +31,18 @@ def robot() -> None:
 
 @robot.command("info")
 @click.argument("urdf", type=click.Path(path_type=Path), required=False)
-def robot_info(urdf: Path | None) -> None:
-    """Joints, limits and named frames of URDF (default: the bundled kuka_allegro)."""
-    r = ngf_rt.Robot(urdf or ngf_rt.default_urdf())
+@ROBOT_OPTION
+def robot_info(urdf: Path | None, robot_profile: str | None) -> None:
+    """Joints, limits and named frames of URDF, or of the --robot profile's robot (default:
+    the bundled kuka_allegro)."""
+    if urdf is not None and robot_profile is not None:
+        raise click.UsageError("give a URDF or --robot, not both")
+    if urdf is None:
+        profile = profile_option_value(robot_profile)
+        click.echo(profile.describe())
+        r = profile.robot
+    else:
+        r = ngf_rt.Robot(urdf)
     click.echo(f"{r.name}: {r.dof} actuated joints, {len(r.frame_names)} frames")
     lim, vel, eff = r.position_limits, r.velocity_limits, r.effort_limits
     click.echo(f"{'joint':<16}{'lower':>10}{'upper':>10}{'vel':>8}{'effort':>8}")
@@ -137,19 +147,44 @@ def quickstart(
     show_default=True,
 )
 @click.option("--unthrottled", is_flag=True, help="No sleeping: as fast as possible.")
-def loop_cmd(policy: Path | None, seconds: float, integration: str, unthrottled: bool) -> None:
+@ROBOT_OPTION
+def loop_cmd(
+    policy: Path | None,
+    seconds: float,
+    integration: str,
+    unthrottled: bool,
+    robot_profile: str | None,
+) -> None:
     """Run the 1 kHz controller against the simulated plant and report its timing.
 
     POLICY is a policy file; without one, an untrained (random-weight) NGF of the paper's size
-    is exported to a temporary file first (needs torch).
+    is exported to a temporary file first (needs torch; the bundled robot only). With --robot,
+    the profile's gains, drive model and home posture are used.
     """
     import tempfile
 
+    profile = profile_option_value(robot_profile)
+    if policy is None and robot_profile is not None:
+        raise click.UsageError("with --robot, give the POLICY file to run")
     with tempfile.TemporaryDirectory() as tmp:
         path = policy if policy is not None else _untrained_ngf(Path(tmp) / "untrained.safetensors")
-        pol = ngf_rt.Policy.load(path)
-        click.echo(f"policy {path} ({pol.kind}), {seconds:g} s at 1 kHz, {integration}")
-        stats = ngf_rt.run_loop(pol, seconds, realtime=not unthrottled, integration=integration)
+        try:
+            pol = ngf_rt.Policy.load(path, urdf=profile.robot)
+        except ValueError as e:
+            raise click.ClickException(f"{path}: {e}") from None
+        click.echo(
+            f"policy {path} ({pol.kind}) on {profile.name}, {seconds:g} s at 1 kHz, {integration}"
+        )
+        stats = ngf_rt.run_loop(
+            pol,
+            seconds,
+            realtime=not unthrottled,
+            integration=integration,
+            q0=profile.home,
+            kp=profile.kp,
+            kd=profile.kd,
+            drive=profile.drive,
+        )
     click.echo(stats["report"])
 
 
@@ -187,8 +222,14 @@ def demos() -> None:
 )
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
 @click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), required=True)
+@ROBOT_OPTION
 def demos_generate(
-    task: str, n_train: int | None, n_test: int | None, seed: int, output: Path
+    task: str,
+    n_train: int | None,
+    n_test: int | None,
+    seed: int,
+    output: Path,
+    robot_profile: str | None,
 ) -> None:
     """Generate a demonstration set with the synthetic expert and write it (HDF5).
 
@@ -197,6 +238,14 @@ def demos_generate(
     from tqdm import tqdm
 
     from ngf_rt.demos import generate, save_demos
+
+    profile = profile_option_value(robot_profile)
+    if profile.urdf_sha256 != ngf_rt.Robot(ngf_rt.default_urdf()).urdf_sha256:
+        raise click.ClickException(
+            f"the synthetic expert plans for the bundled kuka_allegro only (its grasps are "
+            f"poses of the Allegro's palm and finger postures), not {profile.name!r}: record "
+            f"demonstrations of {profile.name} and import them with `ngf demos import --robot`"
+        )
 
     d_train, d_test = _DEMO_SIZES[task]
     n_train = d_train if n_train is None else n_train
@@ -207,6 +256,7 @@ def demos_generate(
     with tqdm(total=n_train + n_test, desc=f"{task} demonstrations", unit="demo") as bar:
         s = generate(task, n_train, n_test, seed, progress=bar.update)
     elapsed = time.perf_counter() - t0
+    s.source["robot"] = profile.name
     save_demos(output, s)
     rejected = s.source.get("rejected", {})
     extra = ", ".join(f"{k} {v}" for k, v in rejected.items())
@@ -219,14 +269,23 @@ def demos_generate(
 
 @demos.command("info")
 @click.argument("file", type=click.Path(exists=True, dir_okay=False, path_type=Path))
-def demos_info(file: Path) -> None:
-    """Summarise a demonstration file (it is validated first)."""
+@ROBOT_OPTION
+def demos_info(file: Path, robot_profile: str | None) -> None:
+    """Summarise a demonstration file (it is validated first, against the --robot profile's
+    robot when given)."""
     import json
 
     from ngf_rt.demos import load_demos
 
-    s = load_demos(file)
-    robot = ngf_rt.Robot(ngf_rt.default_urdf())
+    profile = profile_option_value(robot_profile)
+    if robot_profile is not None:
+        s = load_data_for(file, profile)
+    else:
+        try:
+            s = load_demos(file)
+        except ValueError as e:
+            raise click.ClickException(f"{file}: {e}") from None
+    robot = profile.robot
     steps = np.array([d.steps for d in s.demos])
     same = s.urdf_sha256 == robot.urdf_sha256 and s.joint_names == list(robot.joint_names)
     click.echo(f"{file}: ngf_rt.demos v1, task {s.task!r}, dt {s.dt:.6g} s")
@@ -238,9 +297,10 @@ def demos_info(file: Path) -> None:
     click.echo(
         f"joints: {len(s.joint_names)}; robot: "
         + (
-            "the bundled kuka_allegro"
+            f"{profile.name}"
             if same
-            else f"not the bundled one (urdf_sha256 {s.urdf_sha256[:12]}...)"
+            else f"{s.source.get('robot', 'another robot')} (urdf_sha256 "
+            f"{s.urdf_sha256[:12]}...), not {profile.name}"
         )
     )
     feats = np.stack([d.features for d in s.demos])
@@ -256,18 +316,28 @@ def demos_info(file: Path) -> None:
 @click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), required=True)
 @click.option("--demo", "names", multiple=True, help="Demonstration(s) to plot (repeatable).")
 @click.option("--max", "max_demos", type=click.IntRange(min=1), default=6, show_default=True)
-def demos_plot(file: Path, output: Path, names: tuple[str, ...], max_demos: int) -> None:
+@ROBOT_OPTION
+def demos_plot(
+    file: Path, output: Path, names: tuple[str, ...], max_demos: int, robot_profile: str | None
+) -> None:
     """Plot joint trajectories and palm/fingertip paths (PNG)."""
-    from ngf_rt.demos import load_demos
     from ngf_rt.demos.plot import plot_demos
 
-    s = load_demos(file)
+    profile = profile_option_value(robot_profile)
+    s = load_data_for(file, profile)
     missing = [n for n in names if n not in {d.name for d in s.demos}]
     if missing:
         raise click.BadParameter(
             f"no demonstration named {', '.join(missing)}", param_hint="--demo"
         )
-    plot_demos(s, output, names=list(names) or None, max_demos=max_demos)
+    plot_demos(
+        s,
+        output,
+        names=list(names) or None,
+        max_demos=max_demos,
+        robot=profile.robot,
+        frames=profile.fk_frames,
+    )
     click.echo(f"wrote {output}")
 
 
@@ -276,22 +346,28 @@ def demos_plot(file: Path, output: Path, names: tuple[str, ...], max_demos: int)
 @click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), required=True)
 @click.option("--task", default=None, help="Task name (required unless the .npz stores one).")
 @click.option("--dt", type=click.FloatRange(min=0, min_open=True), default=None, help="Step (s).")
-def demos_import(source: Path, output: Path, task: str | None, dt: float | None) -> None:
-    """Import recordings (.npz, or a CSV index file) into the HDF5 format (docs/demos.md)."""
+@ROBOT_OPTION
+def demos_import(
+    source: Path, output: Path, task: str | None, dt: float | None, robot_profile: str | None
+) -> None:
+    """Import recordings (.npz, or a CSV index file) into the HDF5 format (docs/demos.md),
+    for the --robot profile's robot (default: the bundled one)."""
     from ngf_rt.demos import import_csv, import_npz, save_demos
 
+    profile = profile_option_value(robot_profile)
     try:
         if source.suffix.lower() == ".npz":
-            s = import_npz(source, task=task, dt=dt)
+            s = import_npz(source, task=task, dt=dt, robot=profile.robot)
         elif source.suffix.lower() == ".csv":
             if task is None or dt is None:
                 raise click.UsageError("CSV import needs --task and --dt")
-            s = import_csv(source, task=task, dt=dt)
+            s = import_csv(source, task=task, dt=dt, robot=profile.robot)
         else:
             raise click.UsageError(f"{source}: expected a .npz file or a .csv index file")
     except ValueError as e:
         raise click.ClickException(str(e)) from None
-    save_demos(output, s)
+    s.source["robot"] = profile.name
+    save_demos(output, s, robot=profile.robot)
     click.echo(
         f"imported {len(s)} demonstrations ({len(s.train)} train, {len(s.test)} test) into {output}"
     )

@@ -132,7 +132,13 @@ impl ControllerConfig {
         let brake_gain = kd
             .iter()
             .enumerate()
-            .map(|(i, k)| if reference && i < 7 { 10.0 * k } else { 20.0 * k })
+            .map(|(i, k)| {
+                if reference && i < 7 {
+                    10.0 * k
+                } else {
+                    20.0 * k
+                }
+            })
             .collect();
         let mut cfg = ControllerConfig {
             period: 1e-3,

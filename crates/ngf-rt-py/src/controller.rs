@@ -253,7 +253,10 @@ impl Controller {
 /// absolute deadlines (`realtime=True`: SCHED_FIFO and mlockall tried) or unthrottled.
 /// Returns the statistics (HDR-histogram percentiles, microseconds) and the printed report.
 #[pyfunction]
-#[pyo3(signature = (policy, seconds=60.0, *, realtime=true, integration="control_period", q0=None, p=None))]
+/// `kp`, `kd` override the controller's gains and `drive` (a dict of `armature`, `damping`,
+/// `friction` arrays) the plant's drive model (a robot profile's; default: the robot's).
+#[pyo3(signature = (policy, seconds=60.0, *, realtime=true, integration="control_period", q0=None, p=None, kp=None, kd=None, drive=None))]
+#[allow(clippy::too_many_arguments)]
 pub fn run_loop<'py>(
     py: Python<'py>,
     policy: &Bound<'py, Policy>,
@@ -262,6 +265,9 @@ pub fn run_loop<'py>(
     integration: &str,
     q0: Option<&Bound<'py, PyAny>>,
     p: Option<&Bound<'py, PyAny>>,
+    kp: Option<&Bound<'py, PyAny>>,
+    kd: Option<&Bound<'py, PyAny>>,
+    drive: Option<&Bound<'py, PyDict>>,
 ) -> PyResult<Bound<'py, PyDict>> {
     let pol = policy.get().policy.clone();
     let model = pol.model().clone();
@@ -272,11 +278,39 @@ pub fn run_loop<'py>(
         )));
     }
     let mut cfg = ControllerConfig::defaults(&model);
-    cfg.integration = if integration == "policy_dt" {
-        Integration::PolicyDt
-    } else {
-        Integration::ControlPeriod
+    cfg.integration = match integration {
+        "control_period" => Integration::ControlPeriod,
+        "policy_dt" => Integration::PolicyDt,
+        other => {
+            return Err(PyValueError::new_err(format!(
+                "integration must be \"control_period\" or \"policy_dt\", got {other:?}"
+            )))
+        }
     };
+    if let Some(v) = opt_vec(kp, "kp", n)? {
+        cfg.kp = v;
+    }
+    if let Some(v) = opt_vec(kd, "kd", n)? {
+        cfg.kd = v;
+    }
+    let mut plant_drive = fc::DriveModel::default_for(&model);
+    if let Some(d) = drive {
+        for (key, value) in d.iter() {
+            let key: String = key.extract()?;
+            let v = opt_vec(Some(&value), &format!("drive {key:?}"), n)?.unwrap_or_default();
+            match key.as_str() {
+                "armature" => plant_drive.armature = v,
+                "damping" => plant_drive.damping = v,
+                "friction" => plant_drive.friction = v,
+                other => {
+                    return Err(PyValueError::new_err(format!(
+                        "unknown drive key {other:?}; expected armature, damping, friction"
+                    )))
+                }
+            }
+        }
+        plant_drive.validate(n).map_err(PyValueError::new_err)?;
+    }
     let q0 = match opt_vec(q0, "q0", n)? {
         Some(v) => v,
         None => (0..n)
@@ -288,7 +322,8 @@ pub fn run_loop<'py>(
     let ticks = (seconds / cfg.period).round() as u64;
     let mut ctl = fc::Controller::new(pol, cfg).map_err(PyValueError::new_err)?;
     let stats = py.detach(|| {
-        let mut plant = SimulatedPlant::new(&model, &q0, 1e-3);
+        let mut plant = SimulatedPlant::with_drive(&model, &q0, 1e-3, plant_drive)
+            .expect("the drive model was validated");
         fc::rt::run_loop(&mut ctl, &mut plant, &p, ticks, realtime)
     });
     let d = PyDict::new(py);

@@ -64,6 +64,7 @@ def plot_demos(
     names: Sequence[str] | None = None,
     max_demos: int = 6,
     robot: Any = None,
+    frames: Sequence[str] | None = None,
 ) -> Path:
     """Write a PNG: the first selected demonstration's arm and hand joints over time (with
     the position limits dashed), and the palm paths of up to `max_demos` demonstrations
@@ -114,7 +115,7 @@ def plot_demos(
     ax_hand.set_title("hand: index (blue), middle (green), ring (orange), thumb (red)")
     ax_hand.grid(alpha=0.3)
 
-    frames = ["palm", *_TIPS]
+    frames = list(frames) if frames is not None else ["palm", *_TIPS]  # the palm first
     shapes, obstacles = scene_geometry(demos.task, matrix_from_pose7(first.object_pose))
     fn = list(demos.feature_names)
     target = first.features[fn.index("palm_target_x") :][:3] if "palm_target_x" in fn else None
@@ -131,7 +132,9 @@ def plot_demos(
         ax_top.scatter(start[0], start[1], color="tab:green", s=20, zorder=3)
         ax_side.scatter(*_radial(start), color="tab:green", s=20, zorder=3)
         if k == 0:
-            for i, c in enumerate(colors.values()):
+            tip_colors = list(colors.values())
+            for i in range(len(frames) - 1):
+                c = tip_colors[i % len(tip_colors)]
                 ax3.plot(*pos[:, i + 1].T, lw=0.8, color=c, alpha=0.8)
                 ax_side.plot(
                     np.hypot(pos[:, i + 1, 0], pos[:, i + 1, 1]),

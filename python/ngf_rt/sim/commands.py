@@ -15,6 +15,8 @@ from typing import Any
 
 import click
 
+from ngf_rt._cli_options import ROBOT_OPTION
+
 _SPLIT = click.option(
     "--split",
     type=click.Choice(["test", "train", "all"]),
@@ -44,15 +46,12 @@ def _need_mujoco() -> None:
         raise click.ClickException("the sim commands need MuJoCo: pip install 'ngf_rt[sim]'") from e
 
 
-def _load(data: Path) -> Any:
-    import ngf_rt
-    from ngf_rt.demos import load_demos
+def _load(data: Path, robot_profile: str | None) -> Any:
+    """(profile, data set) for `--robot`; data of another robot is refused."""
+    from ngf_rt._cli_options import load_data_for, profile_option_value
 
-    robot = ngf_rt.Robot(ngf_rt.default_urdf())
-    try:
-        return robot, load_demos(data, robot=robot)
-    except ValueError as e:
-        raise click.ClickException(f"{data}: {e}") from e
+    profile = profile_option_value(robot_profile)
+    return profile, load_data_for(data, profile)
 
 
 def _table(results: Sequence[Any]) -> None:
@@ -98,8 +97,8 @@ _JOBS = click.option(
 )
 
 
-def _count(data: Path, split: str, limit: int | None) -> tuple[Any, int]:
-    _, ds = _load(data)
+def _count(data: Path, split: str, limit: int | None, robot_profile: str | None) -> tuple[Any, int]:
+    _, ds = _load(data, robot_profile)
     n = len(ds.test if split == "test" else ds.train if split == "train" else ds.demos)
     return ds, min(n, limit or n)
 
@@ -110,8 +109,14 @@ def _count(data: Path, split: str, limit: int | None) -> tuple[Any, int]:
 @_LIMIT
 @_JOBS
 @_JSON
+@ROBOT_OPTION
 def replay_cmd(
-    data: Path, split: str, limit: int | None, jobs: int, json_path: Path | None
+    data: Path,
+    split: str,
+    limit: int | None,
+    jobs: int,
+    json_path: Path | None,
+    robot_profile: str | None,
 ) -> None:
     """Track the demonstrations' recorded trajectories through the controller in MuJoCo.
 
@@ -120,11 +125,17 @@ def replay_cmd(
     _need_mujoco()
     from ngf_rt.sim.evaluate import evaluate_files, summarise
 
-    ds, n = _count(data, split, limit)
+    ds, n = _count(data, split, limit, robot_profile)
     bar = _progress(n, f"replay {ds.task}")
     t0 = time.perf_counter()
     results = evaluate_files(
-        data, None, split=split, limit=limit, jobs=jobs, on_scene=lambda rs: bar.update()
+        data,
+        None,
+        split=split,
+        limit=limit,
+        jobs=jobs,
+        on_scene=lambda rs: bar.update(),
+        robot_profile=robot_profile,
     )
     wall = time.perf_counter() - t0
     bar.close()
@@ -174,6 +185,7 @@ def _rate(results: Sequence[Any], wall: float, jobs: int) -> None:
 @_LIMIT
 @_JOBS
 @_JSON
+@ROBOT_OPTION
 def eval_cmd(
     policy: Path,
     data: Path,
@@ -185,6 +197,7 @@ def eval_cmd(
     limit: int | None,
     jobs: int,
     json_path: Path | None,
+    robot_profile: str | None,
 ) -> None:
     """Run POLICY in closed loop on the data set's scenes (first and second attempt).
 
@@ -198,15 +211,18 @@ def eval_cmd(
     from ngf_rt.sim.episode import Perturbation
     from ngf_rt.sim.evaluate import evaluate_files, summarise, tray_table
 
-    robot, ds = _load(data)
+    profile, ds = _load(data, robot_profile)
     try:
-        pol = ngf_rt.Policy.load(policy, urdf=robot)
+        pol = ngf_rt.Policy.load(policy, urdf=profile.robot)
     except ValueError as e:
         raise click.ClickException(f"{policy}: {e}") from e
     perturbation = (
         Perturbation(move_at, (move_object[0], move_object[1], 0.0)) if move_object else None
     )
-    ds, n = _count(data, split, limit)
+    n = min(
+        len(ds.test if split == "test" else ds.train if split == "train" else ds.demos),
+        limit or 10**9,
+    )
     bar = _progress(n, f"eval {ds.task}")
     t0 = time.perf_counter()
     results = evaluate_files(
@@ -219,6 +235,7 @@ def eval_cmd(
         jobs=jobs,
         perturbation=perturbation,
         on_scene=lambda rs: bar.update(),
+        robot_profile=robot_profile,
     )
     wall = time.perf_counter() - t0
     bar.close()
@@ -258,8 +275,14 @@ def eval_cmd(
     help="Render this policy's episode (default: the demonstration's replay).",
 )
 @click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), required=True)
+@ROBOT_OPTION
 def render_cmd(
-    data: Path, demo_name: str | None, split: str, policy: Path | None, output: Path
+    data: Path,
+    demo_name: str | None,
+    split: str,
+    policy: Path | None,
+    output: Path,
+    robot_profile: str | None,
 ) -> None:
     """Render one episode to OUTPUT: an image strip (.png) or a video (.mp4)."""
     os.environ.setdefault("MUJOCO_GL", "egl")
@@ -272,18 +295,21 @@ def render_cmd(
 
     if output.suffix.lower() not in (".png", ".mp4"):
         raise click.ClickException(f"OUTPUT must end in .png or .mp4, not {output.suffix!r}")
-    robot, ds = _load(data)
+    profile, ds = _load(data, robot_profile)
+    robot = profile.robot
     demos = ds.demos if split == "all" else (ds.train if split == "train" else ds.test)
     try:
         d = ds[demo_name] if demo_name else demos[0]
     except (KeyError, IndexError) as e:
         raise click.ClickException(f"no demonstration {demo_name or '(empty split)'}") from e
-    scene = build_scene(robot, ds.task, matrix_from_pose7(d.features[:7]))
+    scene = build_scene(robot, ds.task, matrix_from_pose7(d.features[:7]), drive=profile.drive)
     episode: dict[str, Any] = {
         "features": d.features,
         "q0": d.q[0],
         "seconds": d.steps * ds.dt + SETTLE_SECONDS,
         "demo": d.name,
+        "kp": profile.kp,
+        "kd": profile.kd,
     }
     if policy is not None:
         episode["policy"] = ngf_rt.Policy.load(policy, urdf=robot)

@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -273,8 +273,8 @@ def run_episode(
     reference: tuple[np.ndarray, float] | None = None,
     integration: str = "control_period",
     period: float = 1e-3,
-    kp: Sequence[float] | None = None,
-    kd: Sequence[float] | None = None,
+    kp: npt.ArrayLike | None = None,
+    kd: npt.ArrayLike | None = None,
     perturbation: Perturbation | None = None,
     demo: str = "",
     attempt: int = 1,

@@ -20,6 +20,7 @@ import numpy as np
 import ngf_rt
 from ngf_rt.demos.dataset import Demo, DemoSet
 from ngf_rt.demos.scenes import matrix_from_pose7
+from ngf_rt.profile import RobotProfile, default_profile, resolve_profile
 from ngf_rt.sim.episode import (
     SETTLE_SECONDS,
     EpisodeResult,
@@ -50,8 +51,19 @@ def _demos(ds: DemoSet, split: str, limit: int | None) -> list[Demo]:
     return demos[:limit] if limit is not None else demos
 
 
-def _scene_for(ds: DemoSet, demo: Demo, robot: ngf_rt.Robot) -> SimScene:
-    return build_scene(robot, ds.task, matrix_from_pose7(demo.features[:7]))
+def _scene_for(ds: DemoSet, demo: Demo, profile: RobotProfile) -> SimScene:
+    return build_scene(
+        profile.robot, ds.task, matrix_from_pose7(demo.features[:7]), drive=profile.drive
+    )
+
+
+def _profile(profile: RobotProfile | None, robot: ngf_rt.Robot | None) -> RobotProfile:
+    """The profile to run with: the given one, else the bundled one (whose robot `robot`, if
+    given, must be)."""
+    prof = profile or default_profile()
+    if robot is not None and robot.urdf_sha256 != prof.urdf_sha256:
+        raise ValueError("robot is not the profile's robot: pass profile= for another robot")
+    return prof
 
 
 def replay_demos(
@@ -61,14 +73,16 @@ def replay_demos(
     robot: ngf_rt.Robot | None = None,
     limit: int | None = None,
     on_episode: Callable[[EpisodeResult], None] | None = None,
+    profile: RobotProfile | None = None,
 ) -> list[EpisodeResult]:
     """Each demonstration's recorded trajectory tracked through a tracking-only
     `ngf_rt.Controller` in MuJoCo: the check that the scene and the task definitions fit the
-    demonstrations (a replay that fails means the scene, the expert or a definition is wrong)."""
-    robot = robot or ngf_rt.Robot(ngf_rt.default_urdf())
+    demonstrations (a replay that fails means the scene, the expert or a definition is wrong).
+    `profile`: the robot's drive model and gains (default: the bundled robot's)."""
+    prof = _profile(profile, robot)
     out = []
     for d in _demos(ds, split, limit):
-        scene = _scene_for(ds, d, robot)
+        scene = _scene_for(ds, d, prof)
         r = run_episode(
             scene,
             features=d.features,
@@ -76,6 +90,8 @@ def replay_demos(
             seconds=d.steps * ds.dt + SETTLE_SECONDS,
             reference=(d.q, ds.dt),
             demo=d.name,
+            kp=prof.kp,
+            kd=prof.kd,
         )
         out.append(r)
         if on_episode is not None:
@@ -94,19 +110,19 @@ def evaluate_policy(
     limit: int | None = None,
     perturbation: Perturbation | None = None,
     on_episode: Callable[[EpisodeResult], None] | None = None,
+    profile: RobotProfile | None = None,
 ) -> list[EpisodeResult]:
     """The policy in closed loop on each scene of `split`: a first attempt, and up to
     `attempts - 1` more for scenes not yet solved (from home, the object where the last attempt
-    left it). One record per attempt run."""
+    left it). One record per attempt run. `profile`: the robot's drive model and gains."""
     if attempts < 1:
         raise ValueError(f"attempts must be >= 1, got {attempts}")
-    if robot is None:
-        robot = ngf_rt.Robot(ngf_rt.default_urdf())
-    if list(policy.joint_names) != list(robot.joint_names):
+    prof = _profile(profile, robot)
+    if list(policy.joint_names) != list(prof.robot.joint_names):
         raise ValueError("the policy's joints are not the robot's")
     out = []
     for d in _demos(ds, split, limit):
-        scene = _scene_for(ds, d, robot)
+        scene = _scene_for(ds, d, prof)
         p = np.asarray(d.features, dtype=np.float64)
         for a in range(1, attempts + 1):
             r = run_episode(
@@ -119,6 +135,8 @@ def evaluate_policy(
                 perturbation=perturbation if a == 1 else None,
                 demo=d.name,
                 attempt=a,
+                kp=prof.kp,
+                kd=prof.kd,
             )
             out.append(r)
             if on_episode is not None:
@@ -141,6 +159,7 @@ def evaluate_files(
     jobs: int = 1,
     perturbation: Perturbation | None = None,
     on_scene: Callable[[list[EpisodeResult]], None] | None = None,
+    robot_profile: str | Path | None = None,
 ) -> list[EpisodeResult]:
     """`evaluate_policy` (or `replay_demos` without a policy) from files, one scene per task
     over `jobs` worker processes (MuJoCo and the controller are single-threaded; each scene
@@ -148,13 +167,11 @@ def evaluate_files(
     order). `on_scene` gets each scene's records as it finishes."""
     from ngf_rt.demos import load_demos
 
-    robot = ngf_rt.Robot(ngf_rt.default_urdf())
-    ds = load_demos(data, robot=robot)
+    prof_arg = None if robot_profile is None else str(robot_profile)
+    ds = load_demos(data, robot=resolve_profile(prof_arg).robot)
     names = [d.name for d in _demos(ds, split, limit)]
-    tasks = [
-        (str(data), None if policy is None else str(policy), n, attempts, integration, perturbation)
-        for n in names
-    ]
+    pol_arg = None if policy is None else str(policy)
+    tasks = [(str(data), pol_arg, n, attempts, integration, perturbation, prof_arg) for n in names]
     out: list[EpisodeResult] = []
     if jobs <= 1:
         for t in tasks:
@@ -174,33 +191,33 @@ def evaluate_files(
     return out
 
 
-_WORKER_CACHE: dict[tuple[str, str | None], tuple[Any, Any, Any]] = {}
+_WORKER_CACHE: dict[tuple[str, str | None, str | None], tuple[Any, Any, Any]] = {}
 
 
 def _scene_worker(
-    task: tuple[str, str | None, str, int, str, Perturbation | None],
+    task: tuple[str, str | None, str, int, str, Perturbation | None, str | None],
 ) -> list[EpisodeResult]:
-    """One scene's episodes in a worker (robot, data and policy loaded once per process)."""
+    """One scene's episodes in a worker (profile, data and policy loaded once per process)."""
     from ngf_rt.demos import load_demos
 
-    data, policy_path, name, attempts, integration, perturbation = task
-    key = (data, policy_path)
+    data, policy_path, name, attempts, integration, perturbation, prof_path = task
+    key = (data, policy_path, prof_path)
     if key not in _WORKER_CACHE:
-        robot = ngf_rt.Robot(ngf_rt.default_urdf())
-        ds = load_demos(data, robot=robot)
-        pol = None if policy_path is None else ngf_rt.Policy.load(policy_path, urdf=robot)
-        _WORKER_CACHE[key] = (robot, ds, pol)
-    robot, ds, pol = _WORKER_CACHE[key]
+        prof = resolve_profile(prof_path)
+        ds = load_demos(data, robot=prof.robot)
+        pol = None if policy_path is None else ngf_rt.Policy.load(policy_path, urdf=prof.robot)
+        _WORKER_CACHE[key] = (prof, ds, pol)
+    prof, ds, pol = _WORKER_CACHE[key]
     one = DemoSet(ds.task, ds.dt, ds.joint_names, ds.feature_names, ds.urdf_sha256, [ds[name]])
     if pol is None:
-        return replay_demos(one, split="all", robot=robot)
+        return replay_demos(one, split="all", profile=prof)
     return evaluate_policy(
         pol,
         one,
         split="all",
         attempts=attempts,
         integration=integration,
-        robot=robot,
+        profile=prof,
         perturbation=perturbation,
     )
 

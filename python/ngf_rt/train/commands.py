@@ -22,6 +22,7 @@ from typing import Any
 import click
 
 from ngf_rt._atomic import atomic_path, write_text
+from ngf_rt._cli_options import ROBOT_OPTION, load_data_for, profile_option_value
 from ngf_rt.engine import ENGINES
 
 __all__ = [
@@ -68,17 +69,11 @@ class _StudyCommand(_ManyValues):
     greedy = ("--demos", "--policies", "--sizes")
 
 
-def _load(data: Path, task: str | None) -> tuple[Any, Any]:
-    import ngf_rt
-    from ngf_rt.demos import load_demos
-
-    robot = ngf_rt.Robot(ngf_rt.default_urdf())
-    ds = load_demos(data, robot)
-    if task is not None and ds.task != task:
-        raise click.BadParameter(
-            f"--task {task} but {data} holds task {ds.task!r}", param_hint="--task"
-        )
-    return robot, ds
+def _load(data: Path, task: str | None, robot_profile: str | None) -> tuple[Any, Any, Any]:
+    """(robot, data set, profile) for `--robot`; data of another robot is refused."""
+    profile = profile_option_value(robot_profile)
+    ds = load_data_for(data, profile, task)
+    return profile.robot, ds, profile
 
 
 def _progress(total: int, initial: int, desc: str) -> Any:
@@ -186,6 +181,7 @@ def _latest_checkpoint(path: Path) -> Path:
     required=True,
     help="Run folder: policy file, train.log, history.csv, checkpoints/.",
 )
+@ROBOT_OPTION
 def train_command(
     task: str | None,
     data: Path,
@@ -202,6 +198,7 @@ def train_command(
     engine: str | None,
     threads: int | None,
     out: Path,
+    robot_profile: str | None,
 ) -> None:
     """Train a policy on demonstrations by multi-step prediction (full BPTT).
 
@@ -215,7 +212,7 @@ def train_command(
     from ngf_rt.train.trainer import EXPORTABLE, TrainConfig, Trainer
 
     torch.set_num_threads(threads or 1)
-    robot, ds = _load(data, task)
+    robot, ds, profile = _load(data, task, robot_profile)
     out.mkdir(parents=True, exist_ok=True)
     ckpt_dir = out / "checkpoints"
     if resume is not None:
@@ -234,6 +231,7 @@ def train_command(
                 dtype=dtype,
                 initial_velocity=initial_velocity,
                 engine=engine,
+                **profile.train_settings(),
             )
         except ValueError as e:  # e.g. --engine rust with an lstm, or ngf with --dtype float32
             raise click.UsageError(str(e)) from e
@@ -271,7 +269,12 @@ def train_command(
         if not ds.test:
             return float("nan")
         return evaluate(
-            trainer.policy, ds.test, dt=ds.dt, robot=robot, initial=cfg.initial_velocity
+            trainer.policy,
+            ds.test,
+            dt=ds.dt,
+            robot=robot,
+            initial=cfg.initial_velocity,
+            frames=cfg.fk_frames,
         ).delta
 
     if trainer.epoch == 0 and eval_every > 0:
@@ -316,11 +319,25 @@ def train_command(
     suffix = ".safetensors" if cfg.policy in EXPORTABLE else ".pt"
     path = trainer.export(out / f"policy{suffix}", data=str(data))
     test = (
-        evaluate(path, ds.test, dt=ds.dt, robot=robot, initial=cfg.initial_velocity)
+        evaluate(
+            path,
+            ds.test,
+            dt=ds.dt,
+            robot=robot,
+            initial=cfg.initial_velocity,
+            frames=cfg.fk_frames,
+        )
         if ds.test
         else None
     )
-    train = evaluate(path, trainer.demos, dt=ds.dt, robot=robot, initial=cfg.initial_velocity)
+    train = evaluate(
+        path,
+        trainer.demos,
+        dt=ds.dt,
+        robot=robot,
+        initial=cfg.initial_velocity,
+        frames=cfg.fk_frames,
+    )
     metrics = {
         "policy_file": str(path),
         "kind": cfg.policy,
@@ -351,8 +368,10 @@ def plot_rollouts(
     *,
     title: str,
     max_demos: int = 4,
+    frames: Sequence[str] | None = None,
 ) -> Path:
-    """Palm and fingertip coordinates over time: demonstration (solid) vs rollout (dashed)."""
+    """Palm and fingertip coordinates over time: demonstration (solid) vs rollout (dashed);
+    `frames`: the fk frames (default: the bundled robot's)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -361,16 +380,19 @@ def plot_rollouts(
 
     from ngf_rt.train.metrics import FK_FRAMES, fk_positions
 
+    names = tuple(frames) if frames is not None else FK_FRAMES
+
     count = min(max_demos, len(demos))
     fig, axes = plt.subplots(count, 3, figsize=(11, 2.4 * count), squeeze=False, sharex="row")
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for row in range(count):
         d, r = demos[row], rollouts[row]
-        fd, fr = fk_positions(robot, np.asarray(d.q)), fk_positions(robot, np.asarray(r))
+        fd = fk_positions(robot, np.asarray(d.q), names)
+        fr = fk_positions(robot, np.asarray(r), names)
         t = np.arange(fd.shape[0])
         for c, axis in enumerate("xyz"):
             ax = axes[row, c]
-            for f, frame in enumerate(FK_FRAMES):
+            for f, frame in enumerate(names):
                 color = colors[f % len(colors)]
                 ax.plot(
                     t,
@@ -485,6 +507,7 @@ def curves_command(runs: tuple[Path, ...], labels: tuple[str, ...], out: Path) -
     help="Rollouts vs demonstrations (PNG); default: POLICY's folder/eval_SPLIT.png.",
 )
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
+@ROBOT_OPTION
 def eval_command(
     policy: Path,
     data: Path,
@@ -492,6 +515,7 @@ def eval_command(
     initial_velocity: str,
     plot_path: Path | None,
     as_json: bool,
+    robot_profile: str | None,
 ) -> None:
     """Imitation error Delta (equation 12) of POLICY on a split of FILE, and a plot.
 
@@ -500,7 +524,7 @@ def eval_command(
     """
     from ngf_rt.train.metrics import evaluate
 
-    robot, ds = _load(data, None)
+    robot, ds, profile = _load(data, None, robot_profile)
     demos = {"test": ds.test, "train": ds.train, "all": ds.demos}[split]
     if not demos:
         raise click.ClickException(f"{data} has no {split} demonstrations")
@@ -512,6 +536,7 @@ def eval_command(
         initial=initial_velocity,
         joint_names=ds.joint_names,
         feature_names=ds.feature_names,
+        frames=profile.fk_frames,
     )
     plot_path = plot_path or policy.parent / f"eval_{split}.png"
     plot_rollouts(
@@ -520,6 +545,7 @@ def eval_command(
         ev.rollouts,
         plot_path,
         title=f"{policy.name} on {data.name} ({split}): Delta {ev.delta * 1e3:.2f} mm",
+        frames=profile.fk_frames,
     )
     if as_json:
         click.echo(
@@ -621,6 +647,7 @@ def eval_command(
     default=None,
     help="Study folder (default: runs/study_TASK).",
 )
+@ROBOT_OPTION
 def study_command(
     task: str | None,
     data: Path,
@@ -638,6 +665,7 @@ def study_command(
     threads: int | None,
     sim: bool,
     out: Path | None,
+    robot_profile: str | None,
 ) -> None:
     """Sample-efficiency study: test Delta per policy and number of demonstrations.
 
@@ -655,7 +683,7 @@ def study_command(
             raise click.UsageError(str(e)) from None
     net_sizes = tuple(dict.fromkeys(net_sizes))
 
-    robot, ds = _load(data, task)
+    robot, ds, profile = _load(data, task, robot_profile)
     n_train = len(ds.train)
     too_big = [n for n in sizes if n > n_train]
     if too_big:
@@ -712,6 +740,7 @@ def study_command(
             ray=ray_mode,
             retries=retries,
             progress=on_progress,
+            robot=None if profile.path is None or robot_profile is None else str(profile.path),
         )
     except StudyRunsFailed as e:  # summarise what finished, then say what did not
         failed = e
@@ -727,7 +756,9 @@ def study_command(
     )
     from ngf_rt.train.metrics import NOISE_FLOOR, noise_floor, reference_deltas
 
-    references = {n: reference_deltas(robot, ds.train[:n], ds.test) for n in sizes}
+    references = {
+        n: reference_deltas(robot, ds.train[:n], ds.test, frames=profile.fk_frames) for n in sizes
+    }
     try:
         floor, how = noise_floor(robot, ds)
     except (RuntimeError, ValueError) as e:  # a reference must not cost the study's summary

@@ -119,8 +119,10 @@ def evaluate(
     initial: str = "difference",
     joint_names: Sequence[str] | None = None,
     feature_names: Sequence[str] | None = None,
+    frames: Sequence[str] = FK_FRAMES,
 ) -> Evaluation:
-    """Delta of `policy` on `demos` (see the module docstring for where rollouts come from).
+    """Delta of `policy` on `demos` (see the module docstring for where rollouts come from);
+    `frames`: the fk frames of eq. 12 (a robot profile's `fk_frames`).
 
     Args:
         policy: a policy file path (spec file or trainer's torch file), an `ngf_rt.Policy`,
@@ -151,11 +153,11 @@ def evaluate(
             from ngf_rt.train.trainer import load_trained
 
             module, info = load_trained(path, robot)
-            return evaluate(module, demos, dt=dt, robot=robot, initial=initial)
+            return evaluate(module, demos, dt=dt, robot=robot, initial=initial, frames=frames)
         policy = ngf_rt.Policy.load(str(path), urdf=robot)
     if isinstance(policy, ngf_rt.Policy):
         rollouts = runtime_rollouts(policy, demos, dt, initial=initial)
-        delta, per = delta_from_rollouts(robot, rollouts, qs)
+        delta, per = delta_from_rollouts(robot, rollouts, qs, frames)
         return Evaluation(delta, per, names, rollouts, "rust runtime", str(policy.kind))
     # a torch module
     from ngf_rt.train.policies import Policy as TorchPolicy
@@ -176,9 +178,9 @@ def evaluate(
                 task=None,
                 training={},
             )
-            return evaluate(path, demos, dt=dt, robot=robot, initial=initial)
+            return evaluate(path, demos, dt=dt, robot=robot, initial=initial, frames=frames)
     rollouts = rollout_demos(policy, demos, dt, initial=initial)
-    delta, per = delta_from_rollouts(robot, rollouts, qs)
+    delta, per = delta_from_rollouts(robot, rollouts, qs, frames)
     return Evaluation(delta, per, names, rollouts, "torch", str(getattr(policy, "kind", "?")))
 
 

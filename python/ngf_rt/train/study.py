@@ -88,6 +88,7 @@ class RunSpec:
     engine: str | None = None  # None: rust for ngf/rmp/nn (TrainConfig's rule)
     engine_threads: int | None = None  # rust engine workers (None: every core)
     net_size: str = DEFAULT_NET_SIZE  # "table2", or Table 4's "small" / "median" / "large"
+    robot: str | None = None  # a robot profile file (None: the bundled kuka_allegro)
 
 
 @dataclass
@@ -113,13 +114,14 @@ def run_one(spec: RunSpec) -> StudyRow:
     """Train one (policy, N, seed), export it, and evaluate it; safe in a worker process."""
     import torch
 
-    import ngf_rt
     from ngf_rt.demos import load_demos
+    from ngf_rt.profile import resolve_profile
     from ngf_rt.train.metrics import evaluate
     from ngf_rt.train.trainer import EXPORTABLE, TrainConfig, Trainer, network_size
 
     torch.set_num_threads(max(1, int(spec.threads)))
-    robot = ngf_rt.Robot(ngf_rt.default_urdf())
+    profile = resolve_profile(spec.robot)
+    robot = profile.robot
     ds = load_demos(spec.data, robot)
     cfg = TrainConfig(
         policy=spec.policy,
@@ -131,6 +133,7 @@ def run_one(spec: RunSpec) -> StudyRow:
         hidden=network_size(spec.policy, spec.task, spec.net_size),
         dtype="float64" if spec.policy in EXPORTABLE else spec.dtype,
         engine=spec.engine if spec.policy in EXPORTABLE else None,
+        **profile.train_settings(),
     )
     t0 = time.perf_counter()
     trainer = Trainer(cfg, robot, ds, threads=spec.engine_threads)
@@ -160,8 +163,13 @@ def run_one(spec: RunSpec) -> StudyRow:
     out = Path(spec.out_dir)
     suffix = ".safetensors" if spec.policy in EXPORTABLE else ".pt"
     path = trainer.export(out / f"policy{suffix}", data=str(spec.data))
-    test = evaluate(path, ds.test, dt=ds.dt, robot=robot, initial=cfg.initial_velocity)
-    train = evaluate(path, trainer.demos, dt=ds.dt, robot=robot, initial=cfg.initial_velocity)
+    frames = cfg.fk_frames
+    test = evaluate(
+        path, ds.test, dt=ds.dt, robot=robot, initial=cfg.initial_velocity, frames=frames
+    )
+    train = evaluate(
+        path, trainer.demos, dt=ds.dt, robot=robot, initial=cfg.initial_velocity, frames=frames
+    )
     row = StudyRow(
         policy=spec.policy,
         demos=spec.demos,
@@ -348,6 +356,7 @@ def run_study(
     retries: int | None = None,
     progress: Callable[[str], None] | None = None,
     runner: Callable[[RunSpec], StudyRow] | None = None,
+    robot: str | None = None,
 ) -> list[StudyRow]:
     """Run every (net size, policy, N, seed) not already in `out/results.csv`; return all rows.
 
@@ -385,6 +394,7 @@ def run_study(
             engine=engine,
             engine_threads=engine_threads,
             net_size=size,
+            robot=None if robot is None else str(robot),
         )
         for size in net_sizes
         for n in sizes

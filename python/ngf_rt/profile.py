@@ -1,0 +1,290 @@
+"""Robot profiles: everything the product needs to know about a robot beyond its URDF.
+
+A profile is one small TOML file (the bundled one: `ngf_rt/data/kuka_allegro.toml`):
+
+```toml
+name = "panda"                      # what data sets and messages call the robot
+urdf = "panda.urdf"                 # relative to this file
+palm_frame = "panda_hand"           # the task space's palm (NGF / RMP: its position)
+hand_joints = ["panda_finger_joint1"]   # may be empty: an arm alone
+fk_frames = ["panda_hand", "panda_leftfinger", "panda_rightfinger"]  # loss and Delta
+k = 1                               # hand eigen-synergies, <= len(hand_joints)
+home = [0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.8, 0.02]   # inside the limits
+
+[drive]                             # optional; default: Robot.default_drive()
+armature = 0.1                      # a number for every joint, or one per joint
+damping = [1.0, 1.0, 1.0, 1.0, 0.5, 0.5, 0.5, 0.1]
+friction = 0.0
+
+[gains]                             # optional; default: the controller's
+kp = [...]
+kd = [...]
+```
+
+`load_profile(path)` parses and validates it (frames and joints exist, `home` within the limits,
+gains and drive finite and positive where they must be, k in range) with errors that name the
+file and the key; `default_profile()` is the bundled kuka_allegro. The same object is what the
+commands (`--robot PROFILE`), the trainer's robot settings, `Controller` (`profile.controller`)
+and the MuJoCo scene (`profile.drive`) take. Torch-free.
+"""
+
+from __future__ import annotations
+
+import functools
+import sys
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import ngf_rt
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - Python 3.9 / 3.10
+    import tomli as tomllib
+
+__all__ = ["ProfileError", "RobotProfile", "default_profile", "load_profile", "resolve_profile"]
+
+_KEYS = {"name", "urdf", "palm_frame", "hand_joints", "fk_frames", "k", "home", "drive", "gains"}
+_DRIVE_KEYS = ("armature", "damping", "friction")
+_GAIN_KEYS = ("kp", "kd")
+
+
+class ProfileError(ValueError):
+    """A profile that cannot be used; the message names the file and the key."""
+
+
+@dataclass(frozen=True)
+class RobotProfile:
+    """A validated robot profile (see the module docs). Arrays are in the URDF's joint order."""
+
+    name: str
+    path: Path | None  # the TOML file (None: built in code)
+    urdf: Path
+    palm_frame: str
+    hand_joints: tuple[str, ...]
+    fk_frames: tuple[str, ...]
+    k: int
+    home: np.ndarray
+    drive: dict[str, np.ndarray]
+    kp: np.ndarray | None = None
+    kd: np.ndarray | None = None
+    robot_cache: list[ngf_rt.Robot] = field(default_factory=list, repr=False, compare=False)
+
+    @property
+    def robot(self) -> ngf_rt.Robot:
+        """The profile's `ngf_rt.Robot` (loaded once)."""
+        if not self.robot_cache:
+            self.robot_cache.append(ngf_rt.Robot(self.urdf))
+        return self.robot_cache[0]
+
+    @property
+    def urdf_sha256(self) -> str:
+        """The digest data sets and policy files record."""
+        return self.robot.urdf_sha256
+
+    def controller(self, policy: ngf_rt.Policy | None, **settings: Any) -> ngf_rt.Controller:
+        """`ngf_rt.Controller(policy, robot)` with the profile's gains (settings override)."""
+        if self.kp is not None:
+            settings.setdefault("kp", self.kp)
+        if self.kd is not None:
+            settings.setdefault("kd", self.kd)
+        return ngf_rt.Controller(policy, self.robot, **settings)
+
+    def train_settings(self) -> dict[str, Any]:
+        """The `TrainConfig` fields that come from the robot: hand joints, palm frame, loss
+        frames and the number of hand synergies."""
+        return {
+            "hand_joints": list(self.hand_joints),
+            "palm_frame": self.palm_frame,
+            "fk_frames": list(self.fk_frames),
+            "k": self.k,
+        }
+
+    def describe(self) -> str:
+        """A few lines for `ngf robot info`."""
+        return "\n".join(
+            [
+                f"profile {self.name} ({self.path or 'built in'})",
+                f"  urdf {self.urdf}",
+                f"  palm frame {self.palm_frame}; hand joints {len(self.hand_joints)} "
+                f"(k = {self.k}); loss frames {', '.join(self.fk_frames)}",
+                f"  drive armature {_short(self.drive['armature'])}, damping "
+                f"{_short(self.drive['damping'])}, friction {_short(self.drive['friction'])}",
+                f"  gains kp {_short(self.kp)}, kd {_short(self.kd)}",
+            ]
+        )
+
+
+def _short(v: np.ndarray | None) -> str:
+    if v is None:
+        return "controller defaults"
+    u = np.unique(v)
+    return f"{u[0]:g}" if len(u) == 1 else "[" + ", ".join(f"{x:g}" for x in v) + "]"
+
+
+def _fail(where: str, key: str, msg: str) -> ProfileError:
+    return ProfileError(f"{where}: {key}: {msg}")
+
+
+def _names(doc: Mapping[str, Any], key: str, where: str, *, required: bool = True) -> list[str]:
+    if key not in doc:
+        if required:
+            raise _fail(where, key, "missing")
+        return []
+    v = doc[key]
+    if not isinstance(v, list) or not all(isinstance(x, str) and x for x in v):
+        raise _fail(where, key, "must be a list of names")
+    if len(set(v)) != len(v):
+        raise _fail(where, key, "names repeat")
+    return list(v)
+
+
+def _per_joint(v: Any, n: int, where: str, key: str, *, positive: bool) -> np.ndarray:
+    """A number for every joint or a list of n numbers; finite, >= 0 (> 0 if `positive`)."""
+    if isinstance(v, bool) or not isinstance(v, (int, float, list)):
+        raise _fail(where, key, f"must be a number or a list of {n} numbers")
+    if isinstance(v, list):
+        if not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v):
+            raise _fail(where, key, f"must be a number or a list of {n} numbers")
+        if len(v) != n:
+            raise _fail(where, key, f"has {len(v)} values for {n} joints")
+        a = np.asarray(v, dtype=np.float64)
+    else:
+        a = np.full(n, float(v))
+    bad = ~np.isfinite(a) | ((a <= 0) if positive else (a < 0))
+    if bad.any():
+        i = int(np.argmax(bad))
+        bound = "> 0" if positive else ">= 0"
+        raise _fail(where, key, f"value {float(a[i])!r} of joint {i} must be {bound}")
+    return a
+
+
+def profile_from_dict(doc: Mapping[str, Any], *, base: Path | None, where: str) -> RobotProfile:
+    """Validate a parsed profile (`base`: the folder `urdf` is relative to)."""
+    unknown = sorted(set(doc) - _KEYS)
+    if unknown:
+        raise ProfileError(f"{where}: unknown keys {unknown}; known: {sorted(_KEYS)}")
+    name = doc.get("name")
+    if not isinstance(name, str) or not name:
+        raise _fail(where, "name", "missing or not a non-empty string")
+    urdf_v = doc.get("urdf")
+    if not isinstance(urdf_v, str) or not urdf_v:
+        raise _fail(where, "urdf", "missing or not a path")
+    urdf = Path(urdf_v)
+    if not urdf.is_absolute() and base is not None:
+        urdf = base / urdf
+    if not urdf.is_file():
+        raise _fail(where, "urdf", f"no such file {urdf}")
+    try:
+        robot = ngf_rt.Robot(urdf)
+    except (OSError, ValueError) as e:
+        raise _fail(where, "urdf", f"{urdf} does not load: {e}") from e
+    n, joints, frames = robot.dof, list(robot.joint_names), list(robot.frame_names)
+    palm = doc.get("palm_frame")
+    if not isinstance(palm, str) or palm not in frames:
+        raise _fail(where, "palm_frame", f"{palm!r} is not a frame of the URDF (frames: {frames})")
+    hand = _names(doc, "hand_joints", where)
+    missing = [j for j in hand if j not in joints]
+    if missing:
+        raise _fail(where, "hand_joints", f"not joints of the URDF: {missing} (joints: {joints})")
+    fk = _names(doc, "fk_frames", where)
+    if not fk:
+        raise _fail(where, "fk_frames", "needs at least one frame")
+    missing = [f for f in fk if f not in frames]
+    if missing:
+        raise _fail(where, "fk_frames", f"not frames of the URDF: {missing}")
+    k = doc.get("k", min(5, len(hand)))
+    if isinstance(k, bool) or not isinstance(k, int) or not 0 <= k <= len(hand):
+        raise _fail(
+            where, "k", f"must be an integer in 0..{len(hand)} (the hand joints), got {k!r}"
+        )
+    if hand and k == 0:
+        raise _fail(where, "k", "a robot with hand joints needs k >= 1")
+    home_v = doc.get("home")
+    if not isinstance(home_v, list) or len(home_v) != n:
+        raise _fail(where, "home", f"must be a list of {n} joint positions")
+    if not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in home_v):
+        raise _fail(where, "home", "must be numbers")
+    home = np.asarray(home_v, dtype=np.float64)
+    lim = np.asarray(robot.position_limits)
+    out = (home < lim[:, 0]) | (home > lim[:, 1]) | ~np.isfinite(home)
+    if out.any():
+        i = int(np.argmax(out))
+        raise _fail(
+            where,
+            "home",
+            f"{joints[i]} = {home[i]:g} is outside its limits [{lim[i, 0]:g}, {lim[i, 1]:g}]",
+        )
+    drive = {k2: np.asarray(v, dtype=np.float64) for k2, v in robot.default_drive().items()}
+    drive_doc = doc.get("drive", {})
+    if not isinstance(drive_doc, dict):
+        raise _fail(where, "drive", "must be a table")
+    for key, v in drive_doc.items():
+        if key not in _DRIVE_KEYS:
+            raise _fail(where, f"drive.{key}", f"unknown; known: {list(_DRIVE_KEYS)}")
+        drive[key] = _per_joint(v, n, where, f"drive.{key}", positive=False)
+    gains_doc = doc.get("gains", {})
+    if not isinstance(gains_doc, dict):
+        raise _fail(where, "gains", "must be a table")
+    gains: dict[str, np.ndarray | None] = {"kp": None, "kd": None}
+    for key, v in gains_doc.items():
+        if key not in _GAIN_KEYS:
+            raise _fail(where, f"gains.{key}", f"unknown; known: {list(_GAIN_KEYS)}")
+        gains[key] = _per_joint(v, n, where, f"gains.{key}", positive=key == "kp")
+    return RobotProfile(
+        name=name,
+        path=None,
+        urdf=urdf.resolve(),
+        palm_frame=palm,
+        hand_joints=tuple(hand),
+        fk_frames=tuple(fk),
+        k=int(k),
+        home=home,
+        drive=drive,
+        kp=gains["kp"],
+        kd=gains["kd"],
+        robot_cache=[robot],
+    )
+
+
+def load_profile(path: str | Path) -> RobotProfile:
+    """Read and validate a profile file (a `ProfileError` names the problem and the key)."""
+    p = Path(path)
+    if not p.is_file():
+        raise ProfileError(f"{p}: no such profile file")
+    try:
+        doc = tomllib.loads(p.read_text(encoding="utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise ProfileError(f"{p}: not a TOML file: {e}") from e
+    prof = profile_from_dict(doc, base=p.parent, where=str(p))
+    return RobotProfile(**{**prof.__dict__, "path": p.resolve()})
+
+
+@functools.lru_cache(maxsize=1)
+def default_profile() -> RobotProfile:
+    """The bundled kuka_allegro profile (the default of every command)."""
+    return load_profile(Path(ngf_rt.__file__).parent / "data" / "kuka_allegro.toml")
+
+
+def resolve_profile(value: str | Path | RobotProfile | None) -> RobotProfile:
+    """A profile from a `--robot` value: None (the bundled one), a path, or a profile."""
+    if isinstance(value, RobotProfile):
+        return value
+    if value is None or str(value) == "kuka_allegro":
+        return default_profile()
+    return load_profile(value)
+
+
+def check_data_robot(profile: RobotProfile, urdf_sha256: str, robot_name: str | None) -> None:
+    """Refuse data recorded for another robot, saying which robot it needs."""
+    if urdf_sha256 == profile.urdf_sha256:
+        return
+    needs = f"robot {robot_name!r}" if robot_name else "another robot"
+    raise ProfileError(
+        f"the data is for {needs} (URDF sha256 {urdf_sha256[:12]}...), not {profile.name!r} "
+        f"({profile.urdf_sha256[:12]}...): pass --robot with that robot's profile"
+    )

@@ -1,0 +1,264 @@
+"""Robot profiles: validation that names the key, the bundled profile equals the built-in
+defaults, data of another robot is refused, and a second robot (example-robot-data's Panda:
+7-DOF arm, a gripper with a mimic joint, one hand joint, k = 1) end to end from the CLI."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+import ngf_rt
+from conftest import REFERENCE_ROBOTS
+from ngf_rt.cli import main
+from ngf_rt.demos.scenes import pose7
+from ngf_rt.profile import ProfileError, default_profile, load_profile
+
+PANDA_HOME = [0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.8, 0.02]
+
+
+def panda_profile(tmp: Path, **change: str) -> Path:
+    """A Panda profile file in `tmp` (keys replaced by `change`, TOML text per key)."""
+    keys = {
+        "name": '"panda"',
+        "urdf": json.dumps(str(REFERENCE_ROBOTS["panda"]())),
+        "palm_frame": '"panda_hand_tcp"',
+        "hand_joints": '["panda_finger_joint1"]',
+        "fk_frames": '["panda_hand_tcp", "panda_leftfinger", "panda_rightfinger"]',
+        "k": "1",
+        "home": json.dumps(PANDA_HOME),
+    }
+    keys.update(change)
+    text = "\n".join(f"{k} = {v}" for k, v in keys.items() if v)
+    text += (
+        "\n[drive]\narmature = 0.1\ndamping = 0.5\n[gains]\n"
+        "kp = [200.0, 200.0, 200.0, 200.0, 100.0, 100.0, 50.0, 20.0]\nkd = 10.0\n"
+    )
+    path = tmp / "panda.toml"
+    path.write_text(text)
+    return path
+
+
+def test_bundled_profile_is_the_defaults() -> None:
+    prof = default_profile()
+    assert prof.name == "kuka_allegro" and prof.robot.dof == 23
+    assert prof.urdf_sha256 == ngf_rt.Robot(ngf_rt.default_urdf()).urdf_sha256
+    assert list(prof.fk_frames) == list(ngf_rt.KUKA_ALLEGRO_FRAMES)
+    assert list(prof.hand_joints) == list(prof.robot.joint_names[7:]) and prof.k == 5
+    cfg = ngf_rt.Controller(None, prof.robot).config()
+    np.testing.assert_array_equal(prof.kp, cfg["kp"])
+    np.testing.assert_array_equal(prof.kd, cfg["kd"])
+    for key, value in prof.robot.default_drive().items():
+        np.testing.assert_array_equal(prof.drive[key], value)
+    from ngf_rt.demos.expert import HOME_ARM
+    from ngf_rt.demos.scenes import HAND_OPEN
+
+    np.testing.assert_array_equal(prof.home, np.concatenate([HOME_ARM, HAND_OPEN]))
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        ({"palm_frame": '"no_such_frame"'}, "palm_frame: 'no_such_frame' is not a frame"),
+        ({"hand_joints": '["panda_joint9"]'}, "hand_joints: not joints of the URDF"),
+        ({"fk_frames": '["panda_hand", "nowhere"]'}, "fk_frames: not frames of the URDF"),
+        ({"k": "2"}, "k: must be an integer in 0..1"),
+        ({"home": json.dumps([0.0] * 8)}, "home: panda_joint4 = 0 is outside its limits"),
+        ({"home": "[0.0, 1.0]"}, "home: must be a list of 8"),
+        ({"urdf": '"missing.urdf"'}, "urdf: no such file"),
+        ({"name": ""}, "name: missing"),
+        ({"colour": '"red"'}, "unknown keys ['colour']"),
+    ],
+)
+def test_bad_profiles_name_the_key(tmp_path: Path, change: dict, message: str) -> None:
+    with pytest.raises(ProfileError, match=message.replace("[", r"\[").replace("(", r"\(")):
+        load_profile(panda_profile(tmp_path, **change))
+
+
+def test_bad_gains_and_drive_name_the_key(tmp_path: Path) -> None:
+    path = panda_profile(tmp_path)
+    text = path.read_text()
+    path.write_text(text.replace("kd = 10.0", "kd = -1.0"))
+    with pytest.raises(ProfileError, match="gains.kd: value -1.0 of joint 0 must be >= 0"):
+        load_profile(path)
+    path.write_text(text.replace("kp = [200.0, 200.0,", "kp = [200.0,"))
+    with pytest.raises(ProfileError, match="gains.kp: has 7 values for 8 joints"):
+        load_profile(path)
+    path.write_text(text.replace("damping = 0.5", "damping = 0.5\nstiction = 1.0"))
+    with pytest.raises(ProfileError, match="drive.stiction: unknown"):
+        load_profile(path)
+    path.write_text("name = [")
+    with pytest.raises(ProfileError, match="not a TOML file"):
+        load_profile(path)
+
+
+def _panda_recordings(robot: ngf_rt.Robot, path: Path, count: int, seed: int) -> Path:
+    """Smooth recordings of a Panda moving from home to random reachable postures (minimum
+    jerk, 1.5 s at 60 Hz), with the features a pick would have: an object pose and the
+    final TCP pose as the palm target. What a user's recordings look like to the importer."""
+    rng = np.random.default_rng(seed)
+    lim = np.asarray(robot.position_limits)
+    home = np.asarray(PANDA_HOME)
+    steps = 90
+    s = np.linspace(0.0, 1.0, steps + 1)
+    blend = 10 * s**3 - 15 * s**4 + 6 * s**5
+    qs, feats, objs, names, splits = [], [], [], [], []
+    for i in range(count):
+        goal = np.clip(
+            home + rng.uniform(-0.4, 0.4, size=8) * [1, 1, 1, 1, 1, 1, 1, 0.05],
+            lim[:, 0] + 0.05,
+            lim[:, 1] - 0.005,
+        )
+        goal[7] = rng.uniform(0.0, 0.04)
+        q = home + blend[:, None] * (goal - home)
+        tcp = robot.frame_pose(q[-1], "panda_hand_tcp")
+        obj = np.eye(4)
+        obj[:3, 3] = tcp[:3, 3] + [0.0, 0.0, -0.05]
+        obj[2, 3] = max(obj[2, 3], 0.05)
+        qs.append(q)
+        objs.append(pose7(obj))
+        feats.append(np.concatenate([pose7(obj), pose7(tcp)]))
+        names.append(f"{'train' if i < count - 3 else 'test'}_{i:03d}")
+        splits.append("train" if i < count - 3 else "test")
+    np.savez(
+        path,
+        q=np.stack(qs),
+        features=np.stack(feats),
+        object_pose=np.stack(objs),
+        name=np.array(names),
+        split=np.array(splits),
+        joint_names=np.array(robot.joint_names),
+    )
+    return path
+
+
+def test_panda_end_to_end(tmp_path: Path) -> None:
+    prof_path = panda_profile(tmp_path)
+    prof = load_profile(prof_path)
+    robot = prof.robot
+    assert robot.dof == 8 and prof.k == 1
+    run = CliRunner()
+    res = run.invoke(main, ["robot", "info", "--robot", str(prof_path)])
+    assert res.exit_code == 0 and "profile panda" in res.output, res.output
+    npz = _panda_recordings(robot, tmp_path / "rec.npz", 9, seed=0)
+    data = tmp_path / "panda.h5"
+    res = run.invoke(
+        main,
+        [
+            "demos",
+            "import",
+            str(npz),
+            "-o",
+            str(data),
+            "--task",
+            "pick",
+            "--dt",
+            str(1 / 60),
+            "--robot",
+            str(prof_path),
+        ],
+    )
+    assert res.exit_code == 0, res.output
+    res = run.invoke(main, ["demos", "info", str(data), "--robot", str(prof_path)])
+    assert res.exit_code == 0 and "robot: panda" in res.output, res.output
+    res = run.invoke(
+        main, ["demos", "plot", str(data), "-o", str(tmp_path / "d.png"), "--robot", str(prof_path)]
+    )
+    assert res.exit_code == 0, res.output
+    # data of robot A with (the default) robot B: refused, saying which robot it needs
+    for cmd in (
+        ["train", "--data", str(data), "--epochs", "1", "-o", str(tmp_path / "x")],
+        ["eval", str(tmp_path / "none.safetensors"), "--data", str(data)],
+        ["study", "--data", str(data), "--demos", "2", "--epochs", "1", "-o", str(tmp_path / "s")],
+        ["demos", "plot", str(data), "-o", str(tmp_path / "p.png")],
+        ["sim", "replay", "--data", str(data)],
+    ):
+        if cmd[0] == "eval":
+            (tmp_path / "none.safetensors").write_bytes(b"")
+        res = run.invoke(main, cmd)
+        assert res.exit_code != 0, cmd
+        assert "robot 'panda'" in res.output and "--robot" in res.output, (cmd, res.output)
+    # generation for another robot is refused with the reason
+    res = run.invoke(
+        main,
+        [
+            "demos",
+            "generate",
+            "--task",
+            "pick",
+            "-o",
+            str(tmp_path / "g.h5"),
+            "--robot",
+            str(prof_path),
+        ],
+    )
+    assert res.exit_code != 0 and "bundled kuka_allegro only" in res.output
+    # a short training on the Panda, export, runtime, Delta
+    out = tmp_path / "run"
+    res = run.invoke(
+        main,
+        [
+            "train",
+            "--data",
+            str(data),
+            "--robot",
+            str(prof_path),
+            "--policy",
+            "ngf",
+            "--epochs",
+            "3",
+            "--eval-every",
+            "0",
+            "--threads",
+            "1",
+            "-o",
+            str(out),
+        ],
+    )
+    assert res.exit_code == 0, res.output
+    policy = ngf_rt.Policy.load(out / "policy.safetensors", urdf=robot)
+    assert policy.hand_joints == ["panda_finger_joint1"] and policy.palm_frame == "panda_hand_tcp"
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert math.isfinite(metrics["test_delta"]) and metrics["test_delta"] > 0
+    res = run.invoke(
+        main,
+        [
+            "eval",
+            str(out / "policy.safetensors"),
+            "--data",
+            str(data),
+            "--robot",
+            str(prof_path),
+            "--json",
+        ],
+    )
+    assert res.exit_code == 0, res.output
+    delta = json.loads(res.output.strip().splitlines()[-1])["delta"]
+    assert delta == pytest.approx(metrics["test_delta"], rel=1e-12)
+    # the controller with the profile's gains on the Panda's URDF
+    ctl = prof.controller(policy)
+    np.testing.assert_array_equal(ctl.config()["kp"], prof.kp)
+    from ngf_rt.demos import load_demos
+
+    d = load_demos(data, robot).test[0]
+    ctl.reset(d.q[0], np.zeros(8), d.features)
+    for _ in range(10):
+        cmd = ctl.step(d.q[0], np.zeros(8))
+        assert not cmd.fault and np.all(np.isfinite(cmd.tau))
+    res = run.invoke(
+        main,
+        [
+            "loop",
+            str(out / "policy.safetensors"),
+            "--robot",
+            str(prof_path),
+            "--seconds",
+            "0.2",
+            "--unthrottled",
+        ],
+    )
+    assert res.exit_code == 0 and "on panda" in res.output, res.output
