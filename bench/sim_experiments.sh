@@ -11,7 +11,8 @@ mkdir -p "$out" "$res"
 [ -f "$out/pick.h5" ] || ngf demos generate --task pick --n 30 --test 10 --seed 0 -o "$out/pick.h5"
 [ -f "$out/tray.h5" ] || ngf demos generate --task tray --n 6 --test 9 --seed 0 -o "$out/tray.h5"
 [ -f "$out/tray_ngf/policy.safetensors" ] || ngf train --data "$out/tray.h5" --policy ngf \
-  --epochs 1000 --eval-every 250 --threads 1 -o "$out/tray_ngf"
+  --epochs 700 --eval-every 350 --threads 1 -o "$out/tray_ngf" \
+  $( [ -d "$out/tray_ngf/checkpoints" ] && echo --resume "$out/tray_ngf/checkpoints")
 ngf sim eval "$out/tray_ngf/policy.safetensors" --data "$out/tray.h5" --attempts 2 \
   --json "$res/tray_ngf.json" 2>/dev/null | tail -4
 for pol in ngf rmp nn; do

@@ -262,3 +262,51 @@ def test_panda_end_to_end(tmp_path: Path) -> None:
         ],
     )
     assert res.exit_code == 0 and "on panda" in res.output, res.output
+
+
+def test_an_arm_without_a_hand(tmp_path: Path) -> None:
+    """UR5 (hand_joints = [], k = 0): an nn policy trains and runs; ngf is refused with why."""
+    prof_path = tmp_path / "ur5.toml"
+    prof_path.write_text(
+        'name = "ur5"\n'
+        f"urdf = {json.dumps(str(REFERENCE_ROBOTS['ur5_robot']()))}\n"
+        'palm_frame = "tool0"\nhand_joints = []\nfk_frames = ["tool0"]\n'
+        "home = [0.0, -1.2, 1.5, -1.9, -1.57, 0.0]\n"
+    )
+    prof = load_profile(prof_path)
+    assert prof.k == 0 and prof.hand_joints == ()
+    robot = prof.robot
+    rng = np.random.default_rng(1)
+    s = np.linspace(0.0, 1.0, 61)
+    blend = 10 * s**3 - 15 * s**4 + 6 * s**5
+    qs, feats = [], []
+    for _ in range(6):
+        q = prof.home + blend[:, None] * rng.uniform(-0.3, 0.3, 6)
+        tcp = robot.frame_pose(q[-1], "tool0")
+        qs.append(q)
+        feats.append(np.concatenate([pose7(tcp), pose7(tcp)]))
+    npz = tmp_path / "rec.npz"
+    np.savez(
+        npz,
+        q=np.stack(qs),
+        features=np.stack(feats),
+        object_pose=np.stack([f[:7] for f in feats]),
+        split=np.array(["train"] * 4 + ["test"] * 2),
+        joint_names=np.array(robot.joint_names),
+    )
+    data = tmp_path / "ur5.h5"
+    run = CliRunner()
+    args = ["--robot", str(prof_path)]
+    res = run.invoke(
+        main,
+        ["demos", "import", str(npz), "-o", str(data), "--task", "reach", "--dt", "0.02", *args],
+    )
+    assert res.exit_code == 0, res.output
+    base = ["train", "--data", str(data), "--epochs", "2", "--eval-every", "0", "--threads", "1"]
+    res = run.invoke(main, [*base, "--policy", "nn", "-o", str(tmp_path / "nn"), *args])
+    assert res.exit_code == 0, res.output
+    pol = ngf_rt.Policy.load(tmp_path / "nn" / "policy.safetensors", urdf=robot)
+    q, qd = robot.position_limits.mean(axis=1), np.zeros(6)
+    assert np.all(np.isfinite(pol.acceleration(q, qd, feats[0])))
+    res = run.invoke(main, [*base, "--policy", "ngf", "-o", str(tmp_path / "ngf"), *args])
+    assert res.exit_code != 0 and "no hand joints" in res.output, res.output

@@ -235,7 +235,10 @@ def train_command(
             )
         except ValueError as e:  # e.g. --engine rust with an lstm, or ngf with --dtype float32
             raise click.UsageError(str(e)) from e
-        trainer = Trainer(cfg, robot, ds, threads=threads)
+        try:
+            trainer = Trainer(cfg, robot, ds, threads=threads)
+        except ValueError as e:  # e.g. an ngf on an arm without a hand
+            raise click.ClickException(str(e)) from e
     cfg = trainer.config
     log_path = out / "train.log"
     hist_path = out / "history.csv"
