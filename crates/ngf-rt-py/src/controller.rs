@@ -114,21 +114,7 @@ impl Controller {
         }
         cfg.set_position_margin(model, position_margin);
         cfg.max_acceleration = max_acceleration;
-        if let Some(v) = opt_vec(kp, "kp", n)? {
-            cfg.kp = v;
-        }
-        if let Some(v) = opt_vec(kd, "kd", n)? {
-            cfg.kd = v;
-        }
-        cfg.integration = match integration {
-            "control_period" => Integration::ControlPeriod,
-            "policy_dt" => Integration::PolicyDt,
-            other => {
-                return Err(PyValueError::new_err(format!(
-                    "integration must be \"control_period\" or \"policy_dt\", got {other:?}"
-                )))
-            }
-        };
+        set_gains_and_integration(&mut cfg, n, kp, kd, integration)?;
         let inner = match policy {
             Some(p) => fc::Controller::new(p, cfg),
             None => fc::Controller::tracking(model, cfg),
@@ -278,21 +264,7 @@ pub fn run_loop<'py>(
         )));
     }
     let mut cfg = ControllerConfig::defaults(&model);
-    cfg.integration = match integration {
-        "control_period" => Integration::ControlPeriod,
-        "policy_dt" => Integration::PolicyDt,
-        other => {
-            return Err(PyValueError::new_err(format!(
-                "integration must be \"control_period\" or \"policy_dt\", got {other:?}"
-            )))
-        }
-    };
-    if let Some(v) = opt_vec(kp, "kp", n)? {
-        cfg.kp = v;
-    }
-    if let Some(v) = opt_vec(kd, "kd", n)? {
-        cfg.kd = v;
-    }
+    set_gains_and_integration(&mut cfg, n, kp, kd, integration)?;
     let mut plant_drive = fc::DriveModel::default_for(&model);
     if let Some(d) = drive {
         for (key, value) in d.iter() {
@@ -345,6 +317,33 @@ pub fn run_loop<'py>(
     d.set_item("setup", stats.setup.clone())?;
     d.set_item("report", stats.report())?;
     Ok(d)
+}
+
+/// The Python-side settings both `Controller(...)` and `run_loop(...)` take: gains (n values
+/// each, when given) and the integration mode by name (an unknown name is refused).
+fn set_gains_and_integration(
+    cfg: &mut ControllerConfig,
+    n: usize,
+    kp: Option<&Bound<'_, PyAny>>,
+    kd: Option<&Bound<'_, PyAny>>,
+    integration: &str,
+) -> PyResult<()> {
+    if let Some(v) = opt_vec(kp, "kp", n)? {
+        cfg.kp = v;
+    }
+    if let Some(v) = opt_vec(kd, "kd", n)? {
+        cfg.kd = v;
+    }
+    cfg.integration = match integration {
+        "control_period" => Integration::ControlPeriod,
+        "policy_dt" => Integration::PolicyDt,
+        other => {
+            return Err(PyValueError::new_err(format!(
+                "integration must be \"control_period\" or \"policy_dt\", got {other:?}"
+            )))
+        }
+    };
+    Ok(())
 }
 
 /// A 1-D float array argument (lists and other dtypes converted), or a `ValueError` naming it.
