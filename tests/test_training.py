@@ -504,3 +504,35 @@ def test_reference_deltas(robot):
     assert refs["mean demo"] == pytest.approx(delta_from_rollouts(robot, [mean], [t])[0], rel=1e-12)
     with pytest.raises(ValueError, match="needs training and test"):
         reference_deltas(robot, [], test)
+
+
+def test_cli_options_are_the_config_fields() -> None:
+    """`ngf train` and `ngf study` options named like a TrainConfig field have the field's
+    default and help text: a default stated twice would show here."""
+    import dataclasses
+
+    from ngf_rt.train.commands import study_command, train_command
+    from ngf_rt.train.config import TrainConfig
+
+    fields = {f.name: f for f in dataclasses.fields(TrainConfig)}
+    checked = set()
+    for cmd in (train_command, study_command):
+        for opt in cmd.params:
+            f = fields.get(opt.name)
+            if f is None or "help" not in f.metadata:
+                continue
+            want = f.default if f.default is not dataclasses.MISSING else None
+            assert opt.default == want, (cmd.name, opt.name, opt.default, want)
+            assert opt.help == f.metadata["help"], (cmd.name, opt.name)
+            checked.add((cmd.name, opt.name))
+    assert {n for c, n in checked if c == "train"} == {
+        "policy",
+        "demos",
+        "epochs",
+        "seed",
+        "lr",
+        "dtype",
+        "initial_velocity",
+        "engine",
+    }
+    assert {n for c, n in checked if c == "study"} >= {"epochs", "lr", "dtype", "engine"}

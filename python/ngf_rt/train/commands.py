@@ -24,6 +24,7 @@ import click
 from ngf_rt._atomic import atomic_path, write_text
 from ngf_rt._cli_options import ROBOT_OPTION, load_data_for, profile_option_value
 from ngf_rt.engine import ENGINES
+from ngf_rt.train.config import KINDS
 
 __all__ = [
     "curves_command",
@@ -35,7 +36,7 @@ __all__ = [
     "train_command",
 ]
 
-POLICY_KINDS = ("ngf", "rmp", "nn", "lstm", "ndp")
+POLICY_KINDS = KINDS
 
 
 class _ManyValues(click.Command):
@@ -85,14 +86,29 @@ def _progress(total: int, initial: int, desc: str) -> Any:
         return None
 
 
+def config_option(name: str, *decls: str, **settings: Any) -> Any:
+    """A click option for the `TrainConfig` field `name` (`--name-with-dashes`): its default
+    and help text are the field's (the one place they are stated); `settings` add the type,
+    choices, `multiple`, ... Why: `ngf train` and `ngf study` cannot drift from the config."""
+    import dataclasses
+
+    from ngf_rt.train.config import TrainConfig
+
+    f = {x.name: x for x in dataclasses.fields(TrainConfig)}[name]
+    default = f.default if f.default is not dataclasses.MISSING else None
+    if settings.get("multiple"):
+        default = (default,) if default is not None else ()
+    return click.option(
+        *(decls or ("--" + name.replace("_", "-"),)),
+        default=settings.pop("default", default),
+        show_default=default is not None,
+        help=f.metadata.get("help"),
+        **settings,
+    )
+
+
 #: `--engine`, shared by `ngf train` and `ngf study` (engines: `TrainConfig.engine`).
-_ENGINE_OPTION = click.option(
-    "--engine",
-    type=click.Choice(list(ENGINES)),
-    default=None,
-    help="rust: the Rust core's exact BPTT (ngf, rmp, nn; float64; their default); torch: "
-    "autograd through the readable torch policies (every kind; lstm / ndp always).",
-)
+_ENGINE_OPTION = config_option("engine", type=click.Choice(list(ENGINES)))
 
 
 def _latest_checkpoint(path: Path) -> Path:
@@ -127,17 +143,11 @@ def _latest_checkpoint(path: Path) -> Path:
     required=True,
     help="Demonstration file (HDF5, `ngf demos generate`).",
 )
-@click.option("--policy", type=click.Choice(POLICY_KINDS), default="ngf", show_default=True)
-@click.option("--demos", type=int, default=None, help="Train on the first N training demos.")
-@click.option("--epochs", type=int, default=2000, show_default=True)
-@click.option("--seed", type=int, default=0, show_default=True)
-@click.option(
-    "--lr",
-    type=float,
-    default=1e-3,
-    show_default=True,
-    help="Adam learning rate (Table 3: 1e-3; Appendix D's text: 1e-2).",
-)
+@config_option("policy", type=click.Choice(POLICY_KINDS))
+@config_option("demos", type=int)
+@config_option("epochs", type=int)
+@config_option("seed", type=int)
+@config_option("lr", type=float)
 @click.option(
     "--eval-every",
     type=int,
@@ -152,20 +162,8 @@ def _latest_checkpoint(path: Path) -> Path:
     default=None,
     help="A checkpoint (or a folder of them: the latest) to continue from.",
 )
-@click.option(
-    "--dtype",
-    type=click.Choice(["float64", "float32"]),
-    default="float64",
-    show_default=True,
-    help="Training precision of lstm / ndp (ngf, rmp, nn train in float64).",
-)
-@click.option(
-    "--initial-velocity",
-    type=click.Choice(["difference", "zero"]),
-    default="difference",
-    show_default=True,
-    help="qd_0 of each rollout: the demo's forward difference, or rest.",
-)
+@config_option("dtype", type=click.Choice(["float64", "float32"]))
+@config_option("initial_velocity", type=click.Choice(["difference", "zero"]))
 @_ENGINE_OPTION
 @click.option(
     "--threads",
@@ -209,7 +207,7 @@ def train_command(
     import torch
 
     from ngf_rt.train.metrics import evaluate
-    from ngf_rt.train.trainer import EXPORTABLE, TrainConfig, Trainer
+    from ngf_rt.train.trainer import TrainConfig, Trainer
 
     torch.set_num_threads(threads or 1)
     robot, ds, profile = _load(data, task, robot_profile)
@@ -312,35 +310,22 @@ def train_command(
                 f"Delta {e.delta * 1e3:.2f} mm test {test_delta * 1e3:.2f} mm"
             )
 
-    t0 = time.perf_counter()
+    from ngf_rt.train.run import train_export_evaluate
+
     try:
-        trainer.run(callback=on_epoch, checkpoint_dir=ckpt_dir, checkpoint_every=checkpoint_every)
+        result = train_export_evaluate(
+            trainer,
+            ds,
+            out,
+            data=data,
+            callback=on_epoch,
+            checkpoint_dir=ckpt_dir,
+            checkpoint_every=checkpoint_every,
+        )
     finally:
         if bar is not None:
             bar.close()
-    seconds = time.perf_counter() - t0
-    suffix = ".safetensors" if cfg.policy in EXPORTABLE else ".pt"
-    path = trainer.export(out / f"policy{suffix}", data=str(data))
-    test = (
-        evaluate(
-            path,
-            ds.test,
-            dt=ds.dt,
-            robot=robot,
-            initial=cfg.initial_velocity,
-            frames=cfg.fk_frames,
-        )
-        if ds.test
-        else None
-    )
-    train = evaluate(
-        path,
-        trainer.demos,
-        dt=ds.dt,
-        robot=robot,
-        initial=cfg.initial_velocity,
-        frames=cfg.fk_frames,
-    )
+    path, test, train, seconds = result.policy_file, result.test, result.train, result.seconds
     metrics = {
         "policy_file": str(path),
         "kind": cfg.policy,
@@ -590,8 +575,8 @@ def eval_command(
     default=POLICY_KINDS,
     show_default=True,
 )
-@click.option("--epochs", type=int, default=2000, show_default=True)
-@click.option("--lr", type=float, default=1e-3, show_default=True)
+@config_option("epochs", type=int)
+@config_option("lr", type=float)
 @click.option(
     "--sizes",
     "net_sizes",
@@ -623,13 +608,7 @@ def eval_command(
     default=None,
     help="With --ray: reruns of a run whose worker was lost (default 2).",
 )
-@click.option(
-    "--dtype",
-    type=click.Choice(["float64", "float32"]),
-    default="float64",
-    show_default=True,
-    help="Training precision of lstm / ndp (ngf, rmp, nn train in float64).",
-)
+@config_option("dtype", type=click.Choice(["float64", "float32"]))
 @_ENGINE_OPTION
 @click.option(
     "--threads",

@@ -26,6 +26,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from ngf_rt.train.config import INITIAL_VELOCITIES
+
 __all__ = [
     "INITIAL_VELOCITIES",
     "STD_FLOOR",
@@ -40,7 +42,6 @@ __all__ = [
 #: A quantity that varies less than this in training is not amplified by normalisation
 #: (1 cm, 0.01 rad, 0.01 rad/s, 0.01 of a quaternion component).
 STD_FLOOR = 1e-2
-INITIAL_VELOCITIES = ("difference", "zero")
 
 
 class TrainingDataError(ValueError):

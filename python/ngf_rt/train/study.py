@@ -116,7 +116,6 @@ def run_one(spec: RunSpec) -> StudyRow:
 
     from ngf_rt.demos import load_demos
     from ngf_rt.profile import resolve_profile
-    from ngf_rt.train.metrics import evaluate
     from ngf_rt.train.trainer import EXPORTABLE, TrainConfig, Trainer, network_size
 
     torch.set_num_threads(max(1, int(spec.threads)))
@@ -135,10 +134,13 @@ def run_one(spec: RunSpec) -> StudyRow:
         engine=spec.engine if spec.policy in EXPORTABLE else None,
         **profile.train_settings(),
     )
+    from ngf_rt.train.run import train_export_evaluate
+
     t0 = time.perf_counter()
     trainer = Trainer(cfg, robot, ds, threads=spec.engine_threads)
+    out = Path(spec.out_dir)
     try:
-        trainer.run()
+        result = train_export_evaluate(trainer, ds, out, data=spec.data)
     except (FloatingPointError, RuntimeError) as e:  # a diverged run is a result, not a crash
         nan = float("nan")
         row = StudyRow(
@@ -156,32 +158,22 @@ def run_one(spec: RunSpec) -> StudyRow:
             status=f"failed at epoch {trainer.epoch + 1}: {e}".replace("\n", " ")[:200],
             net_size=spec.net_size,
         )
-        Path(spec.out_dir).mkdir(parents=True, exist_ok=True)
-        write_text(Path(spec.out_dir) / "result.json", json.dumps(asdict(row), indent=1))
+        out.mkdir(parents=True, exist_ok=True)
+        write_text(out / "result.json", json.dumps(asdict(row), indent=1))
         return row
-    seconds = time.perf_counter() - t0
-    out = Path(spec.out_dir)
-    suffix = ".safetensors" if spec.policy in EXPORTABLE else ".pt"
-    path = trainer.export(out / f"policy{suffix}", data=str(spec.data))
-    frames = cfg.fk_frames
-    test = evaluate(
-        path, ds.test, dt=ds.dt, robot=robot, initial=cfg.initial_velocity, frames=frames
-    )
-    train = evaluate(
-        path, trainer.demos, dt=ds.dt, robot=robot, initial=cfg.initial_velocity, frames=frames
-    )
+    test, train, path, seconds = result.test, result.train, result.policy_file, result.seconds
     row = StudyRow(
         policy=spec.policy,
         demos=spec.demos,
         seed=spec.seed,
         epochs=spec.epochs,
         lr=spec.lr,
-        test_delta=test.delta,
+        test_delta=test.delta if test is not None else float("nan"),
         train_delta=train.delta,
         final_loss=trainer.history[-1].loss if trainer.history else float("nan"),
         seconds=seconds,
         policy_file=str(path),
-        source=test.source,
+        source=train.source,
         net_size=spec.net_size,
     )
     write_text(out / "result.json", json.dumps(asdict(row), indent=1))

@@ -30,7 +30,7 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Callable, cast
 
@@ -42,8 +42,15 @@ import ngf_rt
 from ngf_rt._atomic import atomic_path
 from ngf_rt.engine import ENGINES
 from ngf_rt.train.baselines import LSTMPolicy, NDPPolicy, SequencePolicy
+from ngf_rt.train.config import (
+    EXPORTABLE,
+    LAMBDA,
+    NET_SIZES,
+    TrainConfig,
+    default_hidden,
+    network_size,
+)
 from ngf_rt.train.data import (
-    INITIAL_VELOCITIES,
     Batch,
     TrainingDataError,
     check_demos,
@@ -73,141 +80,7 @@ __all__ = [
     "save_trained",
 ]
 
-LAMBDA = 0.1
 CHECKPOINT_FORMAT = "ngf_rt.checkpoint"
-EXPORTABLE = ("ngf", "rmp", "nn")
-FK_FRAMES = tuple(ngf_rt.KUKA_ALLEGRO_FRAMES)
-
-# Table 2 (pick and push = tasks 1 and 2; tray = task 3). NDP: Appendix K's median size for the
-# first task; the tray size is our choice (one step smaller, as for the others).
-_TABLE2: dict[str, dict[str, Any]] = {
-    "ngf": {"large": (128, 64), "small": (64, 32)},
-    "rmp": {"large": (128, 64), "small": (64, 32)},
-    "nn": {"large": (512, 256), "small": (256, 128)},
-    "lstm": {"large": {"hidden": 256, "head": (128, 64)}, "small": {"hidden": 128, "head": ()}},
-    "ndp": {"large": (256, 128), "small": (128, 64)},
-}
-
-
-def default_hidden(kind: str, task: str) -> Any:
-    """Network sizes of Table 2: the first two tasks (pick, push) vs. the third (tray)."""
-    if kind not in _TABLE2:
-        raise ValueError(f"unknown policy kind {kind!r}; known: {list(POLICY_BUILDERS)}")
-    return _TABLE2[kind]["small" if task == "tray" else "large"]
-
-
-#: The network-size ablation of Appendix J (Table 4, run on the first task), by name; NDP:
-#: Fig. 13b's [128, 64] / [256, 128] / [512, 256] with 5 / 10 / 20 RBFs. "table2" is
-#: `default_hidden`, what training uses unless told otherwise.
-NET_SIZES = ("table2", "small", "median", "large")
-_TABLE4: dict[str, dict[str, Any]] = {
-    "ngf": {"small": (64, 32), "median": (128, 64), "large": (256, 128)},
-    "rmp": {"small": (64, 32), "median": (128, 64), "large": (256, 128)},
-    "nn": {"small": (128, 64), "median": (256, 128), "large": (512, 256)},
-    "lstm": {
-        "small": {"hidden": 128, "head": ()},
-        "median": {"hidden": 256, "head": (128, 64)},
-        "large": {"hidden": 512, "head": (256, 128)},
-    },
-    "ndp": {
-        "small": {"hidden": (128, 64), "n_basis": 5},
-        "median": {"hidden": (256, 128), "n_basis": 10},
-        "large": {"hidden": (512, 256), "n_basis": 20},
-    },
-}
-
-
-def network_size(kind: str, task: str, size: str = "table2") -> Any:
-    """`TrainConfig.hidden` of a named size: "table2" (Table 2 for the task) or Table 4's
-    "small" / "median" / "large" (the same for every task: the paper ran the ablation on
-    the first one). Why a name: a study row records it, and the same name means the same
-    networks in every row."""
-    if size == "table2":
-        return default_hidden(kind, task)
-    if size not in NET_SIZES:
-        raise ValueError(f"unknown network size {size!r}; known: {list(NET_SIZES)}")
-    if kind not in _TABLE4:
-        raise ValueError(f"unknown policy kind {kind!r}; known: {list(POLICY_BUILDERS)}")
-    return _TABLE4[kind][size]
-
-
-@dataclass
-class TrainConfig:
-    """Everything a training run depends on besides the data (saved in checkpoints)."""
-
-    policy: str = "ngf"
-    task: str = "pick"
-    epochs: int = 2000
-    lr: float = 1e-3
-    weight_decay: float = 1e-6
-    clip_norm: float = 1.0
-    lam: float = LAMBDA
-    seed: int = 0
-    demos: int | None = None  # the first N training demonstrations (name order); None: all
-    hidden: Any = None  # None: Table 2 for (policy, task)
-    k: int = 5
-    init_scale: float = 0.1  # the last layer of every network starts scaled by this
-    initial_velocity: str = "difference"
-    dtype: str = "float64"
-    # "rust": loss and exact gradient from the Rust core's training engine (ngf, rmp, nn;
-    # float64); "torch": autograd through the torch policies (every kind). None: rust where
-    # it applies.
-    engine: str | None = None
-    hand_joints: list[str] | None = None  # None: the joints after the arm (bundled robot: 16)
-    palm_frame: str = "palm"
-    fk_frames: list[str] = field(default_factory=lambda: list(FK_FRAMES))
-
-    def __post_init__(self) -> None:
-        if self.policy not in POLICY_BUILDERS:
-            raise ValueError(
-                f"unknown policy kind {self.policy!r}; known: {list(POLICY_BUILDERS)} "
-                "(EEF-GF comes with the hand-designed fabric: see ngf_rt.train.baselines)"
-            )
-        if self.initial_velocity not in INITIAL_VELOCITIES:
-            raise ValueError(f"initial_velocity must be one of {INITIAL_VELOCITIES}")
-        if self.dtype not in ("float64", "float32"):
-            raise ValueError(f"dtype must be 'float64' or 'float32', got {self.dtype!r}")
-        if self.epochs < 0 or self.lr <= 0 or self.clip_norm <= 0 or self.weight_decay < 0:
-            raise ValueError("epochs >= 0, lr > 0, clip_norm > 0 and weight_decay >= 0 required")
-        if self.demos is not None and self.demos < 1:
-            raise ValueError(f"demos must be >= 1, got {self.demos}")
-        if self.hidden is None:
-            self.hidden = default_hidden(self.policy, self.task)
-        if self.dtype == "float32" and self.policy in EXPORTABLE:
-            raise ValueError(
-                f"{self.policy} trains in float64 (the rust engine is faster than float32 "
-                "torch ever was); dtype='float32' is for the torch-only kinds lstm and ndp"
-            )
-        if self.engine is None:
-            self.engine = "rust" if self.policy in EXPORTABLE else "torch"
-        if self.engine not in ENGINES:
-            raise ValueError(f"engine must be one of {ENGINES}, got {self.engine!r}")
-        if self.engine == "rust":
-            if self.policy not in EXPORTABLE:
-                raise ValueError(
-                    f"the rust engine trains {EXPORTABLE}; {self.policy!r} trains with "
-                    "engine='torch'"
-                )
-
-    @property
-    def torch_dtype(self) -> torch.dtype:
-        return torch.float64 if self.dtype == "float64" else torch.float32
-
-    def to_json(self) -> dict[str, Any]:
-        d = asdict(self)
-        if isinstance(d["hidden"], tuple):
-            d["hidden"] = list(d["hidden"])
-        if isinstance(d["hidden"], dict):
-            d["hidden"] = {
-                k: list(v) if isinstance(v, tuple) else v for k, v in d["hidden"].items()
-            }
-        return d
-
-    @classmethod
-    def from_json(cls, d: dict[str, Any]) -> TrainConfig:
-        known = {f.name for f in fields(cls)}
-        return cls(**{k: v for k, v in d.items() if k in known})
-
 
 # -- building and fitting the policies --------------------------------------------------------
 
