@@ -230,15 +230,15 @@ def test_norm_gradient_analytic_equals_autograd():
     idx = [0, 2, 3, 7]
     u = torch.randn(50, 9, generator=gen, dtype=F64, requires_grad=True)
     (auto,) = torch.autograd.grad(smooth_norm(net(u)).sum(), u)
-    analytic = net.input_gradient_of_norm(u, idx)
+    analytic = net.forward_and_norm_gradient(u, idx)[1]
     assert rel_err(analytic.detach(), auto[:, idx]) <= 1e-12
     h, g = net.forward_and_norm_gradient(u, idx)
     assert torch.equal(h, net(u)) and torch.equal(g, analytic)
     # it stays differentiable (training back-propagates through the potential)
     small = MLP(3, (4,), 2, generator=torch.Generator().manual_seed(2))
     x = torch.tensor([[0.3, -0.2, 0.5]], dtype=F64, requires_grad=True)
-    assert torch.autograd.gradcheck(lambda t: small.input_gradient_of_norm(t, [0, 2]), (x,))
-    loss = net.input_gradient_of_norm(u, idx).square().sum()
+    assert torch.autograd.gradcheck(lambda t: small.forward_and_norm_gradient(t, [0, 2])[1], (x,))
+    loss = net.forward_and_norm_gradient(u, idx)[1].square().sum()
     grads = torch.autograd.grad(loss, list(net.parameters()))
     assert all(torch.isfinite(gr).all() for gr in grads)
 

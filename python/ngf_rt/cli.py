@@ -14,6 +14,7 @@ import numpy as np
 
 import ngf_rt
 from ngf_rt._cli_options import ROBOT_OPTION, load_data_for, profile_option_value
+from ngf_rt._progress import progress
 from ngf_rt.sim.commands import register as _register_sim
 from ngf_rt.train.commands import register as _register_training
 
@@ -100,7 +101,7 @@ def quickstart(
     before = out / "untrained.safetensors"
     trainer.export(before)
     t0 = time.perf_counter()
-    with click.progressbar(length=epochs, label="2. training NGF") as bar:
+    with progress(epochs, "2. training NGF", "epoch") as bar:
         for _ in range(epochs):
             log = trainer.step()
             bar.update(1)
@@ -235,8 +236,6 @@ def demos_generate(
 
     The same options give a byte-identical file.
     """
-    from tqdm import tqdm
-
     from ngf_rt.demos import generate, save_demos
 
     profile = profile_option_value(robot_profile)
@@ -253,7 +252,7 @@ def demos_generate(
     if n_train + n_test == 0:
         raise click.BadParameter("need at least one demonstration", param_hint="--n/--test")
     t0 = time.perf_counter()
-    with tqdm(total=n_train + n_test, desc=f"{task} demonstrations", unit="demo") as bar:
+    with progress(n_train + n_test, f"{task} demonstrations", "demo") as bar:
         s = generate(task, n_train, n_test, seed, progress=bar.update)
     elapsed = time.perf_counter() - t0
     s.source["robot"] = profile.name

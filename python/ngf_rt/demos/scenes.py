@@ -215,11 +215,6 @@ class Scene:
         """The 14 features p (`FEATURE_NAMES`)."""
         return features(self.object_pose, self.target_palm)
 
-    def object_in_world(self, pose: np.ndarray | None = None) -> list[Primitive]:
-        """The object's shapes in world, at `pose` (default: its initial pose)."""
-        t = self.object_pose if pose is None else pose
-        return [s.local(t) for s in self.object_shapes]
-
 
 def features(object_pose: np.ndarray, target_palm: np.ndarray) -> np.ndarray:
     """p = [pose7(object), pose7(palm target)] (14,)."""

@@ -78,9 +78,9 @@ def _write_json(path: Path | None, results: Sequence[Any], extra: dict[str, Any]
 
 
 def _progress(total: int, label: str) -> Any:
-    from tqdm import tqdm
+    from ngf_rt._progress import progress
 
-    return tqdm(total=total, desc=label, unit="episode", leave=False)
+    return progress(total, label, "episode", leave=False)
 
 
 @click.group("sim")

@@ -78,12 +78,9 @@ def _load(data: Path, task: str | None, robot_profile: str | None) -> tuple[Any,
 
 
 def _progress(total: int, initial: int, desc: str) -> Any:
-    try:
-        from tqdm import tqdm
+    from ngf_rt._progress import progress
 
-        return tqdm(total=total, initial=initial, desc=desc, unit="epoch", dynamic_ncols=True)
-    except ImportError:  # tqdm is optional: a plain line per update instead
-        return None
+    return progress(total, desc, "epoch", initial=initial)
 
 
 def config_option(name: str, *decls: str, **settings: Any) -> Any:
@@ -297,18 +294,12 @@ def train_command(
             f"epoch {e.epoch} loss {e.loss:.6g} train_delta {e.delta:.6g} "
             f"test_delta {tested or '-'} grad_norm {e.grad_norm:.4g} {e.seconds:.3f}s"
         )
-        if bar is not None:
-            bar.set_postfix(
-                loss=f"{e.loss:.3g}",
-                delta=f"{e.delta * 1e3:.1f}mm",
-                test=f"{test_delta * 1e3:.1f}mm",
-            )
-            bar.update(1)
-        elif e.epoch % 10 == 0 or e.epoch == cfg.epochs:
-            click.echo(
-                f"epoch {e.epoch}/{cfg.epochs} loss {e.loss:.4g} "
-                f"Delta {e.delta * 1e3:.2f} mm test {test_delta * 1e3:.2f} mm"
-            )
+        bar.set_postfix(
+            loss=f"{e.loss:.3g}",
+            delta=f"{e.delta * 1e3:.1f}mm",
+            test=f"{test_delta * 1e3:.1f}mm",
+        )
+        bar.update(1)
 
     from ngf_rt.train.run import train_export_evaluate
 
@@ -323,8 +314,7 @@ def train_command(
             checkpoint_every=checkpoint_every,
         )
     finally:
-        if bar is not None:
-            bar.close()
+        bar.close()
     path, test, train, seconds = result.policy_file, result.test, result.train, result.seconds
     metrics = {
         "policy_file": str(path),

@@ -152,7 +152,7 @@ def evaluate(
         if _is_torch_file(path):
             from ngf_rt.train.trainer import load_trained
 
-            module, info = load_trained(path, robot)
+            module, _ = load_trained(path, robot)
             return evaluate(module, demos, dt=dt, robot=robot, initial=initial, frames=frames)
         policy = ngf_rt.Policy.load(str(path), urdf=robot)
     if isinstance(policy, ngf_rt.Policy):

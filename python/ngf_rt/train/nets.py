@@ -153,8 +153,3 @@ class MLP(nn.Module):
                 v = v * (pre[i - 1] > 0).to(v.dtype)
         index = torch.as_tensor(list(idx), dtype=torch.long, device=u.device)
         return h, v.index_select(-1, index) / self.in_std.index_select(0, index)
-
-    def input_gradient_of_norm(self, u: Tensor, idx: Sequence[int]) -> Tensor:
-        """`d |MLP(u)|_e / d u[idx]`, (..., inputs) -> (..., len(idx)); see
-        `forward_and_norm_gradient`."""
-        return self.forward_and_norm_gradient(u, idx)[1]
