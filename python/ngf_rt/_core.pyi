@@ -120,11 +120,11 @@ class Controller:
         policy: Policy | None,
         robot: Robot | None = None,
         *,
-        period: float = 1e-3,
+        period: float | None = None,  # None: the core's defaults (docs/controller.md)
         kp: _Vec | None = None,
         kd: _Vec | None = None,
-        position_margin: float = 0.02,
-        max_acceleration: float = 1000.0,
+        position_margin: float | None = None,
+        max_acceleration: float | None = None,
         integration: str = "control_period",
     ) -> None: ...
     def reset(self, q: _Vec, qd: _Vec, p: _Vec | None = None) -> None: ...

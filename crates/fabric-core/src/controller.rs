@@ -26,7 +26,7 @@
 //! Outputs depend only on the inputs (no clocks inside), so runs are bitwise reproducible.
 
 use crate::data::Data;
-use crate::error::EvalError;
+use crate::error::{ConfigError, EvalError};
 use crate::model::Model;
 use crate::policy::{Policy, PolicyData};
 use crate::rnea::gravity_torques;
@@ -170,17 +170,25 @@ impl ControllerConfig {
     }
 
     /// Checks sizes and signs; `Err` names the offending setting.
-    pub fn validate(&self, n: usize) -> Result<(), String> {
+    pub fn validate(&self, n: usize) -> Result<(), ConfigError> {
         if !(self.period.is_finite() && self.period > 0.0) {
-            return Err(format!(
-                "period must be a positive finite number of seconds, got {}",
-                self.period
+            return Err(ConfigError::new(
+                "period",
+                None,
+                format!(
+                    "period must be a positive finite number of seconds, got {}",
+                    self.period
+                ),
             ));
         }
         if !(self.max_acceleration.is_finite() && self.max_acceleration > 0.0) {
-            return Err(format!(
-                "max_acceleration must be positive and finite, got {}",
-                self.max_acceleration
+            return Err(ConfigError::new(
+                "max_acceleration",
+                None,
+                format!(
+                    "max_acceleration must be positive and finite, got {}",
+                    self.max_acceleration
+                ),
             ));
         }
         for (name, v) in [
@@ -196,7 +204,11 @@ impl ControllerConfig {
             ("brake_gain", &self.brake_gain),
         ] {
             if v.len() != n {
-                return Err(format!("{name} has length {}, expected {n}", v.len()));
+                return Err(ConfigError::new(
+                    name,
+                    None,
+                    format!("{name} has length {}, expected {n}", v.len()),
+                ));
             }
         }
         for i in 0..n {
@@ -205,23 +217,35 @@ impl ControllerConfig {
                 && self.kd[i].is_finite()
                 && self.kd[i] >= 0.0)
             {
-                return Err(format!(
-                    "gains of joint {i} must be finite and >= 0 (kp {}, kd {})",
-                    self.kp[i], self.kd[i]
+                return Err(ConfigError::new(
+                    "gains",
+                    Some(i),
+                    format!(
+                        "gains of joint {i} must be finite and >= 0 (kp {}, kd {})",
+                        self.kp[i], self.kd[i]
+                    ),
                 ));
             }
             if self.lower[i].is_nan() || self.upper[i].is_nan() || self.lower[i] > self.upper[i] {
-                return Err(format!(
-                    "joint {i}: lower limit {} above upper limit {}",
-                    self.lower[i], self.upper[i]
+                return Err(ConfigError::new(
+                    "limits",
+                    Some(i),
+                    format!(
+                        "joint {i}: lower limit {} above upper limit {}",
+                        self.lower[i], self.upper[i]
+                    ),
                 ));
             }
             let decel_ok = self.deceleration[i] > 0.0 && self.deceleration[i].is_finite();
             let gain_ok = self.brake_gain[i] >= 0.0 && self.brake_gain[i].is_finite();
             if !(decel_ok && gain_ok) {
-                return Err(format!(
+                return Err(ConfigError::new(
+                    "braking",
+                    Some(i),
+                    format!(
                     "joint {i}: deceleration must be > 0 and brake_gain >= 0, finite (got {}, {})",
                     self.deceleration[i], self.brake_gain[i]
+                ),
                 ));
             }
             if self.hard_lower[i].is_nan()
@@ -229,23 +253,39 @@ impl ControllerConfig {
                 || self.hard_lower[i] > self.lower[i]
                 || self.hard_upper[i] < self.upper[i]
             {
-                return Err(format!(
+                return Err(ConfigError::new(
+                    "limits",
+                    Some(i),
+                    format!(
                     "joint {i}: the URDF limits [{}, {}] must contain the margined ones [{}, {}]",
                     self.hard_lower[i], self.hard_upper[i], self.lower[i], self.upper[i]
+                ),
                 ));
             }
             if !(self.velocity[i] > 0.0 && self.effort[i] > 0.0)
                 || self.velocity[i].is_nan()
                 || self.effort[i].is_nan()
             {
-                return Err(format!(
-                    "joint {i}: velocity and effort limits must be > 0 (got {}, {})",
-                    self.velocity[i], self.effort[i]
+                return Err(ConfigError::new(
+                    "limits",
+                    Some(i),
+                    format!(
+                        "joint {i}: velocity and effort limits must be > 0 (got {}, {})",
+                        self.velocity[i], self.effort[i]
+                    ),
                 ));
             }
         }
         Ok(())
     }
+}
+
+/// Where the policy is evaluated: at the desired state (`Integration::ControlPeriod`, every
+/// tick), or at the start of the current segment (`Integration::PolicyDt`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum EvalPoint {
+    Desired,
+    SegmentStart,
 }
 
 /// The output of one tick. Every value is finite.
@@ -295,11 +335,15 @@ pub struct Controller {
 
 impl Controller {
     /// Builds a controller; `cfg` must fit the policy's robot ([`ControllerConfig::validate`]).
-    pub fn new(policy: Policy, cfg: ControllerConfig) -> Result<Self, String> {
+    pub fn new(policy: Policy, cfg: ControllerConfig) -> Result<Self, ConfigError> {
         if cfg.integration == Integration::PolicyDt && policy.file.dt < cfg.period {
-            return Err(format!(
-                "integration at the policy's dt ({} s) needs dt >= the control period ({} s)",
-                policy.file.dt, cfg.period
+            return Err(ConfigError::new(
+                "integration",
+                None,
+                format!(
+                    "integration at the policy's dt ({} s) needs dt >= the control period ({} s)",
+                    policy.file.dt, cfg.period
+                ),
             ));
         }
         let model = policy.model().clone();
@@ -309,11 +353,15 @@ impl Controller {
     /// A controller without a policy, for [`Controller::track`] only (replaying recorded
     /// trajectories through the same safety layer and PD); [`Controller::step`] on it latches
     /// a policy fault. Its feature vector is empty.
-    pub fn tracking(model: &Model, cfg: ControllerConfig) -> Result<Self, String> {
+    pub fn tracking(model: &Model, cfg: ControllerConfig) -> Result<Self, ConfigError> {
         Self::build(None, model.clone(), cfg)
     }
 
-    fn build(policy: Option<Policy>, model: Model, cfg: ControllerConfig) -> Result<Self, String> {
+    fn build(
+        policy: Option<Policy>,
+        model: Model,
+        cfg: ControllerConfig,
+    ) -> Result<Self, ConfigError> {
         let n = model.dof();
         cfg.validate(n)?;
         let z = || vec![0.0; n];
@@ -400,11 +448,10 @@ impl Controller {
     }
 
     /// One policy step of `dt` from `(q, qd)`; on success the acceleration is in `pdata.qdd`.
-    fn policy_accel(&mut self, which: usize) -> Result<(), u8> {
-        let (q, qd) = if which == 2 {
-            (&self.q_d, &self.qd_d)
-        } else {
-            (&self.seg_q[0], &self.seg_qd[0])
+    fn policy_accel(&mut self, at: EvalPoint) -> Result<(), u8> {
+        let (q, qd) = match at {
+            EvalPoint::Desired => (&self.q_d, &self.qd_d),
+            EvalPoint::SegmentStart => (&self.seg_q[0], &self.seg_qd[0]),
         };
         let (Some(policy), Some(pdata)) = (&self.policy, &mut self.pdata) else {
             return Err(fault::POLICY); // a tracking-only controller has no policy to step
@@ -425,7 +472,7 @@ impl Controller {
 
     /// PolicyDt mode: computes the end of the current segment from its start.
     fn policy_segment(&mut self) {
-        match self.policy_accel(0) {
+        match self.policy_accel(EvalPoint::SegmentStart) {
             Ok(()) => {
                 let dt = self.policy_dt;
                 for i in 0..self.q_d.len() {
@@ -441,7 +488,7 @@ impl Controller {
     fn advance(&mut self, p_changed: bool) {
         let n = self.q_d.len();
         match self.cfg.integration {
-            Integration::ControlPeriod => match self.policy_accel(2) {
+            Integration::ControlPeriod => match self.policy_accel(EvalPoint::Desired) {
                 Ok(()) => {
                     let t = self.cfg.period;
                     for i in 0..n {

@@ -92,3 +92,27 @@ pub enum PolicyError {
     #[error("policy does not fit the robot: {0}")]
     Robot(String),
 }
+
+/// Why a controller configuration was refused: which setting (and joint), and a message that
+/// says what was wrong. Built once, before the loop starts, so it may allocate.
+#[derive(Debug, Error, Clone, PartialEq)]
+#[error("{message}")]
+pub struct ConfigError {
+    /// The setting: "period", "max_acceleration", "kp", "limits", "braking", "integration", ...
+    pub setting: &'static str,
+    /// The joint the problem is on, when it is on one.
+    pub joint: Option<usize>,
+    /// What is wrong, for people.
+    pub message: String,
+}
+
+impl ConfigError {
+    /// A refusal of `setting` (at `joint`).
+    pub fn new(setting: &'static str, joint: Option<usize>, message: String) -> Self {
+        ConfigError {
+            setting,
+            joint,
+            message,
+        }
+    }
+}

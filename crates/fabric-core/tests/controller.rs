@@ -412,3 +412,21 @@ fn drive_model_defaults_and_validation() {
         free.qd[6]
     );
 }
+
+/// A refused configuration says which setting and joint, typed (not a bare string).
+#[test]
+fn configuration_errors_name_the_setting() {
+    let model = common::kuka_allegro();
+    let mut cfg = ControllerConfig::defaults(&model);
+    cfg.kp[3] = -1.0;
+    let e = cfg.validate(model.dof()).unwrap_err();
+    assert_eq!((e.setting, e.joint), ("gains", Some(3)));
+    assert!(e.to_string().contains("gains of joint 3"), "{e}");
+    let mut cfg = ControllerConfig::defaults(&model);
+    cfg.kd.pop();
+    let e = Controller::tracking(&model, cfg).err().unwrap();
+    assert_eq!((e.setting, e.joint), ("kd", None));
+    let mut cfg = ControllerConfig::defaults(&model);
+    cfg.period = 0.0;
+    assert_eq!(cfg.validate(model.dof()).unwrap_err().setting, "period");
+}

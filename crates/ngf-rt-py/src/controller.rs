@@ -2,7 +2,10 @@
 
 use std::sync::Mutex;
 
-use fabric_core::controller::{fault, limited, ControllerConfig, Integration};
+use fabric_core::controller::{
+    fault, limited, ControllerConfig, Integration, DEFAULT_MAX_ACCELERATION,
+    DEFAULT_POSITION_MARGIN,
+};
 use fabric_core::{self as fc, SimulatedPlant};
 use numpy::PyArray1;
 use pyo3::exceptions::PyValueError;
@@ -76,16 +79,16 @@ pub struct Controller {
 #[pymethods]
 impl Controller {
     #[new]
-    #[pyo3(signature = (policy, robot=None, *, period=1e-3, kp=None, kd=None, position_margin=0.02, max_acceleration=1000.0, integration="control_period"))]
+    #[pyo3(signature = (policy, robot=None, *, period=None, kp=None, kd=None, position_margin=None, max_acceleration=None, integration="control_period"))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         policy: Option<&Bound<'_, Policy>>,
         robot: Option<&Bound<'_, Robot>>,
-        period: f64,
+        period: Option<f64>,
         kp: Option<&Bound<'_, PyAny>>,
         kd: Option<&Bound<'_, PyAny>>,
-        position_margin: f64,
-        max_acceleration: f64,
+        position_margin: Option<f64>,
+        max_acceleration: Option<f64>,
         integration: &str,
     ) -> PyResult<Self> {
         let policy = policy.map(|p| p.get().policy.clone());
@@ -106,20 +109,24 @@ impl Controller {
         let model = &model;
         let n = model.dof();
         let mut cfg = ControllerConfig::defaults(model);
-        cfg.period = period;
+        // unset settings keep the core's defaults (ControllerConfig::defaults), stated there once
+        if let Some(p) = period {
+            cfg.period = p;
+        }
+        let position_margin = position_margin.unwrap_or(DEFAULT_POSITION_MARGIN);
         if !(position_margin.is_finite() && position_margin >= 0.0) {
             return Err(PyValueError::new_err(format!(
                 "position_margin must be >= 0, got {position_margin}"
             )));
         }
         cfg.set_position_margin(model, position_margin);
-        cfg.max_acceleration = max_acceleration;
+        cfg.max_acceleration = max_acceleration.unwrap_or(DEFAULT_MAX_ACCELERATION);
         set_gains_and_integration(&mut cfg, n, kp, kd, integration)?;
         let inner = match policy {
             Some(p) => fc::Controller::new(p, cfg),
             None => fc::Controller::tracking(model, cfg),
         }
-        .map_err(PyValueError::new_err)?;
+        .map_err(|e| PyValueError::new_err(e.to_string()))?;
         let np = inner.n_features();
         Ok(Controller {
             inner: Mutex::new(inner),
@@ -292,7 +299,8 @@ pub fn run_loop<'py>(
     };
     let p = opt_vec(p, "p", pol.n_features())?.unwrap_or_else(|| vec![0.0; pol.n_features()]);
     let ticks = (seconds / cfg.period).round() as u64;
-    let mut ctl = fc::Controller::new(pol, cfg).map_err(PyValueError::new_err)?;
+    let mut ctl =
+        fc::Controller::new(pol, cfg).map_err(|e| PyValueError::new_err(e.to_string()))?;
     let stats = py.detach(|| {
         let mut plant = SimulatedPlant::with_drive(&model, &q0, 1e-3, plant_drive)
             .expect("the drive model was validated");

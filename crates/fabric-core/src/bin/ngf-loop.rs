@@ -63,7 +63,7 @@ fn run() -> Result<(), String> {
         .collect();
     let p = vec![0.0; policy.n_features()];
     let ticks = (seconds / cfg.period).round() as u64;
-    let mut ctl = Controller::new(policy, cfg)?;
+    let mut ctl = Controller::new(policy, cfg).map_err(|e| e.to_string())?;
     let mut plant = SimulatedPlant::new(&model, &q0, 1e-3);
     println!("{policy_path}: {seconds} s at 1 kHz ({integration:?}), simulated plant");
     let stats = fabric_core::rt::run_loop(&mut ctl, &mut plant, &p, ticks, realtime);
