@@ -279,3 +279,35 @@ def test_runtime_works_with_torch_blocked(files: dict[str, Path]) -> None:
         [sys.executable, "-c", script], capture_output=True, text=True, check=False
     )
     assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr
+
+
+@pytest.mark.parametrize(
+    ("kind", "change", "rust", "python"),
+    [
+        (
+            "nn",
+            lambda t, m: m.__setitem__("hand_joints", ["index_joint_0"]),
+            "nn policy has no task space",
+            "nn policy has no task space",
+        ),
+        (
+            "ngf",
+            lambda t, m: m["hand_joints"].__setitem__(1, m["hand_joints"][0]),
+            "appears twice",
+            "appears twice",
+        ),
+    ],
+)
+def test_validator_rules_hold_in_rust_and_python(
+    robot: ngf_rt.Robot, files: dict[str, Path], tmp_path: Path, kind, change, rust, python
+) -> None:
+    """The rules the two readers once disagreed on (issue 16): refused from both entry points,
+    the Rust runtime's `Policy.load` and the trainer's `load_policy`, by the one validator
+    (the Rust reader; the trainer calls it)."""
+    from ngf_rt.train import load_policy
+
+    bad = mutate(files[kind], tmp_path / "bad.safetensors", change)
+    with pytest.raises(ngf_rt.PolicyFileError, match=rust):
+        ngf_rt.Policy.load(bad, robot)
+    with pytest.raises(ValueError, match=python):
+        load_policy(bad, robot)

@@ -598,13 +598,13 @@ BAD_FILES = [
     ("version", dict(meta=_set("version", 2)), "version"),
     ("kind", dict(meta=_set("policy", "lstm")), "unknown policy kind"),
     ("dof", dict(meta=_set("dof", 7)), "dof"),
-    ("joint", dict(meta=lambda m: m["joint_names"].__setitem__(0, "elbow")), "joint_names"),
+    ("joint", dict(meta=lambda m: m["joint_names"].__setitem__(0, "elbow")), "elbow"),
     ("palm", dict(meta=_set("palm_frame", "wrist")), "palm_frame"),
-    ("hand", dict(meta=lambda m: m["hand_joints"].__setitem__(0, "pinky")), "hand_joints"),
+    ("hand", dict(meta=lambda m: m["hand_joints"].__setitem__(0, "pinky")), "pinky"),
     ("dt", dict(meta=_set("dt", -1.0)), "dt"),
     ("activation", dict(meta=lambda m: m["networks"]["damping"].update(activation="tanh")), "act"),
-    ("missing", dict(tensors=lambda t: t.pop("h_task.layers.1.bias")), "missing tensor"),
-    ("extra", dict(tensors=lambda t: t.update(junk=np.zeros(2))), "unexpected tensor"),
+    ("missing", dict(tensors=lambda t: t.pop("h_task.layers.1.bias")), "is missing"),
+    ("extra", dict(tensors=lambda t: t.update(junk=np.zeros(2))), '"junk"'),
     (
         "dtype",
         dict(tensors=lambda t: t.update({"h_config.in_mean": t["h_config.in_mean"].astype("f4")})),
@@ -620,7 +620,7 @@ BAD_FILES = [
         dict(tensors=lambda t: t["metric_task.layers.0.bias"].__setitem__(0, np.nan)),
         "non-finite",
     ),
-    ("std", dict(tensors=lambda t: t["h_task.in_std"].__setitem__(1, 0.0)), "<= 0"),
+    ("std", dict(tensors=lambda t: t["h_task.in_std"].__setitem__(1, 0.0)), "non-positive"),
     ("net", dict(meta=lambda m: m["networks"].pop("damping")), "networks"),
 ]
 
@@ -640,7 +640,7 @@ def test_load_checks_urdf_and_container(robot, tmp_path):
     save(make_policy(robot, "ngf"), good)
     other = ngf_rt.Robot.from_string(ngf_rt.default_urdf().read_text() + "\n")
     assert other.urdf_sha256 != robot.urdf_sha256
-    with pytest.raises(ValueError, match="urdf_sha256"):
+    with pytest.raises(ValueError, match="sha256"):
         load_policy(good, other)
     load_policy(good, other, check_urdf=False)
     with safe_open(str(good), framework="numpy") as f:

@@ -242,6 +242,16 @@ pub fn read_policy(
 
     let mut used = BTreeSet::new();
     let (palm_frame, hand_joints, pca_basis, pca_mean, k) = if kind == PolicyKind::Nn {
+        // an nn policy has no task space: hand joints would be silently ignored
+        if meta
+            .get("hand_joints")
+            .and_then(Value::as_array)
+            .is_some_and(|a| !a.is_empty())
+        {
+            return Err(bad(
+                "an nn policy has no task space: \"hand_joints\" must be empty",
+            ));
+        }
         (None, Vec::new(), Vec::new(), Vec::new(), 0)
     } else {
         let palm = meta
@@ -255,6 +265,15 @@ pub fn read_policy(
             )));
         }
         let hand = str_list(&meta, "hand_joints")?;
+        if let Some(h) = hand
+            .iter()
+            .enumerate()
+            .find_map(|(i, h)| hand[..i].contains(h).then_some(h))
+        {
+            return Err(bad(format!(
+                "hand joint {h:?} appears twice in \"hand_joints\""
+            )));
+        }
         for h in &hand {
             if model.joint_index(h).is_none() {
                 return Err(PolicyError::Robot(format!(

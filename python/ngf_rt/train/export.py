@@ -1,9 +1,10 @@
-"""Write and read the policy file (spec "The policy file", version 1).
+"""Write and read the policy file (format version 1: docs/policy-file.md).
 
 A safetensors file of float64 C-order tensors (`N.in_mean`, `N.in_std`, `N.layers.{i}.weight`,
 `N.layers.{i}.bias` per network `N`; `hand_pca.basis`, `hand_pca.mean` for ngf/rmp) with one
-metadata key, `"ngf_rt"`, holding the JSON description. `load_policy` checks everything the
-spec lists and refuses a bad file with a `ValueError` that names the problem.
+metadata key, `"ngf_rt"`, holding the JSON description. `load_policy` validates through the
+Rust reader (one validator for both sides) and refuses a bad file with a `ValueError` that
+names the problem.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from typing import Any, Union, cast
 
 import numpy as np
 import torch
-from safetensors import SafetensorError, safe_open
+from safetensors import safe_open
 from safetensors.numpy import save_file
 
 import ngf_rt
@@ -164,74 +165,6 @@ def save_policy(
         save_file(tensors, str(tmp), metadata={METADATA_KEY: text})
 
 
-def _is_int(v: object) -> bool:
-    return isinstance(v, int) and not isinstance(v, bool)
-
-
-def _check_str_list(meta: Mapping[str, Any], key: str, where: str) -> list[str]:
-    v = meta.get(key)
-    if not isinstance(v, list) or not all(isinstance(s, str) for s in v):
-        raise ValueError(f"{where}: {key!r} must be a list of strings")
-    return v
-
-
-def _check_metadata(meta: Any, robot: ngf_rt.Robot, where: str) -> None:
-    if not isinstance(meta, dict):
-        raise ValueError(f"{where}: the {METADATA_KEY!r} metadata is not a JSON object")
-    if meta.get("format") != FORMAT:
-        raise ValueError(f"{where}: format is {meta.get('format')!r}, expected {FORMAT!r}")
-    if meta.get("version") != VERSION:
-        raise ValueError(f"{where}: version {meta.get('version')!r} is not supported ({VERSION})")
-    kind = meta.get("policy")
-    if kind not in POLICY_KINDS:
-        raise ValueError(f"{where}: unknown policy kind {kind!r}; known: {list(POLICY_KINDS)}")
-    dof = meta.get("dof")
-    if not _is_int(dof) or dof != robot.dof:
-        raise ValueError(f"{where}: dof is {dof!r}, the robot has {robot.dof}")
-    joints = _check_str_list(meta, "joint_names", where)
-    missing = [j for j in joints if j not in robot.joint_names]
-    if missing:
-        raise ValueError(f"{where}: joint_names not in the robot: {missing}")
-    if joints != list(robot.joint_names):
-        raise ValueError(
-            f"{where}: joint_names {joints} are not the robot's joint order "
-            f"{list(robot.joint_names)}"
-        )
-    hand = _check_str_list(meta, "hand_joints", where)
-    if kind == "nn":
-        if hand:
-            raise ValueError(f"{where}: hand_joints must be empty for an nn policy")
-    else:
-        palm = meta.get("palm_frame")
-        if not isinstance(palm, str) or palm not in robot.frame_names:
-            raise ValueError(f"{where}: palm_frame {palm!r} is not a frame of the robot")
-        missing = [j for j in hand if j not in robot.joint_names]
-        if missing:
-            raise ValueError(f"{where}: hand_joints not in the robot: {missing}")
-        if not hand or len(set(hand)) != len(hand):
-            raise ValueError(f"{where}: hand_joints must be non-empty and without repeats")
-    _check_str_list(meta, "feature_names", where)
-    dt = meta.get("dt")
-    if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not math.isfinite(dt) or dt <= 0:
-        raise ValueError(f"{where}: dt must be a positive number, got {dt!r}")
-    nets = meta.get("networks")
-    if not isinstance(nets, dict):
-        raise ValueError(f"{where}: 'networks' must be an object")
-    for name, net in nets.items():
-        if not isinstance(net, dict):
-            raise ValueError(f"{where}: network {name!r} must be an object")
-        hidden = net.get("hidden")
-        if not isinstance(hidden, list) or not all(_is_int(h) and h > 0 for h in hidden):
-            raise ValueError(f"{where}: network {name!r}: 'hidden' must be a list of positive ints")
-        if net.get("activation") != "relu":
-            raise ValueError(
-                f"{where}: network {name!r}: activation {net.get('activation')!r} is not 'relu'"
-            )
-        for key in ("inputs", "outputs"):
-            if not _is_int(net.get(key)) or net[key] <= 0:
-                raise ValueError(f"{where}: network {name!r}: {key!r} must be a positive int")
-
-
 def load_policy(path: PathLike, robot: ngf_rt.Robot, *, check_urdf: bool = True) -> Policy:
     """Read a policy file into the matching torch policy module (float64, eval mode).
 
@@ -248,60 +181,20 @@ def load_policy(path: PathLike, robot: ngf_rt.Robot, *, check_urdf: bool = True)
     Raises:
         ValueError: the file is not a valid policy file for this robot (the message says why).
     """
-    where = f"policy file {str(path)!r}"
-    try:
-        with safe_open(str(path), framework="numpy") as f:
-            raw_meta = (f.metadata() or {}).get(METADATA_KEY)
-            tensors = {name: f.get_tensor(name) for name in f.keys()}
-    except (SafetensorError, OSError) as e:
-        if isinstance(e, FileNotFoundError):
-            raise
-        raise ValueError(f"{where}: not a readable safetensors file ({e})") from e
-    except TypeError as e:  # dtypes numpy cannot hold
-        raise ValueError(f"{where}: unreadable tensor ({e})") from e
-    if raw_meta is None:
-        raise ValueError(f"{where}: no {METADATA_KEY!r} metadata")
-    try:
-        meta = json.loads(raw_meta)
-    except json.JSONDecodeError as e:
-        raise ValueError(f"{where}: the {METADATA_KEY!r} metadata is not JSON ({e})") from e
-    _check_metadata(meta, robot, where)
+    # One validator: the Rust reader checks the file against the robot (format, version,
+    # kind, every tensor, the metadata's names, the PCA basis, urdf_sha256) and refuses it
+    # with a `PolicyFileError` (a ValueError) naming the problem.
+    if not Path(path).exists():
+        raise FileNotFoundError(f"no such policy file: {path}")
+    ngf_rt.Policy.load(str(path), urdf=robot, check_urdf=check_urdf)
+    with safe_open(str(path), framework="numpy") as f:
+        meta = json.loads((f.metadata() or {})[METADATA_KEY])
+        tensors = {name: f.get_tensor(name) for name in f.keys()}
     kind = meta["policy"]
-
-    if check_urdf and "urdf_sha256" in meta and meta["urdf_sha256"] != robot.urdf_sha256:
-        raise ValueError(
-            f"{where}: urdf_sha256 {meta['urdf_sha256']!r} does not match the robot's URDF "
-            f"({robot.urdf_sha256}); pass check_urdf=False to load it anyway"
-        )
-
     n_features = len(meta["feature_names"])
     nets = meta["networks"]
-    if kind == "nn":
-        n_h, k = 0, 0
-    else:
-        basis = tensors.get("hand_pca.basis")
-        if basis is None or basis.ndim != 2:
-            raise ValueError(f"{where}: tensor hand_pca.basis missing or not 2-D")
-        n_h, k = basis.shape
-        if n_h != len(meta["hand_joints"]) or not 1 <= k <= n_h:
-            raise ValueError(
-                f"{where}: hand_pca.basis has shape {basis.shape} for "
-                f"{len(meta['hand_joints'])} hand joints"
-            )
+    k = 0 if kind == "nn" else int(tensors["hand_pca.basis"].shape[1])
     expected = network_shapes(kind, robot.dof, k, n_features)
-    if set(nets) != set(expected):
-        raise ValueError(
-            f"{where}: networks {sorted(nets)} do not match a {kind} policy's {sorted(expected)}"
-        )
-    for name, (inputs, outputs) in expected.items():
-        got = (nets[name]["inputs"], nets[name]["outputs"])
-        if got != (inputs, outputs):
-            raise ValueError(
-                f"{where}: network {name!r} has (inputs, outputs) {got}, expected "
-                f"{(inputs, outputs)} for dof {robot.dof}, k {k}, {n_features} features"
-            )
-    _check_tensors(tensors, _expected_tensors(meta, n_h, k), where)
-
     hidden = {name: nets[name]["hidden"] for name in expected}
     # seed=0 only keeps torch's global RNG untouched: load_state_dict overwrites every parameter
     policy: Policy
