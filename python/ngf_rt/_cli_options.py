@@ -14,7 +14,7 @@ import click
 
 from ngf_rt.profile import ProfileError, RobotProfile, check_data_robot, resolve_profile
 
-__all__ = ["ROBOT_OPTION", "load_data_for", "profile_option_value"]
+__all__ = ["ROBOT_OPTION", "ManyValues", "StudyCommand", "load_data_for", "profile_option_value"]
 
 ROBOT_OPTION = click.option(
     "--robot",
@@ -49,3 +49,34 @@ def load_data_for(path: Path, profile: RobotProfile, task: str | None = None) ->
             f"--task {task} but {path} holds task {ds.task!r}", param_hint="--task"
         )
     return ds
+
+
+class ManyValues(click.Command):
+    """A command whose listed options take every value up to the next option."""
+
+    greedy: tuple[str, ...] = ()
+
+    def parse_args(self, ctx: click.Context, args: list[str]) -> list[str]:
+        out: list[str] = []
+        i = 0
+        while i < len(args):
+            a = args[i]
+            if a in self.greedy:
+                j = i + 1
+                values: list[str] = []
+                while j < len(args) and not args[j].startswith("-"):
+                    values.extend(v for v in args[j].split(",") if v)
+                    j += 1
+                if not values:
+                    out.append(a)  # let click report the missing value
+                for v in values:
+                    out += [a, v]
+                i = j
+            else:
+                out.append(a)
+                i += 1
+        return super().parse_args(ctx, out)
+
+
+class StudyCommand(ManyValues):
+    greedy = ("--demos", "--policies", "--sizes")

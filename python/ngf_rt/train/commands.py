@@ -21,10 +21,11 @@ from typing import Any
 
 import click
 
-from ngf_rt._atomic import atomic_path, write_text
-from ngf_rt._cli_options import ROBOT_OPTION, load_data_for, profile_option_value
+from ngf_rt._atomic import write_text
+from ngf_rt._cli_options import ROBOT_OPTION, StudyCommand, load_data_for, profile_option_value
 from ngf_rt.engine import ENGINES
 from ngf_rt.train.config import KINDS
+from ngf_rt.train.plots import plot_histories, plot_rollouts, read_history
 
 __all__ = [
     "curves_command",
@@ -37,37 +38,6 @@ __all__ = [
 ]
 
 POLICY_KINDS = KINDS
-
-
-class _ManyValues(click.Command):
-    """A command whose listed options take every value up to the next option."""
-
-    greedy: tuple[str, ...] = ()
-
-    def parse_args(self, ctx: click.Context, args: list[str]) -> list[str]:
-        out: list[str] = []
-        i = 0
-        while i < len(args):
-            a = args[i]
-            if a in self.greedy:
-                j = i + 1
-                values: list[str] = []
-                while j < len(args) and not args[j].startswith("-"):
-                    values.extend(v for v in args[j].split(",") if v)
-                    j += 1
-                if not values:
-                    out.append(a)  # let click report the missing value
-                for v in values:
-                    out += [a, v]
-                i = j
-            else:
-                out.append(a)
-                i += 1
-        return super().parse_args(ctx, out)
-
-
-class _StudyCommand(_ManyValues):
-    greedy = ("--demos", "--policies", "--sizes")
 
 
 def _load(data: Path, task: str | None, robot_profile: str | None) -> tuple[Any, Any, Any]:
@@ -338,110 +308,6 @@ def train_command(
     )
 
 
-def plot_rollouts(
-    robot: Any,
-    demos: Sequence[Any],
-    rollouts: Sequence[Any],
-    path: Path,
-    *,
-    title: str,
-    max_demos: int = 4,
-    frames: Sequence[str] | None = None,
-) -> Path:
-    """Palm and fingertip coordinates over time: demonstration (solid) vs rollout (dashed);
-    `frames`: the fk frames (default: the bundled robot's)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-
-    from ngf_rt.train.metrics import FK_FRAMES, fk_positions
-
-    names = tuple(frames) if frames is not None else FK_FRAMES
-
-    count = min(max_demos, len(demos))
-    fig, axes = plt.subplots(count, 3, figsize=(11, 2.4 * count), squeeze=False, sharex="row")
-    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    for row in range(count):
-        d, r = demos[row], rollouts[row]
-        fd = fk_positions(robot, np.asarray(d.q), names)
-        fr = fk_positions(robot, np.asarray(r), names)
-        t = np.arange(fd.shape[0])
-        for c, axis in enumerate("xyz"):
-            ax = axes[row, c]
-            for f, frame in enumerate(names):
-                color = colors[f % len(colors)]
-                ax.plot(
-                    t,
-                    fd[:, 3 * f + c],
-                    color=color,
-                    lw=1.2,
-                    label=frame if (row == 0 and c == 0) else None,
-                )
-                ax.plot(t, fr[:, 3 * f + c], color=color, lw=1.2, ls="--")
-            ax.set_ylabel(f"{getattr(d, 'name', row)}: {axis} (m)", fontsize=8)
-            ax.grid(alpha=0.3)
-            if row == count - 1:
-                ax.set_xlabel("step")
-    axes[0, 0].legend(fontsize=7, loc="best")
-    fig.suptitle(title + "  (solid: demonstration, dashed: rollout)", fontsize=9)
-    fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110, format=path.suffix.lstrip(".") or "png")
-    plt.close(fig)
-    return path
-
-
-def read_history(path: Path) -> dict[str, list[float]]:
-    """A run's `history.csv` as columns (empty cells: NaN). `path`: the file or its run folder."""
-    import csv
-    import math
-
-    file = path / "history.csv" if path.is_dir() else path
-    if not file.exists():
-        raise click.ClickException(f"{file} not found (a run folder of `ngf train` has one)")
-    with file.open(newline="") as f:
-        rows = list(csv.DictReader(f))
-    if not rows or "epoch" not in rows[0]:
-        raise click.ClickException(f"{file} is not a training history (no 'epoch' column)")
-    return {k: [float(r[k]) if r[k] != "" else math.nan for r in rows] for k in rows[0]}
-
-
-def plot_histories(runs: Sequence[Path], path: Path, *, labels: Sequence[str] = ()) -> Path:
-    """Training curves of several runs: loss (log scale), then train and test Delta (mm)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-
-    fig, (ax_loss, ax_delta) = plt.subplots(1, 2, figsize=(11, 4))
-    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    for i, run in enumerate(runs):
-        h = read_history(run)
-        label = labels[i] if i < len(labels) else (run.name if run.is_dir() else run.parent.name)
-        color = colors[i % len(colors)]
-        epoch = np.asarray(h["epoch"])
-        ax_loss.semilogy(epoch, h["loss"], color=color, lw=1.2, label=label)
-        ax_delta.semilogy(epoch, 1e3 * np.asarray(h["train_delta"]), color=color, lw=0.8, alpha=0.6)
-        test = 1e3 * np.asarray(h.get("test_delta", [np.nan] * len(epoch)))
-        has = np.isfinite(test)
-        ax_delta.semilogy(epoch[has], test[has], color=color, lw=1.6, marker="o", ms=3, label=label)
-    ax_loss.set(xlabel="epoch", ylabel="loss (eq. 4)", title="training loss")
-    ax_delta.set(
-        xlabel="epoch", ylabel="Delta (mm)", title="Delta: test (markers), train (thin line)"
-    )
-    for ax in (ax_loss, ax_delta):
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
-    fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110, format=path.suffix.lstrip(".") or "png")
-    plt.close(fig)
-    return path
-
-
 @click.command("curves", short_help="Plot training curves (loss, Delta) of runs.")
 @click.argument("runs", nargs=-1, required=True, type=click.Path(exists=True, path_type=Path))
 @click.option("--label", "labels", multiple=True, help="Legend label per run (in order).")
@@ -454,7 +320,10 @@ def curves_command(runs: tuple[Path, ...], labels: tuple[str, ...], out: Path) -
     import math
 
     for run in runs:
-        h = read_history(run)
+        try:
+            h = read_history(run)
+        except (FileNotFoundError, ValueError) as e:
+            raise click.ClickException(str(e)) from None
         tests = [(e, d) for e, d in zip(h["epoch"], h.get("test_delta", [])) if not math.isnan(d)]
         last = (
             f"test Delta {1e3 * tests[-1][1]:.2f} mm at epoch {int(tests[-1][0])}"
@@ -545,7 +414,7 @@ def eval_command(
     click.echo(f"plot -> {plot_path}")
 
 
-@click.command("study", cls=_StudyCommand, short_help="Test Delta vs. number of demos, per policy.")
+@click.command("study", cls=StudyCommand, short_help="Test Delta vs. number of demos, per policy.")
 @click.option("--task", default=None, help="Task of the data file (checked).")
 @click.option("--data", type=click.Path(exists=True, dir_okay=False, path_type=Path), required=True)
 @click.option(
