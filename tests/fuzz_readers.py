@@ -87,7 +87,7 @@ def read(kind: str, path: Path) -> None:
 
         load_demos(path, robot, check_urdf=False)
     elif kind == "npz":
-        from ngf_rt.demos.dataset import import_npz
+        from ngf_rt.demos.importers import import_npz
 
         import_npz(path, task="pick", dt=1 / 60, robot=robot)
     elif kind == "checkpoint":

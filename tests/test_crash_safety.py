@@ -177,7 +177,7 @@ def test_forged_npz_header_is_refused(tmp_path):
     import io
     import zipfile
 
-    from ngf_rt.demos.dataset import import_npz
+    from ngf_rt.demos.importers import import_npz
 
     buf = io.BytesIO()
     np.lib.format.write_array_header_1_0(
@@ -191,7 +191,7 @@ def test_forged_npz_header_is_refused(tmp_path):
 
 
 def test_csv_index_refuses_device_files(tmp_path):
-    from ngf_rt.demos.dataset import import_csv
+    from ngf_rt.demos.importers import import_csv
     from ngf_rt.demos.scenes import FEATURE_NAMES
 
     cols = ["name", "file"] + [f"object_{c}" for c in ("x", "y", "z", "qw", "qx", "qy", "qz")]

@@ -15,8 +15,10 @@ written or plotted.
 
 from __future__ import annotations
 
-from ngf_rt.demos.dataset import Demo, DemoSet, import_csv, import_npz, load_demos, save_demos
+from ngf_rt.demos.dataset import Demo, DemoSet
 from ngf_rt.demos.expert import DT, HOME_ARM, ExpertConfig, demonstrate, generate
+from ngf_rt.demos.hdf5 import load_demos, save_demos
+from ngf_rt.demos.importers import import_csv, import_npz
 from ngf_rt.demos.scenes import FEATURE_NAMES, HAND_JOINTS, TASKS, make_scene
 
 __all__ = [
