@@ -310,3 +310,24 @@ def test_an_arm_without_a_hand(tmp_path: Path) -> None:
     assert np.all(np.isfinite(pol.acceleration(q, qd, feats[0])))
     res = run.invoke(main, [*base, "--policy", "ngf", "-o", str(tmp_path / "ngf"), *args])
     assert res.exit_code != 0 and "no hand joints" in res.output, res.output
+
+
+def test_trainer_takes_a_profile(tmp_path: Path) -> None:
+    """`Trainer(config, profile, data)`: the profile's hand joints, palm frame, loss frames and
+    k fill the config's defaults; the policy it builds is the Panda's."""
+    from ngf_rt.demos import import_npz
+    from ngf_rt.train import TrainConfig, Trainer
+
+    prof = load_profile(panda_profile(tmp_path))
+    ds = import_npz(
+        _panda_recordings(prof.robot, tmp_path / "r.npz", 5, seed=2),
+        task="pick",
+        dt=1 / 60,
+        robot=prof.robot,
+    )
+    trainer = Trainer(TrainConfig(policy="ngf", epochs=1), prof, ds, threads=1)
+    assert trainer.robot.urdf_sha256 == prof.urdf_sha256
+    assert trainer.config.hand_joints == ["panda_finger_joint1"]
+    assert trainer.config.palm_frame == "panda_hand_tcp" and trainer.config.k == 1
+    assert trainer.config.fk_frames == list(prof.fk_frames)
+    assert math.isfinite(trainer.step().loss)

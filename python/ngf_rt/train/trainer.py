@@ -27,6 +27,7 @@ bitwise equal on one machine with one thread count).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from dataclasses import asdict, dataclass
@@ -39,6 +40,7 @@ from torch import Tensor, nn
 import ngf_rt
 from ngf_rt._atomic import atomic_path
 from ngf_rt.engine import ENGINES
+from ngf_rt.profile import RobotProfile
 from ngf_rt.train.builders import POLICY_BUILDERS, build_policy
 from ngf_rt.train.config import (
     EXPORTABLE,
@@ -108,11 +110,22 @@ class Trainer:
     def __init__(
         self,
         config: TrainConfig,
-        robot: ngf_rt.Robot,
+        robot: ngf_rt.Robot | RobotProfile,
         demo_set: Any,
         *,
         threads: int | None = None,
     ) -> None:
+        if isinstance(robot, RobotProfile):
+            # a profile brings the robot's training settings (hand joints, palm frame, loss
+            # frames, k) where the config left them at their defaults
+            defaults = TrainConfig(policy=config.policy, task=config.task)
+            given = {
+                k: v
+                for k, v in robot.train_settings().items()
+                if getattr(config, k) == getattr(defaults, k)
+            }
+            config = dataclasses.replace(config, **given)
+            robot = robot.robot
         self.config = config
         self.robot = robot
         train = list(demo_set.train)
