@@ -343,6 +343,13 @@ def test_sim_commands(robot: ngf_rt.Robot, sets: dict, tmp_path: Path) -> None:
 
     img = matplotlib.image.imread(png)
     assert img.shape[1] == 6 * 480 and img.std() > 0.01  # six frames, not a blank image
+    mp4 = tmp_path / "episode.mp4"
+    res = runner.invoke(main, ["sim", "render", "--data", str(data), "-o", str(mp4)])
+    assert res.exit_code == 0, res.output
+    import imageio.v2 as imageio
+
+    reader = imageio.get_reader(mp4)
+    assert reader.count_frames() > 100 and reader.get_meta_data()["fps"] == 30  # 30 per sim s
     res = runner.invoke(main, ["sim", "render", "--data", str(data), "-o", str(tmp_path / "x.gif")])
     assert res.exit_code != 0 and ".png or .mp4" in res.output
 

@@ -318,6 +318,8 @@ def render_cmd(
     result, frames = record_episode(scene, **episode)
     try:
         render_episode(scene, output, frames=frames)
+    except RuntimeError as e:  # a missing video writer: its own message
+        raise click.ClickException(str(e)) from e
     except Exception as e:  # the GL back end is the usual failure: say which and how
         raise click.ClickException(
             f"rendering failed ({e}); headless rendering needs EGL (Debian: libegl1 "

@@ -293,6 +293,9 @@ def render_episode(
     cam.distance, cam.azimuth, cam.elevation = 1.25, 215.0, -18.0
     images = []
     d = mujoco.MjData(scene.model)
+    if out.suffix.lower() == ".png":  # a strip shows six frames: render only those
+        pick = np.linspace(0, len(frames) - 1, min(6, len(frames))).round().astype(int)
+        frames = [frames[i] for i in pick]
     for qpos in frames:
         d.qpos[:] = qpos
         mujoco.mj_forward(scene.model, d)
@@ -305,14 +308,15 @@ def render_episode(
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
 
-        pick = np.linspace(0, len(images) - 1, min(6, len(images))).round().astype(int)
-        strip = np.concatenate([images[i] for i in pick], axis=1)
+        strip = np.concatenate(images, axis=1)
         plt.imsave(out, strip)
     elif out.suffix.lower() == ".mp4":
         try:
             import imageio.v2 as imageio
         except ImportError as e:  # pragma: no cover - optional
-            raise RuntimeError("writing .mp4 needs imageio and imageio-ffmpeg") from e
+            raise RuntimeError(
+                "writing .mp4 needs imageio and imageio-ffmpeg: pip install 'ngf_rt[sim]'"
+            ) from e
         imageio.mimsave(out, images, fps=fps)
     else:
         raise ValueError(f"render writes .png or .mp4, not {out.suffix!r}")
