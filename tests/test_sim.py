@@ -406,26 +406,9 @@ def test_reactivity_moves_the_object_and_the_features(
 def test_study_sim_adds_closed_loop_rates(robot: ngf_rt.Robot, sets: dict, tmp_path: Path) -> None:
     data = save_demos(tmp_path / "push.h5", sets["push"])
     out = tmp_path / "study"
-    res = CliRunner().invoke(
-        main,
-        [
-            "study",
-            "--data",
-            str(data),
-            "--demos",
-            "2",
-            "--seeds",
-            "1",
-            "--epochs",
-            "2",
-            "--policies",
-            "ngf",
-            "lstm",
-            "--sim",
-            "-o",
-            str(out),
-        ],
-    )
+    args = ["study", "--data", str(data), "--demos", "2", "--seeds", "1", "--epochs", "2",
+            "--policies", "ngf", "lstm", "--sim", "-o", str(out)]  # fmt: skip
+    res = CliRunner().invoke(main, args)
     assert res.exit_code == 0, res.output
     from ngf_rt.train.study_sim import read_sim_rows
 
@@ -434,25 +417,5 @@ def test_study_sim_adds_closed_loop_rates(robot: ngf_rt.Robot, sets: dict, tmp_p
     assert 0.0 <= rows[0].first_attempt <= rows[0].after_second <= 1.0
     assert (out / "sim_success.png").stat().st_size > 1000
     assert "| ngf | 2 | 1 |" in (out / "sim_summary.md").read_text()
-    # a second call resumes: nothing to evaluate again
-    res = CliRunner().invoke(
-        main,
-        [
-            "study",
-            "--data",
-            str(data),
-            "--demos",
-            "2",
-            "--seeds",
-            "1",
-            "--epochs",
-            "2",
-            "--policies",
-            "ngf",
-            "lstm",
-            "--sim",
-            "-o",
-            str(out),
-        ],
-    )
+    res = CliRunner().invoke(main, args)  # a second call resumes: nothing to evaluate again
     assert res.exit_code == 0 and "sim ngf" not in res.output

@@ -7,7 +7,6 @@ to install it when a `sim` command is run without it.
 from __future__ import annotations
 
 import json
-import os
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -123,26 +122,29 @@ def replay_cmd(
     The check that the scene and the task definitions fit the demonstrations.
     """
     _need_mujoco()
-    from ngf_rt.sim.evaluate import evaluate_files, summarise
 
     ds, n = _count(data, split, limit, robot_profile)
-    bar = _progress(n, f"replay {ds.task}")
-    t0 = time.perf_counter()
-    results = evaluate_files(
-        data,
-        None,
-        split=split,
-        limit=limit,
-        jobs=jobs,
-        on_scene=lambda rs: bar.update(),
+    results = _run_scenes(
+        f"replay {ds.task}", n, data, None, split=split, limit=limit, jobs=jobs,
         robot_profile=robot_profile,
-    )
+    )  # fmt: skip
+    _write_json(json_path, results, {"command": "replay", "data": str(data), "task": ds.task})
+
+
+def _run_scenes(label: str, n: int, data: Path, policy: Path | None, **run: Any) -> list[Any]:
+    """`evaluate_files` with a progress bar, then the per-episode table, the summary line and
+    the cost line: what `replay` and `eval` print."""
+    from ngf_rt.sim.evaluate import evaluate_files, summarise
+
+    bar = _progress(n, label)
+    t0 = time.perf_counter()
+    results = evaluate_files(data, policy, on_scene=lambda rs: bar.update(), **run)
     wall = time.perf_counter() - t0
     bar.close()
     _table(results)
-    click.echo(f"replay {ds.task}: {summarise(results).row()}")
-    _rate(results, wall, jobs)
-    _write_json(json_path, results, {"command": "replay", "data": str(data), "task": ds.task})
+    click.echo(f"{label}: {summarise(results).row()}")
+    _rate(results, wall, int(run.get("jobs", 1)))
+    return results
 
 
 def _rate(results: Sequence[Any], wall: float, jobs: int) -> None:
@@ -209,7 +211,7 @@ def eval_cmd(
 
     import ngf_rt
     from ngf_rt.sim.episode import Perturbation
-    from ngf_rt.sim.evaluate import evaluate_files, summarise, tray_table
+    from ngf_rt.sim.evaluate import tray_table
 
     profile, ds = _load(data, robot_profile)
     try:
@@ -223,9 +225,9 @@ def eval_cmd(
         len(ds.test if split == "test" else ds.train if split == "train" else ds.demos),
         limit or 10**9,
     )
-    bar = _progress(n, f"eval {ds.task}")
-    t0 = time.perf_counter()
-    results = evaluate_files(
+    results = _run_scenes(
+        f"eval {pol.kind} on {ds.task}",
+        n,
         data,
         policy,
         split=split,
@@ -234,14 +236,8 @@ def eval_cmd(
         limit=limit,
         jobs=jobs,
         perturbation=perturbation,
-        on_scene=lambda rs: bar.update(),
         robot_profile=robot_profile,
     )
-    wall = time.perf_counter() - t0
-    bar.close()
-    _table(results)
-    click.echo(f"eval {pol.kind} on {ds.task}: {summarise(results).row()}")
-    _rate(results, wall, jobs)
     extra: dict[str, Any] = {
         "command": "eval",
         "policy": str(policy),
@@ -285,7 +281,6 @@ def render_cmd(
     robot_profile: str | None,
 ) -> None:
     """Render one episode to OUTPUT: an image strip (.png) or a video (.mp4)."""
-    os.environ.setdefault("MUJOCO_GL", "egl")
     _need_mujoco()
     import ngf_rt
     from ngf_rt.demos.scenes import matrix_from_pose7

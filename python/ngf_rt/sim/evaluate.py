@@ -279,48 +279,70 @@ def render_episode(
     width: int = 480,
     height: int = 360,
 ) -> Path:
-    """Write recorded MuJoCo states (`qpos` vectors) as an image strip (`.png`, up to 6 frames
-    side by side) or a video (`.mp4`, needs imageio-ffmpeg). Headless: set `MUJOCO_GL=egl`
-    (or `osmesa`) before importing mujoco; `ngf sim render` does."""
-    import mujoco
+    """Write recorded MuJoCo states (`qpos` vectors) as an image strip (`.png`, 6 frames side
+    by side) or a video (`.mp4`, imageio-ffmpeg).
+
+    The OpenGL work runs in a child process (headless: `MUJOCO_GL=egl` there unless set).
+    Why: Mesa's software renderer loads its own LLVM, and a process that later loads torch's
+    triton (its own LLVM) crashes; the child keeps the caller's process free of it.
+    """
+    import multiprocessing as mp
 
     out = Path(out)
-    renderer = mujoco.Renderer(scene.model, height, width)
-    cam = mujoco.MjvCamera()
+    suffix = out.suffix.lower()
+    if suffix not in (".png", ".mp4"):
+        raise ValueError(f"render writes .png or .mp4, not {out.suffix!r}")
+    if suffix == ".mp4":
+        try:
+            import imageio_ffmpeg  # noqa: F401
+        except ImportError as e:
+            raise RuntimeError(
+                "writing .mp4 needs imageio and imageio-ffmpeg: pip install 'ngf_rt[sim]'"
+            ) from e
+    chosen = list(frames)
+    if suffix == ".png":  # a strip shows six frames: render only those
+        pick = np.linspace(0, len(chosen) - 1, min(6, len(chosen))).round().astype(int)
+        chosen = [chosen[i] for i in pick]
     # between the robot's shoulder and the object's start, from the front-left
     target = scene.object_pose()[:3, 3] if scene.object_body >= 0 else np.array([0.55, 0, 0])
-    cam.lookat[:] = 0.6 * target + 0.4 * np.array([0.0, 0.0, 0.6])
+    lookat = 0.6 * target + 0.4 * np.array([0.0, 0.0, 0.6])
+    job = (scene.model, chosen, lookat, width, height, str(out), fps)
+    with mp.get_context("spawn").Pool(1) as pool:
+        pool.apply(_render_in_child, (job,))
+    return out
+
+
+def _render_in_child(job: tuple[Any, list[np.ndarray], np.ndarray, int, int, str, float]) -> None:
+    """The rendering itself (in `render_episode`'s child process)."""
+    import os
+
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    import mujoco
+
+    model, frames, lookat, width, height, out, fps = job
+    renderer = mujoco.Renderer(model, height, width)
+    cam = mujoco.MjvCamera()
+    cam.lookat[:] = lookat
     cam.distance, cam.azimuth, cam.elevation = 1.25, 215.0, -18.0
+    d = mujoco.MjData(model)
     images = []
-    d = mujoco.MjData(scene.model)
-    if out.suffix.lower() == ".png":  # a strip shows six frames: render only those
-        pick = np.linspace(0, len(frames) - 1, min(6, len(frames))).round().astype(int)
-        frames = [frames[i] for i in pick]
     for qpos in frames:
         d.qpos[:] = qpos
-        mujoco.mj_forward(scene.model, d)
+        mujoco.mj_forward(model, d)
         renderer.update_scene(d, cam)
         images.append(renderer.render().copy())
     renderer.close()
-    if out.suffix.lower() == ".png":
+    if out.lower().endswith(".png"):
         import matplotlib
 
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
 
-        strip = np.concatenate(images, axis=1)
-        plt.imsave(out, strip)
-    elif out.suffix.lower() == ".mp4":
-        try:
-            import imageio.v2 as imageio
-        except ImportError as e:  # pragma: no cover - optional
-            raise RuntimeError(
-                "writing .mp4 needs imageio and imageio-ffmpeg: pip install 'ngf_rt[sim]'"
-            ) from e
-        imageio.mimsave(out, images, fps=fps)
+        plt.imsave(out, np.concatenate(images, axis=1))
     else:
-        raise ValueError(f"render writes .png or .mp4, not {out.suffix!r}")
-    return out
+        import imageio.v2 as imageio
+
+        imageio.mimsave(out, images, fps=fps)
 
 
 def record_episode(
