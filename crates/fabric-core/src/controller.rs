@@ -27,6 +27,7 @@
 
 use crate::data::Data;
 use crate::error::{ConfigError, EvalError};
+use crate::fabric::{Fabric, FabricData};
 use crate::model::Model;
 use crate::policy::{Policy, PolicyData};
 use crate::rnea::gravity_torques;
@@ -310,6 +311,8 @@ pub struct Controller {
     /// `None` for a tracking-only controller ([`Controller::tracking`]).
     policy: Option<Policy>,
     pdata: Option<PolicyData>,
+    /// The hand-designed fabric, when it is what the controller steps ([`Controller::with_fabric`]).
+    fabric: Option<(Fabric, FabricData)>,
     model: Model,
     /// The policy's dt (s); 0 without a policy.
     policy_dt: f64,
@@ -350,6 +353,29 @@ impl Controller {
         Self::build(Some(policy), model, cfg)
     }
 
+    /// A controller that steps the hand-designed fabric instead of a policy file: its
+    /// features `p` are the palm target and the hand target ([`Fabric::features`]), its
+    /// policy dt the fabric's `dt`.
+    pub fn with_fabric(fabric: Fabric, cfg: ControllerConfig) -> Result<Self, ConfigError> {
+        let dt = fabric.config().dt;
+        if cfg.integration == Integration::PolicyDt && dt < cfg.period {
+            return Err(ConfigError::new(
+                "integration",
+                None,
+                format!(
+                    "integration at the fabric's dt ({dt} s) needs dt >= the control period ({} s)",
+                    cfg.period
+                ),
+            ));
+        }
+        let mut c = Self::build(None, fabric.model().clone(), cfg)?;
+        c.p = vec![0.0; fabric.n_features()];
+        c.policy_dt = dt;
+        let data = fabric.data();
+        c.fabric = Some((fabric, data));
+        Ok(c)
+    }
+
     /// A controller without a policy, for [`Controller::track`] only (replaying recorded
     /// trajectories through the same safety layer and PD); [`Controller::step`] on it latches
     /// a policy fault. Its feature vector is empty.
@@ -367,6 +393,7 @@ impl Controller {
         let z = || vec![0.0; n];
         Ok(Controller {
             pdata: policy.as_ref().map(Policy::data),
+            fabric: None,
             kin: Data::new(&model),
             p: vec![0.0; policy.as_ref().map_or(0, Policy::n_features)],
             policy_dt: policy.as_ref().map_or(0.0, |p| p.file.dt),
@@ -402,6 +429,11 @@ impl Controller {
     /// The policy (`None` for a tracking-only controller).
     pub fn policy(&self) -> Option<&Policy> {
         self.policy.as_ref()
+    }
+
+    /// The fabric (`Some` for a [`Controller::with_fabric`] controller).
+    pub fn fabric(&self) -> Option<&Fabric> {
+        self.fabric.as_ref().map(|(f, _)| f)
     }
 
     /// Degrees of freedom of the robot.
@@ -453,20 +485,24 @@ impl Controller {
             EvalPoint::Desired => (&self.q_d, &self.qd_d),
             EvalPoint::SegmentStart => (&self.seg_q[0], &self.seg_qd[0]),
         };
-        let (Some(policy), Some(pdata)) = (&self.policy, &mut self.pdata) else {
-            return Err(fault::POLICY); // a tracking-only controller has no policy to step
+        let qdd = if let Some((fabric, fdata)) = &mut self.fabric {
+            fabric
+                .acceleration_features(fdata, q, qd, &self.p)
+                .map_err(|_| fault::POLICY)?;
+            &fdata.qdd
+        } else {
+            let (Some(policy), Some(pdata)) = (&self.policy, &mut self.pdata) else {
+                return Err(fault::POLICY); // a tracking-only controller has no policy to step
+            };
+            if policy.acceleration(pdata, q, qd, &self.p).is_err() {
+                return Err(fault::POLICY);
+            }
+            &pdata.qdd
         };
-        if policy.acceleration(pdata, q, qd, &self.p).is_err() {
-            return Err(fault::POLICY);
-        }
-        if pdata
-            .qdd
-            .iter()
-            .any(|a| a.abs() > self.cfg.max_acceleration)
-        {
+        if qdd.iter().any(|a| a.abs() > self.cfg.max_acceleration) {
             return Err(fault::ACCELERATION);
         }
-        self.qdd.copy_from_slice(&pdata.qdd);
+        self.qdd.copy_from_slice(qdd);
         Ok(())
     }
 

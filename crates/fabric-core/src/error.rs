@@ -70,6 +70,9 @@ pub enum EvalError {
     /// A frame index that the model does not have.
     #[error("frame index {0} is out of range")]
     Frame(usize),
+    /// An input outside its domain (the message says which and why).
+    #[error("{0}")]
+    Invalid(&'static str),
 }
 
 /// Why a policy file was refused.

@@ -43,9 +43,21 @@ fn for_each_column(
     model: &Model,
     data: &Data,
     f: usize,
+    visit: impl FnMut(usize, Vector3<f64>, Vector3<f64>),
+) {
+    for_each_point_column(model, data, f, data.pos[f], visit)
+}
+
+/// [`for_each_column`] for the world point `x` moving rigidly with link `f` (not only its
+/// origin): the columns of that point's Jacobian.
+#[inline]
+pub(crate) fn for_each_point_column(
+    model: &Model,
+    data: &Data,
+    f: usize,
+    x: Vector3<f64>,
     mut visit: impl FnMut(usize, Vector3<f64>, Vector3<f64>),
 ) {
-    let x = data.pos[f];
     for s in model.support_of(f) {
         let a = data.axis[s.link] * s.multiplier;
         match model.links[s.link].kind {

@@ -15,6 +15,7 @@ pub mod controller;
 pub mod data;
 pub mod drive;
 pub mod error;
+pub mod fabric;
 pub mod jacobian;
 pub(crate) mod kernels;
 pub mod kinematics;
@@ -38,11 +39,12 @@ pub use controller::{Command, Controller, ControllerConfig, Integration};
 pub use data::Data;
 pub use drive::DriveModel;
 pub use error::{EvalError, ModelError, PolicyError};
+pub use fabric::{Fabric, FabricConfig, FabricData};
 pub use jacobian::{frame_jacobian, point_jacobian};
 pub use kinematics::{
     forward_kinematics, forward_velocities, forward_velocities_to, point_jdot_qdot,
 };
-pub use model::{AxisKind, FrameId, JointKind, Link, Model, GRAVITY};
+pub use model::{AxisKind, Collision, FrameId, JointKind, Link, Model, Shape, GRAVITY};
 pub use plant::{Plant, SimulatedPlant};
 pub use policy::{Part, Policy, PolicyData};
 pub use policy_file::{PolicyFile, PolicyKind};

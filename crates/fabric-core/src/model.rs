@@ -88,6 +88,51 @@ pub struct Link {
     pub inertia: Matrix3<f64>,
 }
 
+/// The shape of a URDF `<collision>` element, in its own frame (URDF conventions: a capsule's
+/// and a cylinder's axis is the frame's z, `length` the straight part / the height).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Shape {
+    /// Sphere of `radius` about the origin.
+    Sphere {
+        /// Radius, m.
+        radius: f64,
+    },
+    /// Segment of `length` along z, swept by a sphere of `radius`.
+    Capsule {
+        /// Radius, m.
+        radius: f64,
+        /// Length of the segment, m.
+        length: f64,
+    },
+    /// Solid cylinder along z, `length` its full height.
+    Cylinder {
+        /// Radius, m.
+        radius: f64,
+        /// Full height, m.
+        length: f64,
+    },
+    /// Box of full edge lengths `size`, centred on the origin.
+    Box {
+        /// Full edge lengths along x, y, z, m.
+        size: [f64; 3],
+    },
+    /// A mesh (not modelled: kept so users can tell that a link had one).
+    Mesh,
+}
+
+/// One URDF `<collision>` element: a shape rigidly attached to a link.
+#[derive(Debug, Clone)]
+pub struct Collision {
+    /// Index of its link in [`Model::links`].
+    pub link: usize,
+    /// Rotation of the shape's frame in the link frame.
+    pub rot: Matrix3<f64>,
+    /// Position of the shape's frame in the link frame.
+    pub pos: Vector3<f64>,
+    /// The shape.
+    pub shape: Shape,
+}
+
 /// One entry of a frame's support: a movable joint on the path from the root to the frame.
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct SupportEntry {
@@ -122,6 +167,9 @@ pub struct Model {
     /// Per link, the nearest link at or above it (itself first) moved by a joint with a
     /// coordinate: a frame's support is walked through it in O(depth), stored in O(links).
     pub(crate) movable_above: Vec<Option<usize>>,
+    /// The links' collision elements, in link order (then document order within a link).
+    /// Elements with a non-finite or negative size are left out (with a warning).
+    pub collisions: Vec<Collision>,
     /// What was odd but readable in the URDF (e.g. a mimic of an undefined joint).
     pub warnings: Vec<String>,
 }

@@ -15,7 +15,7 @@ use nalgebra::{Matrix3, Rotation3, Vector3};
 use urdf_rs::JointType;
 
 use crate::error::ModelError;
-use crate::model::{AxisKind, JointKind, Link, Model};
+use crate::model::{AxisKind, Collision, JointKind, Link, Model, Shape};
 
 fn structure(msg: impl Into<String>) -> ModelError {
     ModelError::Structure(msg.into())
@@ -347,6 +347,49 @@ pub(crate) fn model_from_str(text: &str) -> Result<Model, ModelError> {
         links.push(link);
     }
 
+    let mut collisions = Vec::new();
+    for (pos, &li) in order.iter().enumerate() {
+        let ul = &robot.links[li];
+        for c in &ul.collision {
+            let shape = match &c.geometry {
+                urdf_rs::Geometry::Sphere { radius } => Shape::Sphere { radius: *radius },
+                urdf_rs::Geometry::Capsule { radius, length } => Shape::Capsule {
+                    radius: *radius,
+                    length: *length,
+                },
+                urdf_rs::Geometry::Cylinder { radius, length } => Shape::Cylinder {
+                    radius: *radius,
+                    length: *length,
+                },
+                urdf_rs::Geometry::Box { size } => Shape::Box { size: size.0 },
+                urdf_rs::Geometry::Mesh { .. } => Shape::Mesh,
+            };
+            let sizes: Vec<f64> = match shape {
+                Shape::Sphere { radius } => vec![radius],
+                Shape::Capsule { radius, length } | Shape::Cylinder { radius, length } => {
+                    vec![radius, length]
+                }
+                Shape::Box { size } => size.to_vec(),
+                Shape::Mesh => Vec::new(),
+            };
+            let origin = [&c.origin.xyz[..], &c.origin.rpy[..]].concat();
+            if !sizes.iter().chain(&origin).all(|v| v.is_finite()) || sizes.iter().any(|&v| v < 0.0)
+            {
+                warnings.push(format!(
+                    "link {:?} has a collision element with a non-finite or negative size or origin: left out",
+                    ul.name
+                ));
+                continue;
+            }
+            collisions.push(Collision {
+                link: pos,
+                rot: rpy_matrix(&c.origin.rpy),
+                pos: Vector3::from_column_slice(&c.origin.xyz[..]),
+                shape,
+            });
+        }
+    }
+
     let movable_above = Model::build_support(&links);
     Ok(Model {
         name: robot.name,
@@ -358,6 +401,7 @@ pub(crate) fn model_from_str(text: &str) -> Result<Model, ModelError> {
         velocity,
         effort,
         movable_above,
+        collisions,
         warnings,
     })
 }

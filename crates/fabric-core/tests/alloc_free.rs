@@ -262,3 +262,85 @@ fn runtime_source_has_no_locks() {
         }
     }
 }
+
+#[test]
+fn fabric_steps_do_not_allocate() {
+    use fabric_core::fabric::{Fabric, FabricConfig};
+    use std::f64::consts::FRAC_1_SQRT_2;
+    let model = common::kuka_allegro();
+    let cfg = FabricConfig::kuka_allegro();
+    let fabric = Fabric::new(&model, cfg.clone()).unwrap();
+    let mut d = fabric.data();
+    let n = model.dof();
+    let mut rng = common::Rng(8);
+    let target = [0.45, 0.15, 0.3, 0.0, FRAC_1_SQRT_2, FRAC_1_SQRT_2, 0.0];
+    let hand: Vec<f64> = cfg.default_config[7..].iter().map(|v| v + 0.2).collect();
+    let p = fabric.features(&target, Some(&hand));
+    // states that engage every term: near the limits, fast, near the table
+    let mut states: Vec<(Vec<f64>, Vec<f64>)> = (0..20)
+        .map(|_| {
+            let q: Vec<f64> = cfg
+                .default_config
+                .iter()
+                .map(|v| v + rng.uniform(-0.3, 0.3))
+                .collect();
+            (common::inside_limits(&model, q), rng.vec(n, -1.0, 1.0))
+        })
+        .collect();
+    let mut edge = cfg.default_config.clone();
+    edge[0] = model.lower[0] + 0.01;
+    let fast: Vec<f64> = model.velocity.iter().map(|v| 0.9 * v).collect();
+    states.push((edge, fast));
+    let steps = 40;
+    let (mut qs, mut qds) = (vec![0.0; (steps + 1) * n], vec![0.0; (steps + 1) * n]);
+    fabric
+        .acceleration(&mut d, &states[0].0, &states[0].1, &target, None)
+        .unwrap(); // warm
+    let bad = vec![f64::NAN; n];
+    let before = allocations();
+    let mut rows = 0;
+    for (q, qd) in &states {
+        fabric.acceleration(&mut d, q, qd, &target, None).unwrap();
+        rows = rows.max(d.info.rows);
+        fabric.acceleration_features(&mut d, q, qd, &p).unwrap();
+        assert!(fabric
+            .acceleration(&mut d, &bad, qd, &target, None)
+            .is_err());
+    }
+    fabric
+        .rollout(
+            &mut d,
+            &states[0].0,
+            &states[0].1,
+            &target,
+            Some(&hand),
+            steps,
+            0.01,
+            &mut qs,
+            &mut qds,
+        )
+        .unwrap();
+    let after = allocations();
+    assert!(
+        rows > 40,
+        "the engaged barriers must be exercised ({rows} rows)"
+    );
+    assert_eq!(after - before, 0, "fabric: {} allocations", after - before);
+    // and a controller stepping it
+    let cfgc = fabric_core::controller::ControllerConfig::defaults(&model);
+    let mut c = fabric_core::Controller::with_fabric(fabric, cfgc).unwrap();
+    let (q, qd) = (cfg.default_config.clone(), vec![0.0; n]);
+    c.reset(&q, &qd, &p).unwrap();
+    assert_eq!(c.step(&q, &qd, None).fault, 0);
+    let before = allocations();
+    for _ in 0..100 {
+        std::hint::black_box(c.step(&q, &qd, None).tau[0]);
+    }
+    let after = allocations();
+    assert_eq!(
+        after - before,
+        0,
+        "fabric controller: {} allocations",
+        after - before
+    );
+}

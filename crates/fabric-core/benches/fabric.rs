@@ -1,0 +1,55 @@
+//! One fabric step (kinematics, every term, pullback, factorisation, two solves, energy) on the
+//! 23-DOF robot, at a state mid-reach. Target: <= 10 us median on one core.
+
+use criterion::{criterion_group, criterion_main, Criterion};
+use fabric_core::fabric::{Fabric, FabricConfig};
+use std::f64::consts::FRAC_1_SQRT_2;
+use std::hint::black_box;
+
+#[path = "../tests/common/mod.rs"]
+mod common;
+
+fn bench(c: &mut Criterion) {
+    let model = common::kuka_allegro();
+    let cfg = FabricConfig::kuka_allegro();
+    let fabric = Fabric::new(&model, cfg.clone()).unwrap();
+    let mut d = fabric.data();
+    let n = model.dof();
+    // a state mid-reach: 0.3 s into a rollout from home towards a target 0.2 m away
+    let q0 = cfg.default_config.clone();
+    let target = [0.45, 0.15, 0.35, 0.0, FRAC_1_SQRT_2, FRAC_1_SQRT_2, 0.0];
+    let steps = 30;
+    let (mut qs, mut qds) = (vec![0.0; (steps + 1) * n], vec![0.0; (steps + 1) * n]);
+    fabric
+        .rollout(
+            &mut d,
+            &q0,
+            &vec![0.0; n],
+            &target,
+            None,
+            steps,
+            0.01,
+            &mut qs,
+            &mut qds,
+        )
+        .unwrap();
+    let (q, qd) = (qs[steps * n..].to_vec(), qds[steps * n..].to_vec());
+    fabric.acceleration(&mut d, &q, &qd, &target, None).unwrap();
+    c.bench_function("fabric_step", |b| {
+        b.iter(|| {
+            fabric
+                .acceleration(
+                    &mut d,
+                    black_box(&q),
+                    black_box(&qd),
+                    black_box(&target),
+                    None,
+                )
+                .unwrap();
+            black_box(d.qdd[0]);
+        })
+    });
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);
