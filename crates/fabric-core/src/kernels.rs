@@ -6,6 +6,195 @@
 //! bits (the same multiplications and additions in the same order): dispatch only widens the
 //! vectors, and results do not change across CPUs. Sums over inputs run in index order.
 
+/// Defines `name(args)` and `name_on(simd, args)` from a generic `body<R: Rows>(rows, args)`:
+/// the body compiled three times, for the baseline target and, chosen at run time, for AVX2
+/// and AVX-512, each with its [`Rows`] (explicit vectors for the row operations, which the
+/// compiler does not vectorise reliably on its own). `name` dispatches on this CPU's widest
+/// extension ([`simd`]), `name_on` on a given one (tests run every variant; one the CPU lacks
+/// runs the portable body). No FMA and no reassociated sums anywhere, so every variant gives
+/// the same bits: dispatch only widens the vectors.
+macro_rules! dispatched {
+    ($(#[$meta:meta])* $vis:vis fn $name:ident / $on:ident = $body:ident ( $($arg:ident : $ty:ty),* $(,)? ) $(-> $ret:ty)?) => {
+        $(#[$meta])*
+        #[inline]
+        #[allow(clippy::too_many_arguments)]
+        $vis fn $name($($arg: $ty),*) $(-> $ret)? {
+            $on($crate::kernels::simd(), $($arg),*)
+        }
+
+        #[allow(clippy::too_many_arguments, dead_code)]
+        pub(crate) fn $on(simd: $crate::kernels::Simd, $($arg: $ty),*) $(-> $ret)? {
+            #[cfg(target_arch = "x86_64")]
+            #[target_feature(enable = "avx512f")]
+            #[allow(clippy::too_many_arguments)]
+            unsafe fn avx512($($arg: $ty),*) $(-> $ret)? {
+                // SAFETY: called only where this CPU has AVX-512F.
+                $body(unsafe { $crate::kernels::Avx512::new_unchecked() }, $($arg),*)
+            }
+            #[cfg(target_arch = "x86_64")]
+            #[target_feature(enable = "avx2")]
+            #[allow(clippy::too_many_arguments)]
+            unsafe fn avx2($($arg: $ty),*) $(-> $ret)? {
+                // SAFETY: called only where this CPU has AVX2.
+                $body(unsafe { $crate::kernels::Avx2::new_unchecked() }, $($arg),*)
+            }
+            #[cfg(target_arch = "x86_64")]
+            {
+                // SAFETY: each variant runs only where this CPU has its extension.
+                if simd == $crate::kernels::Simd::Avx512 && $crate::kernels::has_avx512() {
+                    return unsafe { avx512($($arg),*) };
+                }
+                if simd == $crate::kernels::Simd::Avx2 && $crate::kernels::has_avx2() {
+                    return unsafe { avx2($($arg),*) };
+                }
+            }
+            let _ = simd;
+            $body($crate::kernels::Portable, $($arg),*)
+        }
+    };
+}
+pub(crate) use dispatched;
+
+/// Rounds `n` up to a multiple of 8 (one AVX-512 vector of f64): the row stride of the
+/// padded matrices of the step's fixed part.
+#[inline]
+pub(crate) const fn padded(n: usize) -> usize {
+    n.div_ceil(8) * 8
+}
+
+/// Elementwise row operations over whole 8-wide chunks (lengths multiples of 8; the shorter
+/// of `y` and `x` counts), one implementation per instruction set. Each element is computed
+/// by the same two roundings on every one (`a * x[i]`, then the addition or subtraction).
+pub(crate) trait Rows: Copy {
+    /// `y += a x`.
+    fn axpy(self, y: &mut [f64], a: f64, x: &[f64]);
+    /// `y -= a x`.
+    fn axmy(self, y: &mut [f64], a: f64, x: &[f64]);
+}
+
+/// [`Rows`] in plain Rust (the baseline target).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Portable;
+
+impl Rows for Portable {
+    #[inline(always)]
+    fn axpy(self, y: &mut [f64], a: f64, x: &[f64]) {
+        for (yi, xi) in y.iter_mut().zip(x) {
+            *yi += a * xi;
+        }
+    }
+    #[inline(always)]
+    fn axmy(self, y: &mut [f64], a: f64, x: &[f64]) {
+        for (yi, xi) in y.iter_mut().zip(x) {
+            *yi -= a * xi;
+        }
+    }
+}
+
+/// [`Rows`] in AVX-512 registers (one per chunk). Exists only where the CPU has AVX-512F.
+#[cfg(target_arch = "x86_64")]
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Avx512(());
+
+#[cfg(target_arch = "x86_64")]
+impl Avx512 {
+    /// # Safety
+    /// The CPU must have AVX-512F.
+    #[inline(always)]
+    pub(crate) unsafe fn new_unchecked() -> Self {
+        Avx512(())
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+fn rows_avx512<const SUB: bool>(y: &mut [f64], a: f64, x: &[f64]) {
+    use std::arch::x86_64::*;
+    let chunks = y.len().min(x.len()) / 8;
+    let av = _mm512_set1_pd(a);
+    let (yp, xp) = (y.as_mut_ptr(), x.as_ptr());
+    for c in 0..chunks {
+        // SAFETY: 8 (c + 1) <= the length of both slices.
+        unsafe {
+            let yv = _mm512_loadu_pd(yp.add(8 * c));
+            let p = _mm512_mul_pd(av, _mm512_loadu_pd(xp.add(8 * c)));
+            let r = if SUB {
+                _mm512_sub_pd(yv, p)
+            } else {
+                _mm512_add_pd(yv, p)
+            };
+            _mm512_storeu_pd(yp.add(8 * c), r);
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+impl Rows for Avx512 {
+    #[inline(always)]
+    fn axpy(self, y: &mut [f64], a: f64, x: &[f64]) {
+        // SAFETY: an Avx512 exists only where the CPU has AVX-512F.
+        unsafe { rows_avx512::<false>(y, a, x) }
+    }
+    #[inline(always)]
+    fn axmy(self, y: &mut [f64], a: f64, x: &[f64]) {
+        // SAFETY: as above.
+        unsafe { rows_avx512::<true>(y, a, x) }
+    }
+}
+
+/// [`Rows`] in AVX2 registers (two per chunk). Exists only where the CPU has AVX2.
+#[cfg(target_arch = "x86_64")]
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Avx2(());
+
+#[cfg(target_arch = "x86_64")]
+impl Avx2 {
+    /// # Safety
+    /// The CPU must have AVX2.
+    #[inline(always)]
+    pub(crate) unsafe fn new_unchecked() -> Self {
+        Avx2(())
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+fn rows_avx2<const SUB: bool>(y: &mut [f64], a: f64, x: &[f64]) {
+    use std::arch::x86_64::*;
+    let halves = y.len().min(x.len()) / 8 * 2;
+    let av = _mm256_set1_pd(a);
+    let (yp, xp) = (y.as_mut_ptr(), x.as_ptr());
+    for c in 0..halves {
+        // SAFETY: 4 (c + 1) <= the length of both slices.
+        unsafe {
+            let yv = _mm256_loadu_pd(yp.add(4 * c));
+            let p = _mm256_mul_pd(av, _mm256_loadu_pd(xp.add(4 * c)));
+            let r = if SUB {
+                _mm256_sub_pd(yv, p)
+            } else {
+                _mm256_add_pd(yv, p)
+            };
+            _mm256_storeu_pd(yp.add(4 * c), r);
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+impl Rows for Avx2 {
+    #[inline(always)]
+    fn axpy(self, y: &mut [f64], a: f64, x: &[f64]) {
+        // SAFETY: an Avx2 exists only where the CPU has AVX2.
+        unsafe { rows_avx2::<false>(y, a, x) }
+    }
+    #[inline(always)]
+    fn axmy(self, y: &mut [f64], a: f64, x: &[f64]) {
+        // SAFETY: as above.
+        unsafe { rows_avx2::<true>(y, a, x) }
+    }
+}
+
 /// Writes the indices of the non-zero entries of `x` to the front of `out`; returns how many.
 /// Branch-free: which ReLU units are active is data-dependent, so a branch would mispredict
 /// about half the time.
@@ -360,26 +549,50 @@ pub(crate) fn sum(x: &[f64]) -> f64 {
 
 /// The widest vector extension of this CPU that the kernels use.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[allow(dead_code)]
 pub(crate) enum Simd {
     Portable,
     Avx2,
     Avx512,
 }
 
+#[cfg(target_arch = "x86_64")]
+#[inline]
+pub(crate) fn has_avx512() -> bool {
+    std::arch::is_x86_feature_detected!("avx512f")
+}
+
+#[cfg(target_arch = "x86_64")]
+#[inline]
+pub(crate) fn has_avx2() -> bool {
+    std::arch::is_x86_feature_detected!("avx2")
+}
+
 /// The widest extension this CPU has (`is_x86_feature_detected` caches its answer in an
-/// atomic: no lock, no allocation). Tests run every compiled variant directly.
+/// atomic: no lock, no allocation); always [`Simd::Portable`] with the `portable` feature
+/// (the forced-fallback build CI tests). Tests run every compiled variant directly.
 #[inline]
 pub(crate) fn simd() -> Simd {
-    #[cfg(target_arch = "x86_64")]
+    #[cfg(all(target_arch = "x86_64", not(feature = "portable")))]
     {
-        if std::arch::is_x86_feature_detected!("avx512f") {
+        if has_avx512() {
             return Simd::Avx512;
         }
-        if std::arch::is_x86_feature_detected!("avx2") {
+        if has_avx2() {
             return Simd::Avx2;
         }
     }
     Simd::Portable
+}
+
+/// The kernels' dispatch on this CPU (`"avx512"`, `"avx2"` or `"portable"`): what a
+/// benchmark's figures depend on.
+pub fn simd_name() -> &'static str {
+    match simd() {
+        Simd::Avx512 => "avx512",
+        Simd::Avx2 => "avx2",
+        Simd::Portable => "portable",
+    }
 }
 
 /// `y = bias + sum_{j in active} x[j] * w_t[j, :]` for `w_t` row-major (inputs x outputs):

@@ -13,6 +13,7 @@
 
 pub mod controller;
 pub mod data;
+pub(crate) mod dense;
 pub mod drive;
 pub mod error;
 pub mod fabric;
@@ -41,6 +42,7 @@ pub use drive::DriveModel;
 pub use error::{EvalError, ModelError, PolicyError};
 pub use fabric::{Fabric, FabricConfig, FabricData};
 pub use jacobian::{frame_jacobian, point_jacobian};
+pub use kernels::simd_name;
 pub use kinematics::{
     forward_kinematics, forward_velocities, forward_velocities_to, point_jdot_qdot,
 };

@@ -1,5 +1,7 @@
 //! Priority metrics from raw network outputs, and the exact softplus (spec: "Building blocks").
 
+use crate::kernels::{dispatched, padded, Rows};
+
 /// `softplus(z) = max(z, 0) + log1p(exp(-|z|))`, exactly (no identity cut-off above 20).
 #[inline]
 pub fn softplus(z: f64) -> f64 {
@@ -11,17 +13,15 @@ pub const fn tril_len(d: usize) -> usize {
     d * (d + 1) / 2
 }
 
-/// `M = L L^T` (row-major d x d into `m`), `L` filled from `raw` in `torch.tril_indices(d, d)`
-/// order (row-major over the lower triangle), its diagonal `softplus(.) + 1e-5`. `l` is d x d
-/// scratch (it receives `L^T`).
-pub fn metric_from_raw(raw: &[f64], d: usize, l: &mut [f64], m: &mut [f64]) {
+#[inline(always)]
+fn metric_g<R: Rows>(v: R, raw: &[f64], d: usize, lt: &mut [f64], m: &mut [f64]) {
     debug_assert_eq!(raw.len(), tril_len(d));
-    // `l` holds L^T (row c = column c of L), so each row of M is a sum of contiguous rows.
-    l.fill(0.0);
+    let s = padded(d);
+    lt[..d * s].fill(0.0);
     let mut k = 0;
     for i in 0..d {
         for j in 0..=i {
-            l[j * d + i] = if i == j {
+            lt[j * s + i] = if i == j {
                 softplus(raw[k]) + 1e-5
             } else {
                 raw[k]
@@ -29,20 +29,27 @@ pub fn metric_from_raw(raw: &[f64], d: usize, l: &mut [f64], m: &mut [f64]) {
             k += 1;
         }
     }
-    // M_ij = sum_{c <= j} L_ic L_jc for j <= i: row i of M gets L_ic * (row c of L^T).
-    for i in 0..d {
-        let row = &mut m[i * d..i * d + i + 1];
+    crate::dense::with_stride!(s, |s| lower_times_upper(v, s, d, lt, m));
+}
+
+dispatched! {
+    /// `M = L L^T`, `L` filled from `raw` in `torch.tril_indices(d, d)` order (row-major over
+    /// the lower triangle), its diagonal `softplus(.) + 1e-5`. Both matrices are row-major
+    /// with rows padded to `s` = [`padded`]`(d)` (buffers of `d * s`): `lt` receives `L^T`
+    /// (row c = column c of L, zero elsewhere and in the padding), `m` the whole symmetric
+    /// `M` (zero padding). Row i of M is `sum_{c <= i} L_ic (row c of L^T)`, whole 8-wide
+    /// chunks, each entry summed over c in order (the entries above the diagonal equal those
+    /// below, bit for bit: the extra terms are exact zeros).
+    pub fn metric_from_raw / metric_from_raw_on = metric_g(raw: &[f64], d: usize, lt: &mut [f64], m: &mut [f64])
+}
+
+/// Row i of `M` = `sum_{c <= i} L_ic (row c of L^T)`, whole rows of stride `s`.
+#[inline(always)]
+fn lower_times_upper<R: Rows>(v: R, s: usize, d: usize, lt: &[f64], m: &mut [f64]) {
+    for (i, row) in m[..d * s].chunks_exact_mut(s).enumerate() {
         row.fill(0.0);
         for c in 0..=i {
-            let lic = l[c * d + i];
-            for (mj, &lt) in row[c..].iter_mut().zip(&l[c * d + c..c * d + i + 1]) {
-                *mj += lic * lt;
-            }
-        }
-    }
-    for i in 0..d {
-        for j in 0..i {
-            m[j * d + i] = m[i * d + j];
+            v.axpy(row, lt[c * s + i], &lt[c * s..(c + 1) * s]);
         }
     }
 }
@@ -62,12 +69,45 @@ mod tests {
 
     #[test]
     fn tril_order_and_product() {
-        // d = 2: raw = (L00, L10, L11).
-        let mut l = [0.0; 4];
-        let mut m = [0.0; 4];
+        // d = 2 (rows padded to 8): raw = (L00, L10, L11).
+        let mut l = [9.0; 16];
+        let mut m = [9.0; 16];
         metric_from_raw(&[0.0, 3.0, 0.0], 2, &mut l, &mut m);
         let s = softplus(0.0) + 1e-5;
-        assert_eq!(l, [s, 3.0, 0.0, s]); // L^T
-        assert_eq!(m, [s * s, 3.0 * s, 3.0 * s, 9.0 + s * s]);
+        assert_eq!(l[..2], [s, 3.0]); // L^T
+        assert_eq!(l[8..10], [0.0, s]);
+        assert_eq!(m[..2], [s * s, 3.0 * s]);
+        assert_eq!(m[8..10], [3.0 * s, 9.0 + s * s]);
+        assert!(l[2..8]
+            .iter()
+            .chain(&l[10..])
+            .chain(&m[2..8])
+            .chain(&m[10..])
+            .all(|&v| v == 0.0));
+    }
+
+    #[test]
+    fn every_path_gives_the_same_bits() {
+        use crate::kernels::Simd;
+        for d in [1, 7, 8, 9, 23] {
+            let raw: Vec<f64> = (0..tril_len(d))
+                .map(|k| ((k * 37) % 11) as f64 * 0.3 - 1.4)
+                .collect();
+            let s = padded(d);
+            let mut out = Vec::new();
+            for simd in [Simd::Portable, Simd::Avx2, Simd::Avx512] {
+                let (mut l, mut m) = (vec![0.0; d * s], vec![0.0; d * s]);
+                metric_from_raw_on(simd, &raw, d, &mut l, &mut m);
+                for i in 0..d {
+                    for j in 0..d {
+                        assert_eq!(m[i * s + j], m[j * s + i]);
+                        let want: f64 = (0..d).map(|c| l[c * s + i] * l[c * s + j]).sum();
+                        assert!((m[i * s + j] - want).abs() < 1e-12);
+                    }
+                }
+                out.push((l, m));
+            }
+            assert!(out.windows(2).all(|w| w[0] == w[1]));
+        }
     }
 }

@@ -3,22 +3,23 @@
 //!
 //! Spaces (spec "Spaces"): the task space `x1 = [x_palm(q); E^T (q_h - mu_h)]` (d1 = 3 + k) and
 //! the configuration space `x2 = q`. Every step below writes into buffers sized at
-//! construction; the combined metric is factorised once (faer Cholesky) and solved for the
-//! geometric and the potential right-hand sides together.
+//! construction; the combined metric is factorised once ([`crate::dense::cholesky`], rows
+//! padded to whole vectors) and solved for the geometric and the potential right-hand sides
+//! together. `J1` is sparse: its palm rows touch the palm's joints, its eigenspace rows the
+//! hand's, and the pullback only visits its non-zero entries and chunks.
 //!
 //! An evaluation's buffers come in two parts: a [`PolicyWork`] (scratch nobody reads later)
 //! and a [`PolicyTape`] (the intermediates the training engine's reverse mode reads, see
 //! [`crate::policy_grad`]). The runtime keeps one of each in a [`PolicyData`]; the engine
 //! keeps one work and a tape per rollout step, so a step writes only what it must keep.
 
-use faer::dyn_stack::{MemBuffer, MemStack};
-use faer::linalg::cholesky::llt;
-use faer::{MatMut, Par};
 use nalgebra::DMatrix;
 
 use crate::data::Data;
+use crate::dense;
 use crate::error::{EvalError, PolicyError};
 use crate::jacobian::point_jacobian;
+use crate::kernels::padded;
 use crate::kinematics::{check_len, forward_velocities_to};
 use crate::kinematics_grad::PointChain;
 use crate::metric::{metric_from_raw, softplus};
@@ -40,9 +41,13 @@ pub struct Policy {
     pub(crate) d1: usize,
     /// The joints that move the palm (task-space kinds; empty for nn).
     pub(crate) palm_chain: PointChain,
+    /// Per row of J1, the columns `[c0, c1)` (whole 8-wide chunks) that hold its non-zero
+    /// entries: the palm rows' joints, the hand's for the eigenspace rows.
+    pub(crate) j1_chunks: Vec<(usize, usize)>,
 }
 
-/// Scratch of one evaluation that nothing reads afterwards.
+/// Scratch of one evaluation that nothing reads afterwards. Matrices marked "padded" are
+/// row-major with rows of [`padded`]`(columns)` (zero padding).
 pub struct PolicyWork {
     pub(crate) kin: Data,
     pub(crate) jpalm: DMatrix<f64>,
@@ -53,13 +58,21 @@ pub struct PolicyWork {
     pub(crate) u_config_vel: Vec<f64>,
     pub(crate) active: Vec<usize>,
     pub(crate) zeros: Vec<f64>,
+    /// J1, padded d1 x n.
+    pub(crate) j1: Vec<f64>,
+    /// M2, padded n x n.
     pub(crate) m2: Vec<f64>,
+    /// M1 J1, padded d1 x n.
     pub(crate) m1j1: Vec<f64>,
+    /// The configuration-space acceleration (padded to a whole vector).
     pub(crate) a2: Vec<f64>,
+    /// NGF: the geometry's task acceleration `pi1 + Jd1 qd`.
     pub(crate) v: Vec<f64>,
+    /// Mt, padded n x n (its upper triangle and the chunks that hold it).
     pub(crate) mt: Vec<f64>,
-    pub(crate) f: Vec<f64>,
-    pub(crate) stack: MemBuffer,
+    /// `ft`, `ft_f` (padded), then, solved in place, the solutions.
+    pub(crate) f: [Vec<f64>; 2],
+    pub(crate) x: [Vec<f64>; 2],
 }
 
 /// The intermediates of one evaluation that its reverse mode reads.
@@ -75,14 +88,20 @@ pub struct PolicyTape {
     pub(crate) j1: Vec<f64>,
     /// NGF: `g + Jd1 qd` (the potential's task acceleration); RMP: `a1 + Jd1 qd`.
     pub(crate) grad: Vec<f64>,
+    /// L1^T and M1, padded d1 x d1 ([`crate::metric::metric_from_raw`]).
     pub(crate) l1: Vec<f64>,
     pub(crate) m1: Vec<f64>,
+    /// L2^T, padded n x n.
     pub(crate) l2: Vec<f64>,
     pub(crate) w: Vec<f64>,
     pub(crate) wf: Vec<f64>,
-    /// Mt, row-major n x n (symmetric, so also column-major for faer); after the evaluation,
-    /// its Cholesky factor.
+    /// The Cholesky factor of Mt ([`crate::dense::cholesky`]): its strictly lower part
+    /// row-major (padded n x n), ...
     pub(crate) mt: Vec<f64>,
+    /// ... the same as `L^T` row-major (padded n x n), ...
+    pub(crate) mt_t: Vec<f64>,
+    /// ... and the reciprocals of its diagonal.
+    pub(crate) mt_inv: Vec<f64>,
     /// The two right-hand sides [ft | ft_f], column-major n x 2; after, the solutions.
     pub(crate) rhs: Vec<f64>,
     /// Damping `b` (NGF; 0 otherwise).
@@ -144,15 +163,31 @@ impl Policy {
             Some(f) => model.frame_id(f).expect("validated"),
             None => FrameId(0),
         };
-        let hand_idx = file
+        let hand_idx: Vec<usize> = file
             .hand_joints
             .iter()
             .map(|h| model.joint_index(h).expect("validated"))
             .collect();
         let (n, np, k) = (model.dof(), file.feature_names.len(), file.k);
         let palm_chain = PointChain::new(model, palm);
+        let chunks = |cols: &mut dyn Iterator<Item = usize>| {
+            let (lo, hi) = cols.fold((usize::MAX, 0), |(lo, hi), c| (lo.min(c), hi.max(c)));
+            if lo > hi {
+                (0, 0)
+            } else {
+                (lo & !7, (hi & !7) + 8)
+            }
+        };
+        let palm_cols = chunks(&mut model.support_of(palm.0).map(|s| s.coord));
+        let hand_cols = chunks(&mut hand_idx.iter().copied());
+        let j1_chunks = if file.kind == PolicyKind::Nn {
+            Vec::new()
+        } else {
+            [vec![palm_cols; 3], vec![hand_cols; k]].concat()
+        };
         Ok(Policy {
             palm_chain,
+            j1_chunks,
             model: model.clone(),
             palm,
             hand_idx,
@@ -281,8 +316,7 @@ impl Policy {
     /// The scratch part of a workspace.
     pub fn work(&self) -> PolicyWork {
         let (n, np, d1) = (self.n, self.np, self.d1);
-        let req = llt::factor::cholesky_in_place_scratch::<f64>(n, Par::Seq, Default::default())
-            .or(llt::solve::solve_in_place_scratch::<f64>(n, 2, Par::Seq));
+        let s = padded(n);
         let widest = (0..self.net_names().len())
             .map(|s| self.net(s).widest())
             .max()
@@ -297,13 +331,14 @@ impl Policy {
             u_config_vel: vec![0.0; 2 * n + np],
             active: vec![0; widest],
             zeros: vec![0.0; widest],
-            m2: vec![0.0; n * n],
-            m1j1: vec![0.0; d1 * n],
-            a2: vec![0.0; n],
+            j1: vec![0.0; d1 * s],
+            m2: vec![0.0; n * s],
+            m1j1: vec![0.0; d1 * s],
+            a2: vec![0.0; s],
             v: vec![0.0; d1],
-            mt: vec![0.0; n * n],
-            f: vec![0.0; 2 * n],
-            stack: MemBuffer::new(req),
+            mt: vec![0.0; n * s],
+            f: [vec![0.0; s], vec![0.0; s]],
+            x: [vec![0.0; s], vec![0.0; s]],
         }
     }
 
@@ -328,12 +363,14 @@ impl Policy {
             jd1: vec![0.0; d1],
             j1: vec![0.0; d1 * n],
             grad: vec![0.0; d1],
-            l1: vec![0.0; d1 * d1],
-            m1: vec![0.0; d1 * d1],
-            l2: vec![0.0; if fabric { n * n } else { 0 }],
+            l1: vec![0.0; d1 * padded(d1)],
+            m1: vec![0.0; d1 * padded(d1)],
+            l2: vec![0.0; if fabric { n * padded(n) } else { 0 }],
             w: vec![0.0; d1],
             wf: vec![0.0; d1],
-            mt: vec![0.0; if fabric { n * n } else { 0 }],
+            mt: vec![0.0; if fabric { n * padded(n) } else { 0 }],
+            mt_t: vec![0.0; if fabric { n * padded(n) } else { 0 }],
+            mt_inv: vec![0.0; if fabric { n } else { 0 }],
             rhs: vec![0.0; 2 * n],
             damping: 0.0,
         }
@@ -429,8 +466,11 @@ impl Policy {
             w.x1[3 + r] = x;
             t.jd1[3 + r] = 0.0;
         }
+        let s = padded(n);
         for r in 0..self.d1 {
-            t.xd1[r] = dot(&t.j1[r * n..(r + 1) * n], qd);
+            let row = &t.j1[r * n..(r + 1) * n];
+            t.xd1[r] = dot(row, qd);
+            w.j1[r * s..r * s + n].copy_from_slice(row);
         }
         Ok(())
     }
@@ -508,6 +548,7 @@ impl Policy {
     fn metrics(&self, w: &mut PolicyWork, t: &mut PolicyTape, qd: &[f64]) {
         let (n, d1) = (self.n, self.d1);
         let ngf = self.file.kind == PolicyKind::Ngf;
+        let s1 = padded(d1);
         metric_from_raw(t.nets[2].output(), d1, &mut t.l1, &mut t.m1);
         metric_from_raw(t.nets[3].output(), n, &mut t.l2, &mut w.m2);
         if ngf {
@@ -519,82 +560,55 @@ impl Policy {
             w.a2.iter_mut()
                 .zip(t.nets[1].output())
                 .for_each(|(a, h)| *a = h * qq);
-            matvec(&t.m1, d1, &w.v, &mut t.w);
-            matvec(&t.m1, d1, &t.grad, &mut t.wf);
+            matvec(&t.m1, s1, &w.v, &mut t.w);
+            matvec(&t.m1, s1, &t.grad, &mut t.wf);
         } else {
             for r in 0..d1 {
                 t.grad[r] = t.nets[0].output()[r] + t.jd1[r];
             }
-            w.a2.copy_from_slice(t.nets[1].output());
-            matvec(&t.m1, d1, &t.grad, &mut t.w);
+            w.a2[..n].copy_from_slice(t.nets[1].output());
+            matvec(&t.m1, s1, &t.grad, &mut t.w);
         }
     }
 
     /// Part: the pullback `Mt = c J1^T M1 J1 + M2` (c = 2 for NGF: Mt_f = Mt_1) and the
-    /// right-hand sides `ft = J1^T w + M2 a2`, `ft_f = J1^T wf`.
+    /// right-hand sides `ft = M2 a2 + J1^T w`, `ft_f = J1^T wf` ([`dense::pullback`]: only
+    /// J1's non-zero entries and chunks are visited).
     fn pullback(&self, w: &mut PolicyWork, t: &mut PolicyTape) {
-        let (n, d1) = (self.n, self.d1);
         let ngf = self.file.kind == PolicyKind::Ngf;
-        // J1 is sparse (palm rows touch the arm, eigenspace rows the hand), so Mt is built
-        // from rows of A = M1 J1 weighted by the non-zero entries of J1.
-        for r in 0..d1 {
-            let a = &mut w.m1j1[r * n..(r + 1) * n];
-            a.fill(0.0);
-            for s in 0..d1 {
-                let m = t.m1[r * d1 + s];
-                for (ac, &j) in a.iter_mut().zip(&t.j1[s * n..(s + 1) * n]) {
-                    *ac += m * j;
-                }
-            }
-        }
-        let scale = if ngf { 2.0 } else { 1.0 };
-        w.mt.copy_from_slice(&w.m2);
-        for r in 0..d1 {
-            let a = &w.m1j1[r * n..(r + 1) * n];
-            for i in 0..n {
-                let jri = t.j1[r * n + i];
-                if jri != 0.0 {
-                    let c = scale * jri;
-                    for (mt, &av) in w.mt[i * n..(i + 1) * n].iter_mut().zip(a) {
-                        *mt += c * av;
-                    }
-                }
-            }
-        }
-        for i in 0..n {
-            let mut ft = dot(&w.m2[i * n..(i + 1) * n], &w.a2);
-            let mut ftf = 0.0;
-            for r in 0..d1 {
-                ft += t.j1[r * n + i] * t.w[r];
-                ftf += t.j1[r * n + i] * t.wf[r];
-            }
-            w.f[i] = ft;
-            w.f[n + i] = if ngf { ftf } else { 0.0 };
-        }
+        let [f0, f1] = &mut w.f;
+        dense::pullback(
+            &w.m2,
+            &t.m1,
+            &w.j1,
+            &self.j1_chunks,
+            &w.a2,
+            &t.w,
+            ngf.then_some(&t.wf[..]),
+            if ngf { 2.0 } else { 1.0 },
+            self.n,
+            &mut w.m1j1,
+            &mut w.mt,
+            f0,
+            f1,
+        );
     }
 
-    /// Part: the Cholesky factor of `Mt` into `t.mt`.
+    /// Part: the Cholesky factor of `Mt` into the tape.
     fn factorise(&self, w: &mut PolicyWork, t: &mut PolicyTape) -> Result<(), EvalError> {
-        let n = self.n;
-        t.mt.copy_from_slice(&w.mt);
-        // Mt is symmetric, so its row-major buffer is also its column-major one.
-        let stack = MemStack::new(&mut w.stack);
-        let mt = MatMut::from_column_major_slice_mut(&mut t.mt, n, n);
-        llt::factor::cholesky_in_place(mt, Default::default(), Par::Seq, stack, Default::default())
-            .map_err(|llt::factor::LltError::NonPositivePivot { index }| {
-                EvalError::NotPositiveDefinite(index)
-            })?;
-        Ok(())
+        dense::cholesky(&w.mt, self.n, &mut t.mt, &mut t.mt_t, &mut t.mt_inv)
+            .map_err(EvalError::NotPositiveDefinite)
     }
 
     /// Part: the two solutions `[Mt^-1 ft | Mt^-1 ft_f]` into `t.rhs`.
     fn solve(&self, w: &mut PolicyWork, t: &mut PolicyTape) {
         let n = self.n;
-        t.rhs.copy_from_slice(&w.f);
-        let stack = MemStack::new(&mut w.stack);
-        let l = faer::MatRef::from_column_major_slice(&t.mt, n, n);
-        let rhs = MatMut::from_column_major_slice_mut(&mut t.rhs, n, 2);
-        llt::solve::solve_in_place(l, rhs, Par::Seq, stack);
+        let [x0, x1] = &mut w.x;
+        x0.copy_from_slice(&w.f[0]);
+        x1.copy_from_slice(&w.f[1]);
+        dense::solve2(&t.mt, &t.mt_t, &t.mt_inv, n, x0, x1);
+        t.rhs[..n].copy_from_slice(&x0[..n]);
+        t.rhs[n..].copy_from_slice(&x1[..n]);
     }
 
     /// Part: the acceleration from the solutions (NGF: energised, plus potential and damping).
@@ -627,11 +641,12 @@ pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 {
     a.iter().zip(b).map(|(x, y)| x * y).sum()
 }
 
-/// `y = A x` for row-major square `A` (d x d).
+/// `y = A x` for square `A` (d x d, `d = x.len()`), row-major with row stride `stride`.
 #[inline]
-pub(crate) fn matvec(a: &[f64], d: usize, x: &[f64], y: &mut [f64]) {
+pub(crate) fn matvec(a: &[f64], stride: usize, x: &[f64], y: &mut [f64]) {
+    let d = x.len();
     for r in 0..d {
-        y[r] = dot(&a[r * d..(r + 1) * d], x);
+        y[r] = dot(&a[r * stride..r * stride + d], x);
     }
 }
 

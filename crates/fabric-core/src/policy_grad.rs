@@ -14,11 +14,10 @@
 //! * the potential `g = d |h_task|_e / d x1` by [`Mlp::norm_gradient_backward`];
 //! * the task map by [`PointChain::backward`] (palm) and the constant hand rows.
 
-use faer::dyn_stack::{MemBuffer, MemStack};
-use faer::linalg::cholesky::llt;
-use faer::{MatMut, MatRef, Par};
 use nalgebra::Vector3;
 
+use crate::dense;
+use crate::kernels::padded;
 use crate::kinematics_grad::PointChainScratch;
 use crate::metric::tril_len;
 use crate::mlp_grad::MlpGradScratch;
@@ -84,7 +83,8 @@ pub struct PolicyGradScratch {
     a2_bar: Vec<f64>,
     lt_u: Vec<f64>,
     h_bar: Vec<f64>,
-    stack: MemBuffer,
+    /// The two right-hand sides of the adjoint solve, padded.
+    fb: [Vec<f64>; 2],
 }
 
 impl Policy {
@@ -141,7 +141,7 @@ impl Policy {
             a2_bar: vec![0.0; n],
             lt_u: vec![0.0; 4 * n.max(d1)],
             h_bar: vec![0.0; d1.max(n)],
-            stack: MemBuffer::new(llt::solve::solve_in_place_scratch::<f64>(n, 2, Par::Seq)),
+            fb: [vec![0.0; padded(n)], vec![0.0; padded(n)]],
         })
     }
 
@@ -252,10 +252,12 @@ impl Policy {
 
         // Solve: F_bar = Mt^-1 X_bar (same factor), Mt_bar = -(F_bar_0 X_0^T + F_bar_1 X_1^T).
         {
-            let stack = MemStack::new(&mut s.stack);
-            let l = MatRef::from_column_major_slice(&d.mt, n, n);
-            let rhs = MatMut::from_column_major_slice_mut(&mut s.f_bar, n, 2);
-            llt::solve::solve_in_place(l, rhs, Par::Seq, stack);
+            let [b0, b1] = &mut s.fb;
+            b0[..n].copy_from_slice(&s.f_bar[..n]);
+            b1[..n].copy_from_slice(&s.f_bar[n..]);
+            dense::solve2(&d.mt, &d.mt_t, &d.mt_inv, n, b0, b1);
+            s.f_bar[..n].copy_from_slice(&b0[..n]);
+            s.f_bar[n..].copy_from_slice(&b1[..n]);
         }
         let (ft_bar, ftf_bar) = s.f_bar.split_at(n);
 
@@ -285,10 +287,11 @@ impl Policy {
             s.v1[r] = v - scale * s.y0[r];
             s.vf1[r] = if ngf { vf[r] - scale * s.y1[r] } else { 0.0 };
         }
-        matvec(&d.m1, d1, &s.w_bar, &mut s.v_bar);
-        matvec(&d.m1, d1, &s.wf_bar, &mut s.vf_bar);
-        matvec(&d.m1, d1, &s.y0, &mut s.z0);
-        matvec(&d.m1, d1, &s.y1, &mut s.z1);
+        let s1 = padded(d1);
+        matvec(&d.m1, s1, &s.w_bar, &mut s.v_bar);
+        matvec(&d.m1, s1, &s.wf_bar, &mut s.vf_bar);
+        matvec(&d.m1, s1, &s.y0, &mut s.z0);
+        matvec(&d.m1, s1, &s.y1, &mut s.z1);
         for r in 0..d1 {
             let (wr, wfr) = (d.w[r], if ngf { d.wf[r] } else { 0.0 });
             let (a, b) = (-scale * s.v_bar[r], -scale * s.z0[r]);
@@ -473,8 +476,8 @@ impl Policy {
 /// Adjoint of the raw metric outputs from a rank-2 adjoint of `M = L L^T`,
 /// `M_bar = u0 v0^T + u1 v1^T`: `L_bar = (M_bar + M_bar^T) L`, i.e.
 /// `L_bar_ij = sum_k u_k[i] (L^T v_k)[j] + v_k[i] (L^T u_k)[j]` on the lower triangle, times
-/// softplus' derivative (the logistic function) on the diagonal. `lt` holds `L^T` row-major
-/// (as [`crate::metric::metric_from_raw`] leaves it); `tmp` has room for 4 d values.
+/// softplus' derivative (the logistic function) on the diagonal. `lt` holds `L^T` row-major,
+/// rows padded (as [`crate::metric::metric_from_raw`] leaves it); `tmp` has room for 4 d values.
 fn raw_adjoint_rank2(
     pairs: [(&[f64], &[f64]); 2],
     lt: &[f64],
@@ -483,12 +486,13 @@ fn raw_adjoint_rank2(
     raw_bar: &mut [f64],
     tmp: &mut [f64],
 ) {
+    let s = padded(d);
     let (ltu, rest) = tmp.split_at_mut(2 * d);
     let ltv = &mut rest[..2 * d];
     for (k, (u, v)) in pairs.iter().enumerate() {
         for j in 0..d {
             // (L^T x)[j] = sum_{m >= j} L_mj x_m, and row j of lt is column j of L
-            let col = &lt[j * d + j..(j + 1) * d];
+            let col = &lt[j * s + j..j * s + d];
             ltu[k * d + j] = dot(col, &u[j..d]);
             ltv[k * d + j] = dot(col, &v[j..d]);
         }
@@ -510,15 +514,17 @@ fn raw_adjoint_rank2(
     }
 }
 
-/// `out = L (L^T x)` for `lt` = `L^T` row-major (d x d, L lower triangular); `tmp` has d values.
+/// `out = L (L^T x)` for `lt` = `L^T` row-major (d x d, L lower triangular, rows padded to
+/// [`padded`]`(d)`); `tmp` has d values.
 fn lower_times_upper(lt: &[f64], d: usize, x: &[f64], tmp: &mut [f64], out: &mut [f64]) {
+    let s = padded(d);
     for j in 0..d {
-        tmp[j] = dot(&lt[j * d + j..(j + 1) * d], &x[j..d]);
+        tmp[j] = dot(&lt[j * s + j..j * s + d], &x[j..d]);
     }
     for i in 0..d {
         let mut acc = 0.0;
         for j in 0..=i {
-            acc += lt[j * d + i] * tmp[j];
+            acc += lt[j * s + i] * tmp[j];
         }
         out[i] = acc;
     }

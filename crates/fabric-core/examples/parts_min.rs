@@ -1,0 +1,80 @@
+//! Minimum-of-runs timing of the NGF step's parts (robust to a busy machine):
+//! `cargo run --release -p fabric-core --example parts_min`.
+use fabric_core::{Part, Policy};
+use std::time::Instant;
+
+#[path = "../tests/common/mod.rs"]
+mod common;
+
+fn main() {
+    let model = common::kuka_allegro();
+    let mut rng = common::Rng(1);
+    let (q, qd, p) = (
+        rng.vec(23, -1.0, 1.0),
+        rng.vec(23, -1.0, 1.0),
+        rng.vec(14, -1.0, 1.0),
+    );
+    let hidden: Vec<usize> = std::env::args()
+        .skip(1)
+        .map(|a| a.parse().unwrap())
+        .collect();
+    let hidden = if hidden.is_empty() {
+        vec![128, 64]
+    } else {
+        hidden
+    };
+    let bytes = common::random_policy(&model, "ngf", &hidden, 7, 1.0);
+    let policy = Policy::from_bytes(&bytes, &model, None).unwrap();
+    let mut d = policy.data();
+    policy.acceleration(&mut d, &q, &qd, &p).unwrap();
+    let mut parts: Vec<(String, Option<Part>)> = vec![("step".into(), None)];
+    parts.push(("kinematics".into(), Some(Part::Kinematics)));
+    for (slot, name) in policy.network_names().iter().enumerate() {
+        parts.push((format!("net_{name}"), Some(Part::Network(slot))));
+    }
+    for (n, pt) in [
+        ("potential", Part::Potential),
+        ("metrics", Part::Metrics),
+        ("pullback", Part::Pullback),
+        ("factorise", Part::Factorise),
+        ("solve", Part::Solve),
+        ("energise", Part::Energise),
+    ] {
+        parts.push((n.into(), Some(pt)));
+    }
+    let floor = || {
+        let t = Instant::now();
+        std::hint::black_box(policy.weights_sum());
+        t.elapsed().as_nanos()
+    };
+    let mut rows = Vec::new();
+    for (name, part) in &parts {
+        let mut best = u128::MAX;
+        for _ in 0..400 {
+            let t = Instant::now();
+            for _ in 0..20 {
+                match part {
+                    None => policy.acceleration(&mut d, &q, &qd, &p).unwrap(),
+                    Some(pt) => policy.run_part(&mut d, *pt, &q, &qd, &p).unwrap(),
+                }
+            }
+            best = best.min(t.elapsed().as_nanos() / 20);
+        }
+        rows.push((name.clone(), best));
+    }
+    let mut fl = u128::MAX;
+    for _ in 0..2000 {
+        fl = fl.min(floor());
+    }
+    let fixed: u128 = rows
+        .iter()
+        .filter(|(n, _)| !n.starts_with("net_") && n != "step" && n != "potential")
+        .map(|r| r.1)
+        .sum();
+    println!("simd {}; min over runs, ns:", fabric_core::simd_name());
+    for (n, t) in rows {
+        println!("{n:>20} {t:>8}");
+    }
+    println!("{:>20} {fl:>8}", "floor");
+    println!("{:>20} {fixed:>8}", "fixed part (sum)");
+}

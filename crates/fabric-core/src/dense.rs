@@ -1,0 +1,401 @@
+//! The small dense kernels of the step's fixed part (Algorithm 1 around its networks): the
+//! Cholesky factorisation of the combined metric and its two solves, on row-major matrices
+//! whose rows are padded to a multiple of 8 ([`padded`]), so that every row operation is whole
+//! 8-wide vectors. Dispatched like the networks' kernels ([`crate::kernels`]): no FMA, no
+//! reassociated sums, the same bits on every path. Shared by the runtime and the training
+//! engine's reverse mode (one factor, one solve).
+
+use crate::kernels::{dispatched, padded, Rows};
+
+/// Calls `$f(s)` with the padded stride `s` as a literal for the common sizes (n <= 32), so
+/// that once inlined every row operation has a compile-time length: whole vectors, no bounds
+/// checks. Other strides run the same code with a run-time length (the same bits).
+macro_rules! with_stride {
+    ($s:expr, $f:expr) => {
+        match $s {
+            8 => $f(8),
+            16 => $f(16),
+            24 => $f(24),
+            32 => $f(32),
+            s => $f(s),
+        }
+    };
+}
+pub(crate) use with_stride;
+
+#[inline(always)]
+fn cholesky_s<R: Rows>(
+    v: R,
+    s: usize,
+    a: &[f64],
+    n: usize,
+    l: &mut [f64],
+    lt: &mut [f64],
+    inv: &mut [f64],
+) -> Result<(), usize> {
+    lt[..n * s].copy_from_slice(&a[..n * s]);
+    l[..n * s].fill(0.0);
+    for k in 0..n {
+        let (top, below) = lt.split_at_mut((k + 1) * s);
+        let row = &mut top[k * s..(k + 1) * s];
+        let pivot = row[k];
+        if pivot.is_nan() || pivot <= 0.0 {
+            return Err(k);
+        }
+        let dk = pivot.sqrt();
+        let ik = 1.0 / dk;
+        inv[k] = ik;
+        // row k of L^T: the entries past the diagonal scaled, the rest (what the updates
+        // left before the diagonal included) cleared
+        for (j, v) in row.iter_mut().enumerate() {
+            *v = if j > k { *v * ik } else { 0.0 };
+        }
+        // trailing update of the rows j > k from the chunk holding column j: the columns up
+        // to k get row k's zeros, those in (k, j) junk (cleared when j is the pivot), those
+        // from j on the Schur complement's upper triangle
+        for (i, rj) in below[..(n - k - 1) * s].chunks_exact_mut(s).enumerate() {
+            let j = k + 1 + i;
+            let c = j & !7;
+            v.axmy(&mut rj[c..], row[j], &row[c..]);
+        }
+        // column k of L, row-major (what the backward substitution reads)
+        for i in k + 1..n {
+            l[i * s + k] = row[i];
+        }
+    }
+    Ok(())
+}
+
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn cholesky_g<R: Rows>(
+    v: R,
+    a: &[f64],
+    n: usize,
+    l: &mut [f64],
+    lt: &mut [f64],
+    inv: &mut [f64],
+) -> Result<(), usize> {
+    with_stride!(padded(n), |s| cholesky_s(v, s, a, n, l, lt, inv))
+}
+
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn solve2_g<R: Rows>(
+    v: R,
+    l: &[f64],
+    lt: &[f64],
+    inv: &[f64],
+    n: usize,
+    b0: &mut [f64],
+    b1: &mut [f64],
+) {
+    with_stride!(padded(n), |s| solve2_s(v, s, l, lt, inv, n, b0, b1))
+}
+
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn pullback_g<R: Rows>(
+    v: R,
+    m2: &[f64],
+    m1: &[f64],
+    j1: &[f64],
+    j1_rows: &[(usize, usize)],
+    a2: &[f64],
+    w: &[f64],
+    wf: Option<&[f64]>,
+    scale: f64,
+    n: usize,
+    m1j1: &mut [f64],
+    mt: &mut [f64],
+    f0: &mut [f64],
+    f1: &mut [f64],
+) {
+    with_stride!(padded(n), |s| pullback_s(
+        v, s, m2, m1, j1, j1_rows, a2, w, wf, scale, n, m1j1, mt, f0, f1
+    ))
+}
+
+dispatched! {
+    /// Cholesky factorisation `A = L L^T` of the symmetric positive definite `a` (n x n,
+    /// row-major with stride `s` = [`padded`]`(n)`; its upper triangle and diagonal are read,
+    /// the padding must be zero). Writes the strictly lower part of `L` row-major into `l` and
+    /// as `L^T` row-major into `lt` (both stride `s`, zero on and above the diagonal and in the
+    /// padding) and the reciprocals of `L`'s diagonal into `inv`. Right-looking on the rows of
+    /// `L^T` (contiguous): after pivot k, each row below is updated with the whole of row k.
+    /// `Err(k)` where pivot k is not positive (or not a number).
+    pub(crate) fn cholesky / cholesky_on = cholesky_g(
+        a: &[f64],
+        n: usize,
+        l: &mut [f64],
+        lt: &mut [f64],
+        inv: &mut [f64],
+    ) -> Result<(), usize>
+}
+
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn solve2_s<R: Rows>(
+    v: R,
+    s: usize,
+    l: &[f64],
+    lt: &[f64],
+    inv: &[f64],
+    n: usize,
+    b0: &mut [f64],
+    b1: &mut [f64],
+) {
+    let (b0, b1) = (&mut b0[..s], &mut b1[..s]);
+    // L y = b: y_j = b_j / L_jj, then b_i -= L_ij y_j for i > j (row j of L^T, zero up to j)
+    for j in 0..n {
+        let (y0, y1) = (b0[j] * inv[j], b1[j] * inv[j]);
+        b0[j] = y0;
+        b1[j] = y1;
+        let row = &lt[j * s..(j + 1) * s];
+        v.axmy(b0, y0, row);
+        v.axmy(b1, y1, row);
+    }
+    // L^T x = y: x_i = y_i / L_ii, then y_j -= L_ij x_i for j < i (row i of L, zero from i)
+    for i in (0..n).rev() {
+        let (x0, x1) = (b0[i] * inv[i], b1[i] * inv[i]);
+        b0[i] = x0;
+        b1[i] = x1;
+        let row = &l[i * s..(i + 1) * s];
+        v.axmy(b0, x0, row);
+        v.axmy(b1, x1, row);
+    }
+}
+
+dispatched! {
+    /// Solves `L L^T x = b` in place for two right-hand sides `b0`, `b1` (each padded to
+    /// `s` = [`padded`]`(n)`; the padding stays as it was), with the factor that
+    /// [`cholesky`] left in `l`, `lt`, `inv`. Both substitutions are whole-row operations, the
+    /// two right-hand sides side by side (each row of the factor is read once).
+    pub(crate) fn solve2 / solve2_on = solve2_g(
+        l: &[f64],
+        lt: &[f64],
+        inv: &[f64],
+        n: usize,
+        b0: &mut [f64],
+        b1: &mut [f64],
+    )
+}
+
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn pullback_s<R: Rows>(
+    v: R,
+    s: usize,
+    m2: &[f64],
+    m1: &[f64],
+    j1: &[f64],
+    j1_rows: &[(usize, usize)],
+    a2: &[f64],
+    w: &[f64],
+    wf: Option<&[f64]>,
+    scale: f64,
+    n: usize,
+    m1j1: &mut [f64],
+    mt: &mut [f64],
+    f0: &mut [f64],
+    f1: &mut [f64],
+) {
+    let d1 = j1_rows.len();
+    let s1 = padded(d1);
+    #[inline(always)]
+    fn row(m: &[f64], s: usize, r: usize) -> &[f64] {
+        &m[r * s..(r + 1) * s]
+    }
+    for (r, a) in m1j1[..d1 * s].chunks_exact_mut(s).enumerate() {
+        a.fill(0.0);
+        for q in 0..d1 {
+            v.axpy(a, m1[r * s1 + q], row(j1, s, q));
+        }
+    }
+    for (i, out) in mt[..n * s].chunks_exact_mut(s).enumerate() {
+        out.copy_from_slice(row(m2, s, i));
+        for r in 0..d1 {
+            let jri = j1[r * s + i];
+            if jri != 0.0 {
+                v.axpy(out, scale * jri, row(m1j1, s, r));
+            }
+        }
+    }
+    // M2 a2 (the rows of the symmetric M2 are its columns), then the J1^T terms
+    let (f0, f1) = (&mut f0[..s], &mut f1[..s]);
+    f0.fill(0.0);
+    f1.fill(0.0);
+    for j in 0..n {
+        v.axpy(f0, a2[j], row(m2, s, j));
+    }
+    for r in 0..d1 {
+        v.axpy(f0, w[r], row(j1, s, r));
+        if let Some(wf) = wf {
+            v.axpy(f1, wf[r], row(j1, s, r));
+        }
+    }
+}
+
+dispatched! {
+    /// The pullback of Algorithm 1 on padded rows (stride `s` = [`padded`]`(n)`): `Mt = M2 +
+    /// scale J1^T M1 J1` into `mt` (whole rows; [`cholesky`] reads the upper triangle), with
+    /// `M1 J1` into `m1j1` (d1 x s), and the right-hand sides `f0 = M2 a2 + J1^T w`,
+    /// `f1 = J1^T wf` (zero without `wf`). `m2` is the whole symmetric M2 (n x s), `m1` M1
+    /// (d1 x padded(d1)), `j1` J1 (d1 x s, `d1 = j1_rows.len()`); only J1's non-zero
+    /// entries are visited (its palm rows touch the arm's columns, its eigenspace rows the
+    /// hand's). `a2` is padded.
+    pub(crate) fn pullback / pullback_on = pullback_g(
+        m2: &[f64],
+        m1: &[f64],
+        j1: &[f64],
+        j1_rows: &[(usize, usize)],
+        a2: &[f64],
+        w: &[f64],
+        wf: Option<&[f64]>,
+        scale: f64,
+        n: usize,
+        m1j1: &mut [f64],
+        mt: &mut [f64],
+        f0: &mut [f64],
+        f1: &mut [f64],
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::kernels::Simd;
+
+    /// A random SPD matrix (n x n, stride padded(n)) and two right-hand sides.
+    fn problem(n: usize, seed: u64) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+        let s = padded(n);
+        let mut x = seed;
+        let mut r = || {
+            x = x
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (x >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        let b: Vec<f64> = (0..n * n).map(|_| r()).collect();
+        let mut a = vec![0.0; n * s];
+        for i in 0..n {
+            for j in 0..n {
+                let mut v = if i == j { 0.5 } else { 0.0 };
+                for k in 0..n {
+                    v += b[i * n + k] * b[j * n + k];
+                }
+                a[i * s + j] = v;
+            }
+        }
+        let mut b0 = vec![0.0; s];
+        let mut b1 = vec![0.0; s];
+        for i in 0..n {
+            b0[i] = r();
+            b1[i] = r();
+        }
+        (a, b0, b1)
+    }
+
+    #[test]
+    fn factor_and_solves_are_exact_and_the_same_on_every_path() {
+        for n in [1, 5, 8, 9, 16, 23, 24, 31] {
+            let s = padded(n);
+            let (a, b0, b1) = problem(n, n as u64);
+            let mut results = Vec::new();
+            for simd in [Simd::Portable, Simd::Avx2, Simd::Avx512] {
+                let (mut l, mut lt, mut inv) = (vec![7.0; n * s], vec![7.0; n * s], vec![0.0; n]);
+                cholesky_on(simd, &a, n, &mut l, &mut lt, &mut inv).unwrap();
+                let (mut x0, mut x1) = (b0.clone(), b1.clone());
+                solve2_on(simd, &l, &lt, &inv, n, &mut x0, &mut x1);
+                // L L^T = A, and A x = b
+                for i in 0..n {
+                    for j in 0..=i {
+                        let lij =
+                            |i: usize, j: usize| if i == j { 1.0 / inv[i] } else { l[i * s + j] };
+                        let v: f64 = (0..=j).map(|k| lij(i, k) * lij(j, k)).sum();
+                        assert!((v - a[j * s + i]).abs() < 1e-12 * n as f64, "{n} {i} {j}");
+                        if j < i {
+                            assert_eq!(lt[j * s + i], l[i * s + j]);
+                        }
+                    }
+                    for j in i..s {
+                        assert_eq!(l[i * s + j], 0.0); // zero on and above the diagonal
+                    }
+                    for j in 0..=i {
+                        assert_eq!(lt[i * s + j], 0.0); // L^T: zero on and below the diagonal
+                    }
+                    // A x = b, A read from its upper triangle
+                    let sym = |i: usize, j: usize| a[i.min(j) * s + i.max(j)];
+                    let r0: f64 = (0..n).map(|j| sym(i, j) * x0[j]).sum();
+                    let r1: f64 = (0..n).map(|j| sym(i, j) * x1[j]).sum();
+                    assert!(
+                        (r0 - b0[i]).abs() < 1e-9 && (r1 - b1[i]).abs() < 1e-9,
+                        "{n} {i}"
+                    );
+                }
+                results.push((l, lt, inv, x0, x1));
+            }
+            assert!(results.windows(2).all(|w| w[0] == w[1]), "{n}");
+        }
+    }
+
+    #[test]
+    fn a_non_positive_pivot_is_named() {
+        let n = 3;
+        let s = padded(n);
+        let mut a = vec![0.0; n * s];
+        a[0] = 1.0;
+        a[s + 1] = -1.0;
+        a[2 * s + 2] = 1.0;
+        let (mut l, mut lt, mut inv) = (vec![0.0; n * s], vec![0.0; n * s], vec![0.0; n]);
+        assert_eq!(cholesky(&a, n, &mut l, &mut lt, &mut inv), Err(1));
+        a[s + 1] = f64::NAN;
+        assert_eq!(cholesky(&a, n, &mut l, &mut lt, &mut inv), Err(1));
+    }
+}
+
+#[cfg(test)]
+mod timing {
+    use super::*;
+    use crate::kernels::Simd;
+
+    #[test]
+    #[ignore]
+    fn time_dense() {
+        let n = 23;
+        let s = padded(n);
+        let mut a = vec![0.0; n * s];
+        for i in 0..n {
+            for j in 0..n {
+                a[i * s + j] = if i == j {
+                    30.0
+                } else {
+                    ((i * 7 + j * 3) % 5) as f64 * 0.1
+                };
+                a[j * s + i] = a[i * s + j];
+            }
+        }
+        let (mut l, mut lt, mut inv) = (vec![0.0; n * s], vec![0.0; n * s], vec![0.0; n]);
+        for simd in [Simd::Portable, Simd::Avx2, Simd::Avx512] {
+            let mut best = u128::MAX;
+            for _ in 0..2000 {
+                let t = std::time::Instant::now();
+                for _ in 0..10 {
+                    cholesky_on(simd, std::hint::black_box(&a), n, &mut l, &mut lt, &mut inv)
+                        .unwrap();
+                }
+                best = best.min(t.elapsed().as_nanos());
+            }
+            let mut bs = u128::MAX;
+            let (mut b0, mut b1) = (vec![1.0; s], vec![2.0; s]);
+            for _ in 0..2000 {
+                let t = std::time::Instant::now();
+                for _ in 0..10 {
+                    solve2_on(simd, &l, &lt, &inv, n, &mut b0, &mut b1);
+                }
+                bs = bs.min(t.elapsed().as_nanos());
+            }
+            println!("{simd:?}: cholesky {} ns, solve2 {} ns", best / 10, bs / 10);
+        }
+    }
+}
