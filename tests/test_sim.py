@@ -419,3 +419,27 @@ def test_study_sim_adds_closed_loop_rates(robot: ngf_rt.Robot, sets: dict, tmp_p
     assert "| ngf | 2 | 1 |" in (out / "sim_summary.md").read_text()
     res = CliRunner().invoke(main, args)  # a second call resumes: nothing to evaluate again
     assert res.exit_code == 0 and "sim ngf" not in res.output
+
+
+def test_a_urdf_with_meshes_and_a_mimic_joint() -> None:
+    """example-robot-data's Panda: collision meshes found through package:// and its mimic
+    finger joint coupled by an equality constraint (MuJoCo's URDF import writes it); the arm
+    holds a posture to 1e-3 rad."""
+    from conftest import REFERENCE_ROBOTS
+
+    q = np.array([0.1, -0.3, 0.2, -2.0, 0.1, 1.8, 0.5, 0.02])
+    scene = build_scene(REFERENCE_ROBOTS["panda"](), q_home=q)
+    m = scene.model
+    assert any(m.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH for g in scene.robot_geoms)
+    assert m.neq == 1 and len(scene.mimic) == 1
+    scene.set_robot_state(q)
+    follower = scene.mimic[0][0]
+    assert scene.data.qpos[follower] == q[7]  # the mimic follows its leader
+    r = run_episode(
+        scene, features=np.zeros(14), q0=q, seconds=1.0, reference=(np.stack([q, q]), 1.0)
+    )
+    qm, _ = scene.robot_state()
+    assert np.max(np.abs(qm[:7] - q[:7])) < 1e-3
+    # the gripper is not validated in MuJoCo yet (its fingers touch and pass the joint limit
+    # in this hold: docs/sim.md); the episode reports that instead of crashing
+    assert r.fault_reasons == ["limit"] and "self-contact" in r.unsafe_reasons

@@ -174,7 +174,7 @@ def _hand_touches_object(scene: SimScene) -> bool:
     return False
 
 
-def _shape_terms(types: np.ndarray, sizes: np.ndarray) -> tuple[np.ndarray, ...]:
+def _shape_terms(types: np.ndarray, sizes: np.ndarray, aabbs: np.ndarray) -> tuple[np.ndarray, ...]:
     """Per geom: half extents e along its own axes, a radius s reached in every direction and a
     radius c reached across its z axis (boxes: e = size; spheres: s = r; capsules: e_z = half
     length, s = r; cylinders: e_z = half height, c = r)."""
@@ -189,6 +189,10 @@ def _shape_terms(types: np.ndarray, sizes: np.ndarray) -> tuple[np.ndarray, ...]
             e[k, 2], s[k] = size[1], size[0]
         elif t == mujoco.mjtGeom.mjGEOM_CYLINDER:
             e[k, 2], c[k] = size[1], size[0]
+        elif t == mujoco.mjtGeom.mjGEOM_MESH:
+            # a mesh by its bounding box's half extents around the geom frame, plus the
+            # box centre's offset as a sphere radius (conservative: never above the mesh)
+            e[k], s[k] = aabbs[k, 3:], float(np.linalg.norm(aabbs[k, :3]))
         else:
             raise ValueError(f"no clearance formula for MuJoCo geom type {int(t)}")
     return e, s, c
@@ -209,7 +213,9 @@ class _Monitor:
         # the moving robot's geoms (the base stands on the table by design)
         moving = [g for g in scene.robot_geoms if m.body_weldid[m.geom_bodyid[g]] != 0]
         self.geoms = np.array(sorted(moving), dtype=np.int64)
-        e, self.s, self.c = _shape_terms(m.geom_type[self.geoms], m.geom_size[self.geoms])
+        e, self.s, self.c = _shape_terms(
+            m.geom_type[self.geoms], m.geom_size[self.geoms], m.geom_aabb[self.geoms]
+        )
         self.e_flat = e
 
     def lowest_point(self) -> float:

@@ -91,6 +91,8 @@ class SimScene:
     object_qpos_adr: int  # -1 without an object
     drive: dict[str, np.ndarray]
     excluded_pairs: frozenset[tuple[str, str]] = field(default_factory=frozenset)
+    #: (follower qpos address, leader joint index, multiplier, offset) of mimic joints
+    mimic: tuple[tuple[int, int, float, float], ...] = ()
 
     @property
     def timestep(self) -> float:
@@ -101,6 +103,8 @@ class SimScene:
         """Puts the robot at `q` (and `qd`, default rest) and recomputes positions."""
         q = np.asarray(q, dtype=np.float64)
         self.data.qpos[self.qpos_adr] = q
+        for adr, leader, mult, off in self.mimic:
+            self.data.qpos[adr] = off + mult * q[leader]
         self.data.qvel[self.dof_adr] = 0.0 if qd is None else np.asarray(qd, dtype=np.float64)
         mujoco.mj_forward(self.model, self.data)
 
@@ -172,6 +176,7 @@ def build_scene(
     timestep: float = 5e-4,
     hand_root: str = "palm_link",
     q_home: npt.ArrayLike | None = None,
+    urdf_path: str | Path | None = None,
 ) -> SimScene:
     """Compile a MuJoCo scene: the robot (default: the bundled one), the table, and for a
     `task` ("pick", "push", "tray") its object at `object_pose` (and the toolbox body for
@@ -182,11 +187,14 @@ def build_scene(
     of them; 0.5 ms by default, for stiff finger contacts). `hand_root`: the link whose
     subtree is the hand (its geoms get the hand's friction). `q_home`: the posture in which
     touching robot geoms are recorded as allowed self-contacts (default: mid-range, clamped to
-    0 where 0 is inside the limits).
+    0 where 0 is inside the limits). `urdf_path`: where the robot's URDF lives, to find its
+    mesh files (`package://NAME/...` is looked up in the folders above it; relative names
+    next to it); known when `robot` is a path.
     """
     if robot is None:
-        robot = ngf_rt.Robot(ngf_rt.default_urdf())
+        robot, urdf_path = ngf_rt.Robot(ngf_rt.default_urdf()), Path(ngf_rt.default_urdf())
     elif not isinstance(robot, ngf_rt.Robot):
+        urdf_path = Path(robot)
         robot = ngf_rt.Robot(robot)
     if task is not None and task not in TASKS:
         raise ValueError(f"unknown task {task!r}; expected one of {', '.join(TASKS)}")
@@ -207,7 +215,10 @@ def build_scene(
                 raise ValueError(f"drive {k!r} must be {n} finite values >= 0")
             drv[k] = a
 
-    spec = mujoco.MjSpec.from_string(_urdf_text(robot))
+    try:
+        spec = mujoco.MjSpec.from_string(_urdf_text(robot, urdf_path))
+    except ValueError as e:  # MuJoCo's own message (a mesh it cannot read, ...)
+        raise ValueError(f"MuJoCo cannot build the robot from its URDF: {e}") from e
     spec.option.timestep = float(timestep)
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     spec.option.gravity = [0.0, 0.0, -9.81]
@@ -217,6 +228,15 @@ def build_scene(
     spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
     spec.option.impratio = IMPRATIO
     by_name = {j.name: j for j in spec.joints}
+    mimics = _mimic_joints(robot)
+    coupled = {e.name1 for e in spec.equalities if e.type == mujoco.mjtEq.mjEQ_JOINT}
+    for follower, leader, mult, offset in mimics:  # q_follower = offset + mult q_leader
+        if follower in coupled:  # MuJoCo's URDF import made it from <mimic> already
+            continue
+        eq = spec.add_equality()
+        eq.type = mujoco.mjtEq.mjEQ_JOINT
+        eq.name1, eq.name2 = follower, leader
+        eq.data[:5] = [offset, mult, 0.0, 0.0, 0.0]
     missing = [nm for nm in names if nm not in by_name]
     if missing:
         raise ValueError(f"MuJoCo's URDF import lost the joints {missing}")
@@ -302,6 +322,15 @@ def build_scene(
         object_qpos_adr=object_qpos_adr,
         drive=drv,
         excluded_pairs=frozenset(excluded),
+        mimic=tuple(
+            (
+                int(model.jnt_qposadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, f)]),
+                names.index(lead),
+                mult,
+                off,
+            )
+            for f, lead, mult, off in mimics
+        ),
     )
     if object_body >= 0:
         assert object_pose is not None
@@ -342,6 +371,10 @@ def _touching_robot_bodies(
     for j, nm in enumerate(robot.joint_names):
         jid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, nm)
         data.qpos[model.jnt_qposadr[jid]] = np.asarray(q_home, dtype=np.float64)[j]
+    for follower, leader, mult, off in _mimic_joints(robot):
+        fid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, follower)
+        lead = list(robot.joint_names).index(leader)
+        data.qpos[model.jnt_qposadr[fid]] = off + mult * np.asarray(q_home, dtype=np.float64)[lead]
     obj = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "object")
     if obj >= 0:
         a = model.jnt_qposadr[model.body_jntadr[obj]]
@@ -366,15 +399,48 @@ def contact_pairs(scene: SimScene) -> list[tuple[int, int]]:
     ]
 
 
-def _urdf_text(robot: ngf_rt.Robot) -> str:
-    """The robot's URDF with MuJoCo's import options: visual meshes dropped, every link kept
-    as a body (a fixed joint welds it to its parent), so geoms keep their link."""
+def _urdf_text(robot: ngf_rt.Robot, urdf_path: str | Path | None) -> str:
+    """The robot's URDF with MuJoCo's import options (visual meshes dropped; every link kept as
+    a body, so geoms keep their link) and its mesh file names made absolute."""
     text = robot.urdf
+    if urdf_path is not None:
+        base = Path(urdf_path).resolve().parent
+        text = re.sub(
+            r'filename="([^"]+)"', lambda m: f'filename="{_mesh_path(m.group(1), base)}"', text
+        )
     opts = '<mujoco><compiler discardvisual="true" fusestatic="false"/></mujoco>'
     m = re.search(r"<robot\b[^>]*>", text)
     if m is None:
         raise ValueError("the URDF has no <robot> element")
     return text[: m.end()] + opts + text[m.end() :]
+
+
+def _mimic_joints(robot: ngf_rt.Robot) -> list[tuple[str, str, float, float]]:
+    """(follower, leader, multiplier, offset) of every URDF mimic joint: the Robot drives it
+    from its leader's coordinate; MuJoCo gets a joint equality constraint to match."""
+    tree = robot.kinematic_tree()
+    joints = list(robot.joint_names)
+    out = []
+    for name, coord, mult, off in zip(
+        tree["joint_names"], tree["coord"], tree["multiplier"], tree["offset"], strict=True
+    ):
+        if coord >= 0 and name != joints[coord]:
+            out.append((str(name), joints[coord], float(mult), float(off)))
+    return out
+
+
+def _mesh_path(name: str, base: Path) -> str:
+    """A mesh file name as an absolute path: `package://PKG/rest` is `rest` in the nearest
+    folder named PKG above the URDF (the ROS layout), a relative name is next to the URDF."""
+    if name.startswith("package://"):
+        pkg, _, rest = name[len("package://") :].partition("/")
+        for folder in (base, *base.parents):
+            if folder.name == pkg:
+                return str(folder / rest)
+        return name  # MuJoCo's error will name it
+    if name.startswith("file://"):
+        return name[len("file://") :]
+    return str(base / name) if not Path(name).is_absolute() else name
 
 
 def _volume(s: Primitive) -> float:
