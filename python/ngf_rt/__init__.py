@@ -1,9 +1,11 @@
 """ngf_rt: neural geometric fabrics, trained in torch and run in Rust.
 
 The runtime (this package's top level) never imports torch: `Robot` gives URDF kinematics and
-gravity torques, `Policy` runs a policy file (Algorithms 1 and 2), `Controller` tracks it at
-1 kHz (PD + gravity, safety layer), and `loss_and_gradient` / `TrainingBatch` give the training
-loss and its exact gradient (the training engine), all from the compiled core.
+gravity torques, `Policy` runs a policy file (Algorithms 1 and 2), `Fabric` is the
+hand-designed geometric fabric (palm pose and hand targets, limits, collisions), `Controller`
+tracks either at 1 kHz (PD + gravity, safety layer), and `loss_and_gradient` /
+`TrainingBatch` give the training loss and its exact gradient (the training engine), all
+from the compiled core.
 Training lives in `ngf_rt.train` (needs torch).
 """
 
@@ -14,6 +16,7 @@ from pathlib import Path
 from ngf_rt._core import (
     Command,
     Controller,
+    Fabric,
     Policy,
     PolicyFileError,
     Robot,
@@ -27,6 +30,7 @@ __all__ = [
     "KUKA_ALLEGRO_FRAMES",
     "Command",
     "Controller",
+    "Fabric",
     "Policy",
     "PolicyFileError",
     "Robot",

@@ -114,10 +114,47 @@ class Command:
     fault_reasons: list[str]
     limited: list[str]
 
+class Fabric:
+    def __init__(
+        self,
+        robot: Robot | _Path | None = None,
+        config: Mapping[str, Any] | _Path | None = None,
+    ) -> None: ...
+    @property
+    def dof(self) -> int: ...
+    @property
+    def joint_names(self) -> list[str]: ...
+    @property
+    def hand_joints(self) -> list[str]: ...
+    @property
+    def palm_frame(self) -> str: ...
+    @property
+    def n_features(self) -> int: ...
+    @property
+    def dt(self) -> float: ...
+    @property
+    def collision_pairs(self) -> list[tuple[str, str]]: ...
+    def config(self) -> dict[str, Any]: ...
+    def features(self, palm_target: _Vec, hand_target: _Vec | None = None) -> _F64: ...
+    def acceleration(
+        self, q: _Vec, qd: _Vec, palm_target: _Vec, hand_target: _Vec | None = None
+    ) -> _F64: ...
+    def rollout(
+        self,
+        q0: _Vec,
+        qd0: _Vec,
+        palm_target: _Vec,
+        steps: int,
+        dt: float | None = None,
+        hand_target: _Vec | None = None,
+    ) -> tuple[_F64, _F64]: ...
+    def info(self) -> dict[str, float]: ...
+    def clearances(self, q: _Vec) -> dict[str, Any]: ...
+
 class Controller:
     def __init__(
         self,
-        policy: Policy | None,
+        policy: Policy | Fabric | None,
         robot: Robot | None = None,
         *,
         period: float | None = None,  # None: the core's defaults (docs/controller.md)

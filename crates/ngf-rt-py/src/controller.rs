@@ -13,6 +13,7 @@ use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
 use crate::convert::{eval_err, vector};
+use crate::fabric::Fabric;
 use crate::policy::Policy;
 use crate::robot::Robot;
 
@@ -68,6 +69,8 @@ fn names(bits: u8, table: &[(u8, &'static str)]) -> Vec<&'static str> {
 /// policy at its training dt and interpolates. Defaults are documented in `docs/controller.md`.
 /// `Controller(None, robot)` is a tracking-only controller: `track` replays a given desired
 /// state through the same safety layer and PD; `step` on it faults ("policy").
+/// `Controller(fabric)` steps an `ngf_rt.Fabric` instead: its features `p` are
+/// `fabric.features(palm_target, hand_target)`, its policy dt `fabric.dt`.
 #[pyclass(module = "ngf_rt", frozen)]
 pub struct Controller {
     inner: Mutex<fc::Controller>,
@@ -82,7 +85,7 @@ impl Controller {
     #[pyo3(signature = (policy, robot=None, *, period=None, kp=None, kd=None, position_margin=None, max_acceleration=None, integration="control_period"))]
     #[allow(clippy::too_many_arguments)]
     fn new(
-        policy: Option<&Bound<'_, Policy>>,
+        policy: Option<&Bound<'_, PyAny>>,
         robot: Option<&Bound<'_, Robot>>,
         period: Option<f64>,
         kp: Option<&Bound<'_, PyAny>>,
@@ -91,8 +94,34 @@ impl Controller {
         max_acceleration: Option<f64>,
         integration: &str,
     ) -> PyResult<Self> {
-        let policy = policy.map(|p| p.get().policy.clone());
+        // a Policy, or the hand-designed Fabric (its features: the palm and hand targets)
+        let fabric = match policy.map(|p| p.cast::<Fabric>()) {
+            Some(Ok(f)) => Some(f.get().fabric.clone()),
+            _ => None,
+        };
+        let policy = match policy {
+            Some(p) if fabric.is_none() => Some(
+                p.cast::<Policy>()
+                    .map_err(|_| {
+                        pyo3::exceptions::PyTypeError::new_err(
+                            "policy must be an ngf_rt.Policy, an ngf_rt.Fabric or None",
+                        )
+                    })?
+                    .get()
+                    .policy
+                    .clone(),
+            ),
+            _ => None,
+        };
+        if let (Some(f), Some(r)) = (&fabric, robot) {
+            if r.get().model.urdf_sha256 != f.model().urdf_sha256 {
+                return Err(PyValueError::new_err(
+                    "robot is not the robot the fabric was built for (different URDF); build it with Fabric(robot)",
+                ));
+            }
+        }
         let model = match (&policy, robot) {
+            _ if fabric.is_some() => fabric.as_ref().expect("checked").model().clone(),
             (Some(p), Some(r)) if r.get().model.urdf_sha256 != p.model().urdf_sha256 => {
                 return Err(PyValueError::new_err(
                     "robot is not the robot the policy was loaded for (different URDF); load the policy with urdf=robot",
@@ -122,9 +151,10 @@ impl Controller {
         cfg.set_position_margin(model, position_margin);
         cfg.max_acceleration = max_acceleration.unwrap_or(DEFAULT_MAX_ACCELERATION);
         set_gains_and_integration(&mut cfg, n, kp, kd, integration)?;
-        let inner = match policy {
-            Some(p) => fc::Controller::new(p, cfg),
-            None => fc::Controller::tracking(model, cfg),
+        let inner = match (policy, fabric) {
+            (_, Some(f)) => fc::Controller::with_fabric(f, cfg),
+            (Some(p), None) => fc::Controller::new(p, cfg),
+            (None, None) => fc::Controller::tracking(model, cfg),
         }
         .map_err(|e| PyValueError::new_err(e.to_string()))?;
         let np = inner.n_features();

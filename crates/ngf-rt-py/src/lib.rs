@@ -3,6 +3,7 @@
 
 mod controller;
 mod convert;
+mod fabric;
 mod policy;
 mod robot;
 mod training;
@@ -16,6 +17,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<policy::Policy>()?;
     m.add_class::<controller::Controller>()?;
     m.add_class::<controller::Command>()?;
+    m.add_class::<fabric::Fabric>()?;
     m.add_class::<training::TrainingBatch>()?;
     m.add_function(wrap_pyfunction!(controller::run_loop, m)?)?;
     m.add("UrdfError", m.py().get_type::<convert::UrdfError>())?;
