@@ -365,16 +365,14 @@ fn attractors_match_their_formulas() {
         close(r.row.g, g, 1e-12, "orientation metric");
         close(r.row.a_force, a[r.id], 1e-12, "orientation force");
     }
-    // fingers: the attractor over the hand joints' errors, J = e_i
+    // fingers: the attractor on each hand joint's error, J = e_i
     let hand = f.hand_indices();
     let fin = rows_of(&rows, Term::Fingers);
     assert_eq!(fin.len(), hand.len());
-    let e: Vec<f64> = hand.iter().map(|&i| q[i] - c.default_config[i]).collect();
-    let ed: Vec<f64> = hand.iter().map(|&i| qd[i]).collect();
-    let (g, a) = conical(&c.fingers, &e, &ed);
-    for (k, &i) in hand.iter().enumerate() {
+    for &i in hand {
+        let (g, a) = conical(&c.fingers, &[q[i] - c.default_config[i]], &[qd[i]]);
         let r = find(&rows, Term::Fingers, i).unwrap();
-        close(r.row.a_force, a[k], 1e-12, "finger force");
+        close(r.row.a_force, a[0], 1e-12, "finger force");
         close(r.row.g, g, 1e-12, "finger metric");
         assert_eq!(r.jacobian[i], 1.0);
     }

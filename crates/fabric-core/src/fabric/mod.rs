@@ -17,7 +17,8 @@
 //! r_force = sum_rows g J^T a_force                y_force = M^-1 r_force
 //! ```
 //!
-//! (one Cholesky factorisation, two solves), then energised, damped and speed-controlled
+//! (one Cholesky factorisation and two solves, the NGF's dense kernels in `crate::dense`), then
+//! energised, damped and speed-controlled
 //! ([`energy`]). The terms, one module each: [`attractor`] (palm position), [`orientation`]
 //! (palm orientation), [`limits`] (joint limits, both bounds), [`speed`] (joint speed limits),
 //! [`posture`] (redundancy resolution), [`fingers`] (finger joint targets), [`collision`]
@@ -42,9 +43,6 @@ pub mod orientation;
 pub mod posture;
 pub mod speed;
 
-use faer::dyn_stack::{MemBuffer, MemStack};
-use faer::linalg::cholesky::llt;
-use faer::{MatMut, Par};
 use nalgebra::{DMatrix, Matrix3, Quaternion, UnitQuaternion, Vector3};
 
 pub use attractor::AttractorParams;
@@ -57,8 +55,10 @@ pub use posture::PostureParams;
 pub use speed::SpeedLimitParams;
 
 use crate::data::Data;
+use crate::dense;
 use crate::error::EvalError;
 use crate::jacobian::frame_jacobian;
+use crate::kernels::padded;
 use crate::kinematics::{check_len, forward_kinematics, forward_velocities};
 use crate::model::{FrameId, Model};
 
@@ -137,9 +137,10 @@ pub(crate) trait Sink {
     fn coord(&mut self, term: Term, id: usize, i: usize, sign: f64, row: &Row);
 }
 
-/// The pullback: sums rows into `M`, `r_geo`, `r_force`.
+/// The pullback: sums rows into `M` (its upper triangle, row-major with stride `s`, the
+/// layout of [`crate::dense::cholesky`]), `r_geo`, `r_force`.
 struct Accumulator<'a> {
-    n: usize,
+    s: usize,
     m: &'a mut [f64],
     rg: &'a mut [f64],
     rf: &'a mut [f64],
@@ -150,12 +151,12 @@ impl Sink for Accumulator<'_> {
     #[inline]
     fn row(&mut self, _: Term, _: usize, r: &Row, jac: &[f64], cols: &[usize]) {
         let w = r.a_geo - r.curvature;
-        for &a in cols {
+        for (k, &a) in cols.iter().enumerate() {
             let ga = r.g * jac[a];
             self.rg[a] += ga * w;
             self.rf[a] += ga * r.a_force;
-            let m = &mut self.m[a * self.n..(a + 1) * self.n];
-            for &b in cols {
+            let m = &mut self.m[a * self.s..(a + 1) * self.s];
+            for &b in &cols[k..] {
                 m[b] += ga * jac[b];
             }
         }
@@ -164,7 +165,7 @@ impl Sink for Accumulator<'_> {
 
     #[inline]
     fn coord(&mut self, _: Term, _: usize, i: usize, sign: f64, r: &Row) {
-        self.m[i * self.n + i] += r.g;
+        self.m[i * self.s + i] += r.g;
         self.rg[i] += sign * r.g * r.a_geo;
         self.rf[i] += sign * r.g * r.a_force;
         self.rows += 1;
@@ -209,11 +210,16 @@ pub(crate) struct Work {
 /// Every buffer an evaluation needs. Allocate it once ([`Fabric::data`]) before the loop.
 pub struct FabricData {
     pub(crate) work: Work,
-    /// The combined metric, n x n (then its Cholesky factor).
+    /// The combined metric's upper triangle, n rows of stride `padded(n)`.
     m: Vec<f64>,
-    /// `[r_geo | r_force]` column-major n x 2, then the solutions.
-    rhs: Vec<f64>,
-    stack: MemBuffer,
+    /// Its Cholesky factor ([`crate::dense::cholesky`]): `L` and `L^T` below / above the
+    /// diagonal, and the diagonal's reciprocals.
+    l: Vec<f64>,
+    lt: Vec<f64>,
+    inv: Vec<f64>,
+    /// `r_geo` and `r_force` (padded), then the solutions.
+    rg: Vec<f64>,
+    rf: Vec<f64>,
     /// The last acceleration.
     pub qdd: Vec<f64>,
     /// What the last evaluation saw.
@@ -359,8 +365,7 @@ impl Fabric {
     /// A workspace (the only allocation; do it before the control loop).
     pub fn data(&self) -> FabricData {
         let n = self.dof();
-        let req = llt::factor::cholesky_in_place_scratch::<f64>(n, Par::Seq, Default::default())
-            .or(llt::solve::solve_in_place_scratch::<f64>(n, 2, Par::Seq));
+        let s = padded(n);
         let wide = n.max(6);
         FabricData {
             work: Work {
@@ -375,9 +380,12 @@ impl Fabric {
                 target_rot: Matrix3::identity(),
                 hand_target: vec![0.0; self.hand_idx.len()],
             },
-            m: vec![0.0; n * n],
-            rhs: vec![0.0; 2 * n],
-            stack: MemBuffer::new(req),
+            m: vec![0.0; n * s],
+            l: vec![0.0; n * s],
+            lt: vec![0.0; n * s],
+            inv: vec![0.0; n],
+            rg: vec![0.0; s],
+            rf: vec![0.0; s],
             qdd: vec![0.0; n],
             info: FabricInfo::default(),
         }
@@ -491,37 +499,31 @@ impl Fabric {
 
     fn evaluate(&self, d: &mut FabricData, q: &[f64], qd: &[f64]) -> Result<(), EvalError> {
         let n = self.dof();
+        let s = padded(n);
         d.m.fill(0.0);
         for i in 0..n {
-            d.m[i * n + i] = self.cfg.base_metric;
+            d.m[i * s + i] = self.cfg.base_metric;
         }
-        d.rhs.fill(0.0);
+        d.rg.fill(0.0);
+        d.rf.fill(0.0);
         let mut info = FabricInfo::default();
         let rows = {
-            let (rg, rf) = d.rhs.split_at_mut(n);
             let mut acc = Accumulator {
-                n,
+                s,
                 m: &mut d.m,
-                rg,
-                rf,
+                rg: &mut d.rg,
+                rf: &mut d.rf,
                 rows: 0,
             };
             self.emit(&mut d.work, q, qd, &mut acc, &mut info)?;
             acc.rows
         };
         info.rows = rows;
-        // M is symmetric: its row-major buffer is also its column-major one.
-        let stack = MemStack::new(&mut d.stack);
-        let m = MatMut::from_column_major_slice_mut(&mut d.m, n, n);
-        llt::factor::cholesky_in_place(m, Default::default(), Par::Seq, stack, Default::default())
-            .map_err(|llt::factor::LltError::NonPositivePivot { index }| {
-                EvalError::NotPositiveDefinite(index)
-            })?;
-        let stack = MemStack::new(&mut d.stack);
-        let l = faer::MatRef::from_column_major_slice(&d.m, n, n);
-        let rhs = MatMut::from_column_major_slice_mut(&mut d.rhs, n, 2);
-        llt::solve::solve_in_place(l, rhs, Par::Seq, stack);
-        let (yg, yf) = d.rhs.split_at(n);
+        // one factorisation, two solves: the NGF's dense kernels
+        dense::cholesky(&d.m, n, &mut d.l, &mut d.lt, &mut d.inv)
+            .map_err(EvalError::NotPositiveDefinite)?;
+        dense::solve2(&d.l, &d.lt, &d.inv, n, &mut d.rg, &mut d.rf);
+        let (yg, yf) = (&d.rg[..n], &d.rf[..n]);
         let palm_error = if self.cfg.position.enabled {
             info.position_error
         } else {
