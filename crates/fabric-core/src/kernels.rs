@@ -6,6 +6,8 @@
 //! bits (the same multiplications and additions in the same order): dispatch only widens the
 //! vectors, and results do not change across CPUs. Sums over inputs run in index order.
 
+use crate::lanes::Real;
+
 /// Defines `name(args)` and `name_on(simd, args)` from a generic `body<R: Rows>(rows, args)`:
 /// the body compiled three times, for the baseline target and, chosen at run time, for AVX2
 /// and AVX-512, each with its [`Rows`] (explicit vectors for the row operations, which the
@@ -199,45 +201,19 @@ impl Rows for Avx2 {
 /// Branch-free: which ReLU units are active is data-dependent, so a branch would mispredict
 /// about half the time.
 #[inline]
-pub(crate) fn nonzero_indices(x: &[f64], out: &mut [usize]) -> usize {
-    let mut m = 0;
-    for (j, &v) in x.iter().enumerate() {
-        out[m] = j;
-        m += (v != 0.0) as usize;
-    }
-    m
+pub(crate) fn nonzero_indices<T: Real>(x: &[T], out: &mut [usize]) -> usize {
+    nonzero_indices_from(x, 0, out)
 }
 
-#[inline(always)]
-fn affine_generic(
-    w_t: &[f64],
-    outputs: usize,
-    x: &[f64],
-    active: &[usize],
-    bias: &[f64],
-    y: &mut [f64],
-) {
-    y.copy_from_slice(bias);
-    let rows = |j: usize| &w_t[j * outputs..(j + 1) * outputs];
-    let mut blocks = active.chunks_exact(4);
-    for b in &mut blocks {
-        let (r0, r1, r2, r3) = (rows(b[0]), rows(b[1]), rows(b[2]), rows(b[3]));
-        let (x0, x1, x2, x3) = (x[b[0]], x[b[1]], x[b[2]], x[b[3]]);
-        for o in 0..outputs {
-            let mut acc = y[o];
-            acc += r0[o] * x0;
-            acc += r1[o] * x1;
-            acc += r2[o] * x2;
-            acc += r3[o] * x3;
-            y[o] = acc;
-        }
+/// [`nonzero_indices`] of `x`, numbered from `start` (the indices of `x[k]` are `start + k`).
+#[inline]
+pub(crate) fn nonzero_indices_from<T: Real>(x: &[T], start: usize, out: &mut [usize]) -> usize {
+    let mut m = 0;
+    for (j, &v) in x.iter().enumerate() {
+        out[m] = start + j;
+        m += (v != T::ZERO) as usize;
     }
-    for &j in blocks.remainder() {
-        let (r, xj) = (rows(j), x[j]);
-        for o in 0..outputs {
-            y[o] += r[o] * xj;
-        }
-    }
+    m
 }
 
 #[inline(always)]
@@ -260,25 +236,31 @@ fn outer_accumulate_generic(
 /// vectorises the lanes without reordering any addition, so every dispatch path gives the
 /// same bits.
 #[inline(always)]
-fn dot8(a: &[f64], b: &[f64]) -> f64 {
-    let mut acc = [0.0f64; 8];
+fn dot8<T: Real>(a: &[T], b: &[T]) -> T {
+    let mut acc = [T::ZERO; 8];
     let (ca, ta) = a.split_at(a.len() / 8 * 8);
     let (cb, tb) = b[..a.len()].split_at(ca.len());
     for (x, y) in ca.chunks_exact(8).zip(cb.chunks_exact(8)) {
         for k in 0..8 {
-            acc[k] += x[k] * y[k];
+            acc[k] = acc[k] + x[k] * y[k];
         }
     }
-    let mut tail = 0.0;
-    for (x, y) in ta.iter().zip(tb) {
-        tail += x * y;
+    let mut tail = T::ZERO;
+    for (&x, &y) in ta.iter().zip(tb) {
+        tail = tail + x * y;
     }
     reduce8(&acc, tail)
 }
 
 #[inline(always)]
-fn transposed_generic(w_t: &[f64], outputs: usize, d: &[f64], active: &[usize], out: &mut [f64]) {
-    out.fill(0.0);
+pub(crate) fn transposed_generic<T: Real>(
+    w_t: &[T],
+    outputs: usize,
+    d: &[T],
+    active: &[usize],
+    out: &mut [T],
+) {
+    out.fill(T::ZERO);
     for &j in active {
         out[j] = dot8(&w_t[j * outputs..(j + 1) * outputs], d);
     }
@@ -286,7 +268,7 @@ fn transposed_generic(w_t: &[f64], outputs: usize, d: &[f64], active: &[usize], 
 
 /// The reduction of [`dot8`]'s lanes plus its scalar tail, shared by every variant.
 #[inline(always)]
-fn reduce8(l: &[f64; 8], tail: f64) -> f64 {
+fn reduce8<T: Real>(l: &[T; 8], tail: T) -> T {
     ((l[0] + l[1]) + (l[2] + l[3])) + ((l[4] + l[5]) + (l[6] + l[7])) + tail
 }
 
@@ -411,19 +393,6 @@ pub(crate) fn transposed_product(
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn affine_avx2(
-    w_t: &[f64],
-    outputs: usize,
-    x: &[f64],
-    active: &[usize],
-    bias: &[f64],
-    y: &mut [f64],
-) {
-    affine_generic(w_t, outputs, x, active, bias, y)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
 unsafe fn outer_accumulate_avx2(
     g_t: &mut [f64],
     outputs: usize,
@@ -432,19 +401,6 @@ unsafe fn outer_accumulate_avx2(
     d: &[f64],
 ) {
     outer_accumulate_generic(g_t, outputs, x, active, d)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-unsafe fn affine_avx512(
-    w_t: &[f64],
-    outputs: usize,
-    x: &[f64],
-    active: &[usize],
-    bias: &[f64],
-    y: &mut [f64],
-) {
-    affine_generic(w_t, outputs, x, active, bias, y)
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -550,7 +506,7 @@ pub(crate) fn sum(x: &[f64]) -> f64 {
 /// The widest vector extension of this CPU that the kernels use.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[allow(dead_code)]
-pub(crate) enum Simd {
+pub enum Simd {
     Portable,
     Avx2,
     Avx512,
@@ -593,29 +549,6 @@ pub fn simd_name() -> &'static str {
         Simd::Avx2 => "avx2",
         Simd::Portable => "portable",
     }
-}
-
-/// `y = bias + sum_{j in active} x[j] * w_t[j, :]` for `w_t` row-major (inputs x outputs):
-/// `W x + b` over the listed inputs (the others must be zero, or be meant to be skipped).
-#[inline]
-pub(crate) fn affine(
-    w_t: &[f64],
-    outputs: usize,
-    x: &[f64],
-    active: &[usize],
-    bias: &[f64],
-    y: &mut [f64],
-) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        // SAFETY: `simd()` reports only extensions this CPU has.
-        match simd() {
-            Simd::Avx512 => return unsafe { affine_avx512(w_t, outputs, x, active, bias, y) },
-            Simd::Avx2 => return unsafe { affine_avx2(w_t, outputs, x, active, bias, y) },
-            Simd::Portable => {}
-        }
-    }
-    affine_generic(w_t, outputs, x, active, bias, y)
 }
 
 /// `g_t[j, :] += x[j] * d` for every `j` in `active`, `g_t` row-major (inputs x outputs): the
@@ -663,10 +596,6 @@ mod tests {
             let b: Vec<f64> = (0..outputs).map(|o| o as f64 * 0.1).collect();
             let mut active = vec![0; inputs];
             let m = nonzero_indices(&x, &mut active);
-            let (mut y0, mut y1) = (vec![0.0; outputs], vec![0.0; outputs]);
-            affine(&w, outputs, &x, &active[..m], &b, &mut y0);
-            affine_generic(&w, outputs, &x, &active[..m], &b, &mut y1);
-            assert_eq!(y0, y1);
             let (mut g0, mut g1) = (w.clone(), w.clone());
             outer_accumulate(&mut g0, outputs, &x, &active[..m], &b);
             outer_accumulate_generic(&mut g1, outputs, &x, &active[..m], &b);
@@ -699,19 +628,14 @@ mod tests {
             #[cfg(target_arch = "x86_64")]
             {
                 // every compiled variant this CPU can run, not only the dispatched one
-                let mut y2 = vec![0.0; outputs];
                 let mut g2 = w.clone();
                 if std::arch::is_x86_feature_detected!("avx2") {
-                    unsafe { affine_avx2(&w, outputs, &x, &active[..m], &b, &mut y2) };
                     unsafe { outer_accumulate_avx2(&mut g2, outputs, &x, &active[..m], &b) };
-                    assert_eq!(y2, y1);
                     assert_eq!(g2, g1);
                 }
                 if std::arch::is_x86_feature_detected!("avx512f") {
                     let mut g3 = w.clone();
-                    unsafe { affine_avx512(&w, outputs, &x, &active[..m], &b, &mut y2) };
                     unsafe { outer_accumulate_avx512(&mut g3, outputs, &x, &active[..m], &b) };
-                    assert_eq!(y2, y1);
                     assert_eq!(g3, g1);
                 }
             }
@@ -728,11 +652,6 @@ mod tests {
                 }
             }
             assert!((s0 - w.iter().sum::<f64>()).abs() < 1e-9);
-            // and both are the plain formulas
-            for o in 0..outputs {
-                let want: f64 = b[o] + (0..inputs).map(|j| w[j * outputs + o] * x[j]).sum::<f64>();
-                assert!((y0[o] - want).abs() < 1e-12);
-            }
         }
     }
 }

@@ -21,6 +21,7 @@ pub mod jacobian;
 pub(crate) mod kernels;
 pub mod kinematics;
 pub mod kinematics_grad;
+pub(crate) mod lanes;
 pub mod metric;
 pub mod mlp;
 pub mod mlp_grad;
@@ -48,7 +49,7 @@ pub use kinematics::{
 };
 pub use model::{AxisKind, Collision, FrameId, JointKind, Link, Model, Shape, GRAVITY};
 pub use plant::{Plant, SimulatedPlant};
-pub use policy::{Part, Policy, PolicyData};
+pub use policy::{Part, Policy, PolicyData, Precision};
 pub use policy_file::{PolicyFile, PolicyKind};
 pub use rnea::{gravity_torques, rnea};
 pub use rollout::{euler_step, rollout};

@@ -4,20 +4,29 @@
 //!
 //! Semantics (spec: "Building blocks"): `z0 = (u - in_mean) / in_std`, `z_{i+1} = W_i z_i + b_i`,
 //! ReLU after every layer but the last. Weights are stored transposed (inputs x outputs), so the
-//! forward product is a sequence of contiguous axpy updates that the compiler vectorises
-//! without reordering any sum (each output accumulates its inputs in index order).
+//! forward product is a sequence of contiguous row updates ([`crate::lanes`]) that keep a tile
+//! of outputs in registers without reordering any sum (each output accumulates its inputs in a
+//! fixed order).
+//!
+//! What the forward pass evaluates: the first layer with the normalisation folded in
+//! (`W0' = W0 diag(1 / in_std)`, `b0' = b0 - W0' in_mean`, made at construction and by
+//! [`Mlp::refold`]), so the raw input goes straight into it; its sum runs over the bias, then
+//! the last [`Mlp::cached_tail`] inputs (the task features `p` of a policy's networks), then the
+//! others, so that the partial sum after the tail can be kept and reused while the tail does not
+//! change (the same bits either way). Optionally a float32 copy of every layer.
 
-use crate::kernels::{self, nonzero_indices};
+use crate::kernels::{nonzero_indices, nonzero_indices_from};
+use crate::lanes::{self, Kernel};
 
 /// One affine layer, weights stored transposed: `w_t[j * outputs + o] = W[o][j]`.
 #[derive(Debug, Clone)]
-pub struct Layer {
+pub struct Layer<T = f64> {
     /// Input width.
     pub inputs: usize,
     /// Output width.
     pub outputs: usize,
-    pub(crate) w_t: Vec<f64>,
-    pub(crate) bias: Vec<f64>,
+    pub(crate) w_t: Vec<T>,
+    pub(crate) bias: Vec<T>,
 }
 
 impl Layer {
@@ -39,8 +48,8 @@ impl Layer {
         }
     }
 
-    /// Replaces the weights (torch layout, outputs x inputs) and bias; sizes must match. The
-    /// training engine's way to take each optimiser step's parameters.
+    /// Replaces the weights (torch layout, outputs x inputs) and bias; sizes must match. (On
+    /// a layer of an [`Mlp`], use [`Mlp::set_layer`], which keeps the folded copy in step.)
     pub fn set_parameters(&mut self, weight: &[f64], bias: &[f64]) {
         assert_eq!(weight.len(), self.outputs * self.inputs);
         assert_eq!(bias.len(), self.outputs);
@@ -52,15 +61,6 @@ impl Layer {
         }
     }
 
-    /// `y = W x + b`. Inputs that are exactly zero (half of them after a ReLU) are skipped:
-    /// they add nothing. The rest go four at a time so that each output is loaded and stored
-    /// once per four inputs while still accumulating its terms in input order.
-    #[inline]
-    fn forward(&self, x: &[f64], y: &mut [f64], active: &mut [usize]) {
-        let m = nonzero_indices(x, active);
-        kernels::affine(&self.w_t, self.outputs, x, &active[..m], &self.bias, y);
-    }
-
     /// The weights in torch layout (outputs x inputs).
     pub fn weight_torch(&self, out: &mut [f64]) {
         for o in 0..self.outputs {
@@ -70,12 +70,32 @@ impl Layer {
         }
     }
 
+    fn to_f32(&self) -> Layer<f32> {
+        Layer {
+            inputs: self.inputs,
+            outputs: self.outputs,
+            w_t: self.w_t.iter().map(|&v| v as f32).collect(),
+            bias: self.bias.iter().map(|&v| v as f32).collect(),
+        }
+    }
+}
+
+impl<T: Kernel> Layer<T> {
+    /// `y = W x + b`. Inputs that are exactly zero (half of them after a ReLU) are skipped:
+    /// they add nothing.
+    #[inline]
+    fn forward(&self, x: &[T], y: &mut [T], active: &mut [usize]) {
+        let m = nonzero_indices(x, active);
+        y.copy_from_slice(&self.bias);
+        lanes::accumulate(&self.w_t, x, &active[..m], y);
+    }
+
     /// `g_in[j] = (W^T g_out)[j]` for the inputs `j` in `active`, 0 elsewhere: dot products
     /// over the forward layout, so a layer's weights are stored (and cached) once. Callers
     /// list the inputs whose gradient is needed (a ReLU's active units, the state inputs).
     #[inline]
-    pub(crate) fn backward(&self, g_out: &[f64], g_in: &mut [f64], active: &[usize]) {
-        kernels::transposed_product(&self.w_t, self.outputs, g_out, active, g_in);
+    pub(crate) fn backward(&self, g_out: &[T], g_in: &mut [T], active: &[usize]) {
+        T::transposed(&self.w_t, self.outputs, g_out, active, g_in);
     }
 }
 
@@ -86,25 +106,32 @@ pub struct Mlp {
     pub in_mean: Vec<f64>,
     /// Input normalisation scale (all > 0).
     pub in_std: Vec<f64>,
-    /// Layers, input first.
+    /// Layers, input first (the parameters; the training engine's reverse mode reads them).
     pub layers: Vec<Layer>,
+    /// Layer 0 with the normalisation folded in: what the forward pass evaluates.
+    pub(crate) first: Layer,
+    /// Trailing inputs whose first-layer sum is accumulated first (see the module doc).
+    pub(crate) tail: usize,
+    /// Float32 copies of every layer (the first folded), for float32 evaluation.
+    pub(crate) single: Option<Vec<Layer<f32>>>,
 }
 
-/// What one evaluation of an [`Mlp`] leaves behind: `acts[0]` is the normalised input,
-/// `acts[i + 1]` the output of layer i (after its ReLU, except for the last); the training
-/// engine's reverse mode reads it.
+/// What one evaluation of an [`Mlp`] leaves behind: `acts[0]` is the raw input, `acts[i + 1]`
+/// the output of layer i (after its ReLU, except for the last); the training engine's reverse
+/// mode reads it.
 #[derive(Debug, Clone)]
-pub struct MlpRecord {
-    pub(crate) acts: Vec<Vec<f64>>,
+pub struct MlpRecord<T = f64> {
+    pub(crate) acts: Vec<Vec<T>>,
     /// After [`Mlp::norm_gradient`]: `grad[L]` = h / |h|_e, `grad[i]` (0 < i < L) the
     /// back-propagated vector at the output of layer i - 1 (after its ReLU mask), `grad[0]`
-    /// the gradient with respect to the normalised input. Empty where not asked for.
-    pub(crate) grad: Vec<Vec<f64>>,
+    /// the gradient with respect to the raw input (on the asked-for entries). Empty where not
+    /// asked for.
+    pub(crate) grad: Vec<Vec<T>>,
 }
 
-impl MlpRecord {
+impl<T> MlpRecord<T> {
     /// The output of the last forward pass.
-    pub fn output(&self) -> &[f64] {
+    pub fn output(&self) -> &[T] {
         self.acts.last().map_or(&[], |v| v.as_slice())
     }
 }
@@ -117,7 +144,102 @@ pub struct MlpScratch {
     pub(crate) zeros: Vec<f64>,
 }
 
+/// The element types an [`Mlp`] evaluates in: the layers each one reads.
+pub(crate) trait Element: Kernel {
+    /// The folded first layer and the others.
+    fn layers(m: &Mlp) -> (&Layer<Self>, &[Layer<Self>]);
+}
+
+impl Element for f64 {
+    #[inline]
+    fn layers(m: &Mlp) -> (&Layer, &[Layer]) {
+        (&m.first, &m.layers[1..])
+    }
+}
+
+impl Element for f32 {
+    #[inline]
+    fn layers(m: &Mlp) -> (&Layer<f32>, &[Layer<f32>]) {
+        let s = m
+            .single
+            .as_deref()
+            .expect("float32 layers: made by Mlp::make_single");
+        (&s[0], &s[1..])
+    }
+}
+
 impl Mlp {
+    /// A network from its normalisation and layers (at least one).
+    pub fn new(in_mean: Vec<f64>, in_std: Vec<f64>, layers: Vec<Layer>) -> Self {
+        assert!(!layers.is_empty(), "an MLP has at least one layer");
+        let first = layers[0].clone();
+        let mut m = Mlp {
+            in_mean,
+            in_std,
+            layers,
+            first,
+            tail: 0,
+            single: None,
+        };
+        m.refold();
+        m
+    }
+
+    /// Recomputes what the forward pass evaluates from `layers` and the normalisation: the
+    /// folded first layer (and the float32 copies, where made). Allocation-free.
+    pub fn refold(&mut self) {
+        let l0 = &self.layers[0];
+        let o = l0.outputs;
+        let f = &mut self.first;
+        f.bias.copy_from_slice(&l0.bias);
+        for j in 0..l0.inputs {
+            let inv = 1.0 / self.in_std[j];
+            let mean = self.in_mean[j];
+            for k in 0..o {
+                let w = l0.w_t[j * o + k] * inv;
+                f.w_t[j * o + k] = w;
+                f.bias[k] -= w * mean;
+            }
+        }
+        if let Some(single) = self.single.as_mut() {
+            for (s, l) in single
+                .iter_mut()
+                .zip(std::iter::once(&self.first).chain(&self.layers[1..]))
+            {
+                for (a, &b) in s.w_t.iter_mut().zip(&l.w_t) {
+                    *a = b as f32;
+                }
+                for (a, &b) in s.bias.iter_mut().zip(&l.bias) {
+                    *a = b as f32;
+                }
+            }
+        }
+    }
+
+    /// Replaces layer `l`'s parameters (torch layout) and refolds.
+    pub fn set_layer(&mut self, l: usize, weight: &[f64], bias: &[f64]) {
+        self.layers[l].set_parameters(weight, bias);
+        self.refold();
+    }
+
+    /// The number of trailing inputs whose first-layer sum comes first (0 by default; a
+    /// policy sets it to its features' count, the part it may cache).
+    pub fn cached_tail(&self) -> usize {
+        self.tail
+    }
+
+    pub(crate) fn set_cached_tail(&mut self, tail: usize) {
+        assert!(tail <= self.inputs());
+        self.tail = tail;
+    }
+
+    /// Makes the float32 copies of the layers (for float32 evaluation).
+    pub(crate) fn make_single(&mut self) {
+        let mut single = vec![self.first.to_f32()];
+        single.extend(self.layers[1..].iter().map(Layer::to_f32));
+        self.single = Some(single);
+    }
+
     /// Input width.
     pub fn inputs(&self) -> usize {
         self.in_mean.len()
@@ -141,15 +263,24 @@ impl Mlp {
 
     /// A record sized for this network (`with_grad`: room for [`Mlp::norm_gradient`]).
     pub fn record(&self, with_grad: bool) -> MlpRecord {
+        self.record_t(with_grad)
+    }
+
+    pub(crate) fn record_t<T: Copy + Default>(&self, with_grad: bool) -> MlpRecord<T> {
         let widths = self.widths();
         MlpRecord {
-            acts: widths.iter().map(|&w| vec![0.0; w]).collect(),
+            acts: widths.iter().map(|&w| vec![T::default(); w]).collect(),
             grad: if with_grad {
-                widths.iter().map(|&w| vec![0.0; w]).collect()
+                widths.iter().map(|&w| vec![T::default(); w]).collect()
             } else {
                 Vec::new()
             },
         }
+    }
+
+    /// The first layer's width (the size of a cache for [`Mlp::forward_cached`]).
+    pub fn first_width(&self) -> usize {
+        self.layers[0].outputs
     }
 
     /// A scratch sized for this network.
@@ -169,23 +300,63 @@ impl Mlp {
     /// [`Mlp::forward`] into a record, with `active` (at least [`Mlp::widest`] long) as the
     /// kernels' index buffer.
     pub fn forward_record(&self, u: &[f64], rec: &mut MlpRecord, active: &mut [usize]) {
+        self.forward_cached(u, rec, active, None)
+    }
+
+    /// [`Mlp::forward_record`] with a cache of the first layer's partial sum over the bias
+    /// and the last [`Mlp::cached_tail`] inputs: `Some((cache, true))` reuses it (the caller
+    /// vouches that those inputs and the weights are unchanged since it was filled),
+    /// `Some((cache, false))` fills it first. The same bits as without a cache.
+    pub fn forward_cached(
+        &self,
+        u: &[f64],
+        rec: &mut MlpRecord,
+        active: &mut [usize],
+        cache: Option<(&mut [f64], bool)>,
+    ) {
+        self.forward_t(u, rec, active, cache)
+    }
+
+    pub(crate) fn forward_t<T: Element>(
+        &self,
+        u: &[f64],
+        rec: &mut MlpRecord<T>,
+        active: &mut [usize],
+        cache: Option<(&mut [T], bool)>,
+    ) {
         debug_assert_eq!(u.len(), self.inputs());
-        for ((z, &x), (&m, &sd)) in rec.acts[0]
-            .iter_mut()
-            .zip(u)
-            .zip(self.in_mean.iter().zip(&self.in_std))
-        {
-            *z = (x - m) / sd;
+        let (first, rest) = T::layers(self);
+        let head = self.inputs() - self.tail;
+        for (z, &x) in rec.acts[0].iter_mut().zip(u) {
+            *z = T::from_f64(x);
         }
-        let last = self.layers.len().saturating_sub(1);
-        for (i, layer) in self.layers.iter().enumerate() {
-            let (done, rest) = rec.acts.split_at_mut(i + 1);
-            let y = &mut rest[0];
-            layer.forward(&done[i], y, active);
-            if i < last {
-                for v in y.iter_mut() {
-                    *v = v.max(0.0);
-                }
+        let (done, later) = rec.acts.split_at_mut(1);
+        let (x, y) = (&done[0], &mut later[0]);
+        let fill = |c: &mut [T], active: &mut [usize]| {
+            c.copy_from_slice(&first.bias);
+            let m = nonzero_indices_from(&x[head..], head, active);
+            lanes::accumulate(&first.w_t, x, &active[..m], c);
+        };
+        match cache {
+            Some((c, true)) => y.copy_from_slice(c),
+            Some((c, false)) => {
+                fill(c, active);
+                y.copy_from_slice(c);
+            }
+            None => fill(y, active),
+        }
+        let m = nonzero_indices(&x[..head], active);
+        lanes::accumulate(&first.w_t, x, &active[..m], y);
+        let last = rest.len();
+        if last > 0 {
+            relu(y);
+        }
+        for (i, layer) in rest.iter().enumerate() {
+            let (done, later) = rec.acts.split_at_mut(i + 2);
+            let y = &mut later[0];
+            layer.forward(&done[i + 1], y, active);
+            if i + 1 < last {
+                relu(y);
             }
         }
     }
@@ -206,31 +377,56 @@ impl Mlp {
         start: usize,
         out: &mut [f64],
     ) -> f64 {
+        let _ = zeros;
+        self.norm_gradient_t(s, active, start, out)
+    }
+
+    pub(crate) fn norm_gradient_t<T: Element>(
+        &self,
+        s: &mut MlpRecord<T>,
+        active: &mut [usize],
+        start: usize,
+        out: &mut [f64],
+    ) -> f64 {
+        let (first, rest) = T::layers(self);
         let nl = self.layers.len();
         let h = &s.acts[nl];
-        let norm = (h.iter().map(|v| v * v).sum::<f64>() + 1e-12).sqrt();
+        let mut hh = T::ZERO;
+        for &v in h.iter() {
+            hh = hh + v * v;
+        }
+        let norm = (hh + T::from_f64(1e-12)).sqrt();
         for (g, &v) in s.grad[nl].iter_mut().zip(h.iter()) {
             *g = v / norm;
         }
-        let _ = zeros;
         for i in (0..nl).rev() {
             let (below, above) = s.grad.split_at_mut(i + 1);
             // ReLU of layer i-1: the gradient passes where its output was positive (> 0, i.e.
             // non-zero); at the input, only the asked-for entries are computed.
-            let m = if i > 0 {
-                nonzero_indices(&s.acts[i], active)
+            if i > 0 {
+                let m = nonzero_indices(&s.acts[i], active);
+                rest[i - 1].backward(&above[0], &mut below[i], &active[..m]);
             } else {
                 for (k, a) in active[..out.len()].iter_mut().enumerate() {
                     *a = start + k;
                 }
-                out.len()
-            };
-            self.layers[i].backward(&above[0], &mut below[i], &active[..m]);
+                first.backward(&above[0], &mut below[0], &active[..out.len()]);
+            }
         }
         for (k, o) in out.iter_mut().enumerate() {
-            *o = s.grad[0][start + k] / self.in_std[start + k];
+            *o = s.grad[0][start + k].to_f64();
         }
-        norm
+        norm.to_f64()
+    }
+}
+
+#[inline]
+fn relu<T: Kernel>(y: &mut [T]) {
+    for v in y.iter_mut() {
+        // not "> 0" (NaN included): 0
+        if (*v).partial_cmp(&T::ZERO) != Some(std::cmp::Ordering::Greater) {
+            *v = T::ZERO;
+        }
     }
 }
 
@@ -247,14 +443,14 @@ mod tests {
 
     fn tiny() -> Mlp {
         // 2 -> 2 (ReLU) -> 1
-        Mlp {
-            in_mean: vec![1.0, -1.0],
-            in_std: vec![2.0, 0.5],
-            layers: vec![
+        Mlp::new(
+            vec![1.0, -1.0],
+            vec![2.0, 0.5],
+            vec![
                 Layer::from_torch(&[1.0, 2.0, -3.0, 0.5], &[0.1, -0.2], 2, 2),
                 Layer::from_torch(&[0.7, -1.1], &[0.3], 1, 2),
             ],
-        }
+        )
     }
 
     #[test]

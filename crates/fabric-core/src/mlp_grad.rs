@@ -17,6 +17,7 @@ use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
 
 use crate::kernels::{self, nonzero_indices};
+use crate::lanes;
 use crate::mlp::{Mlp, MlpRecord};
 
 /// Recorded `(input, output adjoint)` rows of one layer.
@@ -34,7 +35,8 @@ pub struct MlpGradScratch {
     /// `d[i]`: adjoint of `acts[i]` (backward) or of `grad[i]` (norm-gradient backward).
     d: Vec<Vec<f64>>,
     active: Vec<usize>,
-    zeros: Vec<f64>,
+    /// The normalised input `(u - in_mean) / in_std` (the record keeps the raw one).
+    z0: Vec<f64>,
     rows: Vec<LayerRows>,
 }
 
@@ -61,7 +63,7 @@ impl Mlp {
         MlpGradScratch {
             d: widths.iter().map(|&w| vec![0.0; w]).collect(),
             active: vec![0; widest],
-            zeros: vec![0.0; widest],
+            z0: vec![0.0; self.inputs()],
             rows: self
                 .layers
                 .iter()
@@ -110,7 +112,19 @@ impl Mlp {
             for (gv, &dv) in gb.iter_mut().zip(delta.iter()) {
                 *gv += dv;
             }
-            weight_gradient(&mut b.rows[l], gw, &s.acts[l], delta, &mut b.active);
+            let x = if l == 0 {
+                for ((z, &u), (&m, &sd)) in
+                    b.z0.iter_mut()
+                        .zip(&s.acts[0])
+                        .zip(self.in_mean.iter().zip(&self.in_std))
+                {
+                    *z = (u - m) / sd;
+                }
+                &b.z0
+            } else {
+                &s.acts[l]
+            };
+            weight_gradient(&mut b.rows[l], gw, x, delta, &mut b.active);
             // adjoint of this layer's input, W^T delta: below a ReLU only its active units
             // get one; at the input only the first u_grad.len() (the callers' state inputs).
             let m = if l > 0 {
@@ -165,14 +179,8 @@ impl Mlp {
             }
             weight_gradient(&mut b.rows[l], gw, xi, &s.grad[l + 1], &mut b.active);
             let m = nonzero_indices(xi, &mut b.active);
-            kernels::affine(
-                &layer.w_t,
-                o,
-                xi,
-                &b.active[..m],
-                &b.zeros[..o],
-                &mut above[0],
-            );
+            above[0].fill(0.0);
+            lanes::accumulate(&layer.w_t, xi, &b.active[..m], &mut above[0]);
         }
         // grad[L] = h / N with N = sqrt(h.h + 1e-12): d/dh = (I - v v^T) / N
         let h = &s.acts[nl];
@@ -255,15 +263,15 @@ mod tests {
             .map(|i| ((i * 53) % 13) as f64 / 6.0 - 1.0)
             .collect();
         let w2: Vec<f64> = (0..6).map(|i| ((i * 29) % 7) as f64 / 3.0 - 1.0).collect();
-        Mlp {
-            in_mean: vec![0.1, -0.2, 0.3],
-            in_std: vec![1.5, 0.7, 2.0],
-            layers: vec![
+        Mlp::new(
+            vec![0.1, -0.2, 0.3],
+            vec![1.5, 0.7, 2.0],
+            vec![
                 Layer::from_torch(&w0, &[0.1, -0.1, 0.2, 0.05], 4, 3),
                 Layer::from_torch(&w1, &[0.0, 0.3, -0.2], 3, 4),
                 Layer::from_torch(&w2, &[0.1, 0.2], 2, 3),
             ],
-        }
+        )
     }
 
     /// f(u, theta) = c . h(u) + e . grad_u |h|_e: its gradient by the two backward passes
@@ -326,7 +334,7 @@ mod tests {
                     } else {
                         bias[idx - i * o] += delta;
                     }
-                    m.layers[l].set_parameters(&w, &bias);
+                    m.set_layer(l, &w, &bias);
                     f(&m, &u)
                 };
                 let fd = (perturbed(h) - perturbed(-h)) / (2.0 * h);

@@ -22,6 +22,7 @@ use crate::jacobian::point_jacobian;
 use crate::kernels::padded;
 use crate::kinematics::{check_len, forward_velocities_to};
 use crate::kinematics_grad::PointChain;
+use crate::lanes::Real;
 use crate::metric::{metric_from_raw, softplus};
 use crate::mlp::{Mlp, MlpRecord};
 use crate::model::{FrameId, Model};
@@ -44,6 +45,34 @@ pub struct Policy {
     /// Per row of J1, the columns `[c0, c1)` (whole 8-wide chunks) that hold its non-zero
     /// entries: the palm rows' joints, the hand's for the eigenspace rows.
     pub(crate) j1_chunks: Vec<(usize, usize)>,
+    /// The networks the runtime evaluates, in slot order (copies of the file's, with the
+    /// features as each one's cached tail, and float32 copies where asked for).
+    pub(crate) nets: Vec<Mlp>,
+    pub(crate) precision: Precision,
+    /// Changes with the networks' parameters: a workspace's feature cache is valid only for
+    /// the generation (and the policy) it was filled for.
+    pub(crate) generation: u64,
+}
+
+/// The element type of the networks' arithmetic. The file stays float64, and so do the
+/// kinematics, the metrics, the factorisation and the solves; `F32` runs the networks on
+/// float32 copies of their weights (half the memory traffic).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Precision {
+    /// The spec's float64 everywhere (the default).
+    F64,
+    /// Networks in float32.
+    F32,
+}
+
+impl Precision {
+    /// `"float64"` or `"float32"`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Precision::F64 => "float64",
+            Precision::F32 => "float32",
+        }
+    }
 }
 
 /// Scratch of one evaluation that nothing reads afterwards. Matrices marked "padded" are
@@ -56,8 +85,6 @@ pub struct PolicyWork {
     pub(crate) u_task_vel: Vec<f64>,
     pub(crate) u_config: Vec<f64>,
     pub(crate) u_config_vel: Vec<f64>,
-    pub(crate) active: Vec<usize>,
-    pub(crate) zeros: Vec<f64>,
     /// J1, padded d1 x n.
     pub(crate) j1: Vec<f64>,
     /// M2, padded n x n.
@@ -73,6 +100,23 @@ pub struct PolicyWork {
     /// `ft`, `ft_f` (padded), then, solved in place, the solutions.
     pub(crate) f: [Vec<f64>; 2],
     pub(crate) x: [Vec<f64>; 2],
+    pub(crate) nn: NetScratch,
+}
+
+/// The networks' part of a [`PolicyWork`].
+pub(crate) struct NetScratch {
+    /// The kernels' index buffer.
+    pub(crate) active: Vec<usize>,
+    /// Float32 records of the networks (float32 policies only).
+    pub(crate) nets32: Vec<MlpRecord<f32>>,
+    /// Per network, its first layer's partial sum over the bias and the features (f64 or
+    /// f32, as the policy's precision), valid where `cache_ok`.
+    pub(crate) cache: Vec<Vec<f64>>,
+    pub(crate) cache32: Vec<Vec<f32>>,
+    pub(crate) cache_ok: Vec<bool>,
+    /// The features, policy and generation the caches are for.
+    pub(crate) p_key: Vec<f64>,
+    pub(crate) p_owner: Option<(usize, u64)>,
 }
 
 /// The intermediates of one evaluation that its reverse mode reads.
@@ -185,9 +229,25 @@ impl Policy {
         } else {
             [vec![palm_cols; 3], vec![hand_cols; k]].concat()
         };
+        let names: &[&str] = match file.kind {
+            PolicyKind::Ngf => &NGF_NETS,
+            PolicyKind::Rmp => &RMP_NETS,
+            PolicyKind::Nn => &NN_NETS,
+        };
+        let nets = names
+            .iter()
+            .map(|name| {
+                let mut m = file.networks[*name].clone();
+                m.set_cached_tail(np);
+                m
+            })
+            .collect();
         Ok(Policy {
             palm_chain,
             j1_chunks,
+            nets,
+            precision: Precision::F64,
+            generation: 0,
             model: model.clone(),
             palm,
             hand_idx,
@@ -267,6 +327,10 @@ impl Policy {
         check_len("qd", qd, self.n)?;
         check_len("p", p, self.np)?;
         let (w, t) = (&mut d.work, &mut d.tape);
+        self.check_work(w)?;
+        if matches!(part, Part::Network(_)) {
+            self.check_features(&mut w.nn, p);
+        }
         if self.file.kind == PolicyKind::Nn {
             match part {
                 Part::Network(0) => self.nn(w, t, &mut d.qdd, q, qd, p),
@@ -300,7 +364,102 @@ impl Policy {
     }
 
     pub(crate) fn net(&self, slot: usize) -> &Mlp {
-        &self.file.networks[self.net_names()[slot]]
+        &self.nets[slot]
+    }
+
+    /// This policy evaluating its networks in `precision` (float32: float32 copies of the
+    /// weights are made here; the file and everything else stay float64). Make workspaces
+    /// after choosing.
+    pub fn with_precision(mut self, precision: Precision) -> Self {
+        if precision == Precision::F32 {
+            for m in &mut self.nets {
+                m.make_single();
+            }
+        } else {
+            for m in &mut self.nets {
+                m.single = None;
+            }
+        }
+        self.precision = precision;
+        self.generation += 1;
+        self
+    }
+
+    /// The networks' precision.
+    pub fn precision(&self) -> Precision {
+        self.precision
+    }
+
+    /// Replaces every network's parameters from one flat vector (the training engine's
+    /// layout: per network in slot order, per layer the torch-layout weight then the bias).
+    pub(crate) fn set_parameters(&mut self, params: &[f64]) {
+        let mut off = 0;
+        for net in &mut self.nets {
+            for l in &mut net.layers {
+                let (wl, bl) = (l.inputs * l.outputs, l.outputs);
+                l.set_parameters(&params[off..off + wl], &params[off + wl..off + wl + bl]);
+                off += wl + bl;
+            }
+            net.refold();
+        }
+        self.generation += 1;
+    }
+
+    /// A workspace made for this policy's precision.
+    fn check_work(&self, w: &PolicyWork) -> Result<(), EvalError> {
+        let want = if self.precision == Precision::F32 {
+            self.nets.len()
+        } else {
+            0
+        };
+        if w.nn.nets32.len() == want && w.nn.cache.len() == self.nets.len() {
+            Ok(())
+        } else {
+            Err(EvalError::Shape {
+                what: "workspace (made for another policy or precision)",
+                expected: (self.nets.len(), want),
+                got: (w.nn.cache.len(), w.nn.nets32.len()),
+            })
+        }
+    }
+
+    /// Marks which network caches are still valid for `p`: all of them where `p` (bit for
+    /// bit), the policy and its parameters are those they were filled for, none otherwise.
+    fn check_features(&self, w: &mut NetScratch, p: &[f64]) {
+        let owner = (self.nets[0].first.w_t.as_ptr() as usize, self.generation);
+        let same = w.p_owner == Some(owner)
+            && w.p_key
+                .iter()
+                .zip(p)
+                .all(|(a, b)| a.to_bits() == b.to_bits());
+        if !same {
+            w.p_key.copy_from_slice(p);
+            w.p_owner = Some(owner);
+            w.cache_ok.fill(false);
+        }
+    }
+
+    /// Evaluates network `slot` on `u` into the tape's record (its output in float64 either
+    /// way), with its feature cache.
+    fn run_net(&self, slot: usize, u: &[f64], w: &mut NetScratch, t: &mut PolicyTape) {
+        let net = &self.nets[slot];
+        let ok = std::mem::replace(&mut w.cache_ok[slot], true);
+        match self.precision {
+            Precision::F64 => net.forward_t::<f64>(
+                u,
+                &mut t.nets[slot],
+                &mut w.active,
+                Some((&mut w.cache[slot], ok)),
+            ),
+            Precision::F32 => {
+                let rec = &mut w.nets32[slot];
+                net.forward_t::<f32>(u, rec, &mut w.active, Some((&mut w.cache32[slot], ok)));
+                let out = t.nets[slot].acts.last_mut().expect("a layer");
+                for (o, &v) in out.iter_mut().zip(rec.output()) {
+                    *o = v.to_f64();
+                }
+            }
+        }
     }
 
     /// A workspace for this policy (the only allocation; do it before the control loop).
@@ -316,6 +475,7 @@ impl Policy {
     /// The scratch part of a workspace.
     pub fn work(&self) -> PolicyWork {
         let (n, np, d1) = (self.n, self.np, self.d1);
+        let ngf = self.file.kind == PolicyKind::Ngf;
         let s = padded(n);
         let widest = (0..self.net_names().len())
             .map(|s| self.net(s).widest())
@@ -329,8 +489,6 @@ impl Policy {
             u_task_vel: vec![0.0; 2 * d1 + np],
             u_config: vec![0.0; n + np],
             u_config_vel: vec![0.0; 2 * n + np],
-            active: vec![0; widest],
-            zeros: vec![0.0; widest],
             j1: vec![0.0; d1 * s],
             m2: vec![0.0; n * s],
             m1j1: vec![0.0; d1 * s],
@@ -339,6 +497,34 @@ impl Policy {
             mt: vec![0.0; n * s],
             f: [vec![0.0; s], vec![0.0; s]],
             x: [vec![0.0; s], vec![0.0; s]],
+            nn: NetScratch {
+                active: vec![0; widest],
+                nets32: if self.precision == Precision::F32 {
+                    self.nets
+                        .iter()
+                        .enumerate()
+                        .map(|(slot, m)| m.record_t(ngf && slot == 0))
+                        .collect()
+                } else {
+                    Vec::new()
+                },
+                cache: self
+                    .nets
+                    .iter()
+                    .map(|m| vec![0.0; m.first_width()])
+                    .collect(),
+                cache32: if self.precision == Precision::F32 {
+                    self.nets
+                        .iter()
+                        .map(|m| vec![0.0; m.first_width()])
+                        .collect()
+                } else {
+                    Vec::new()
+                },
+                cache_ok: vec![false; self.nets.len()],
+                p_key: vec![0.0; np],
+                p_owner: None,
+            },
         }
     }
 
@@ -404,6 +590,8 @@ impl Policy {
         check_len("qd", qd, self.n)?;
         check_len("p", p, self.np)?;
         check_len("qdd", qdd, self.n)?;
+        self.check_work(w)?;
+        self.check_features(&mut w.nn, p);
         t.damping = 0.0;
         match self.file.kind {
             PolicyKind::Nn => self.nn(w, t, qdd, q, qd, p),
@@ -428,8 +616,7 @@ impl Policy {
         p: &[f64],
     ) {
         concat3(&mut w.u_config_vel, q, qd, p);
-        self.net(0)
-            .forward_record(&w.u_config_vel, &mut t.nets[0], &mut w.active);
+        self.run_net(0, &w.u_config_vel, &mut w.nn, t);
         qdd.copy_from_slice(t.nets[0].output());
     }
 
@@ -526,8 +713,7 @@ impl Policy {
                 &w.u_config_vel
             }
         };
-        self.net(slot)
-            .forward_record(u, &mut t.nets[slot], &mut w.active);
+        self.run_net(slot, u, &mut w.nn, t);
     }
 
     /// Part (NGF): the potential's task acceleration `g + Jd1 qd`, `g = d |h_task|_e / d x1`,
@@ -536,8 +722,13 @@ impl Policy {
         if self.file.kind != PolicyKind::Ngf {
             return;
         }
-        self.net(0)
-            .norm_gradient_record(&mut t.nets[0], &mut w.active, &w.zeros, 0, &mut t.grad);
+        let net = &self.nets[0];
+        match self.precision {
+            Precision::F64 => net.norm_gradient_t(&mut t.nets[0], &mut w.nn.active, 0, &mut t.grad),
+            Precision::F32 => {
+                net.norm_gradient_t(&mut w.nn.nets32[0], &mut w.nn.active, 0, &mut t.grad)
+            }
+        };
         for r in 0..self.d1 {
             t.grad[r] += t.jd1[r];
         }

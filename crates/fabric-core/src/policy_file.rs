@@ -382,14 +382,7 @@ pub fn read_policy(
             let b = tensor(&st, &format!("{name}.layers.{i}.bias"), &[wo], &mut used)?;
             layers.push(Layer::from_torch(&w, &b, wo, wi));
         }
-        networks.insert(
-            name.to_owned(),
-            Mlp {
-                in_mean,
-                in_std,
-                layers,
-            },
-        );
+        networks.insert(name.to_owned(), Mlp::new(in_mean, in_std, layers));
     }
     if let Some(extra) = st.names().into_iter().find(|t| !used.contains(*t)) {
         return Err(bad(format!(

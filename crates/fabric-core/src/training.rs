@@ -148,6 +148,9 @@ impl TrainingBatch {
         let bad = |m: String| Err(TrainError::Input(m));
         let (n, np) = (policy.dof(), policy.n_features());
         let dt = policy.file.dt;
+        if policy.precision() != crate::policy::Precision::F64 {
+            return bad("the training engine is float64: load the policy in float64".into());
+        }
         if demos_q.is_empty() {
             return bad("the batch has no demonstrations".into());
         }
@@ -338,21 +341,7 @@ impl TrainingBatch {
     }
 
     fn set_parameters(&mut self, params: &[f64]) {
-        let names = self.policy.net_names();
-        let mut off = 0;
-        for name in names {
-            let net = self
-                .policy
-                .file
-                .networks
-                .get_mut(*name)
-                .expect("validated network");
-            for l in &mut net.layers {
-                let (wl, bl) = (l.inputs * l.outputs, l.outputs);
-                l.set_parameters(&params[off..off + wl], &params[off + wl..off + wl + bl]);
-                off += wl + bl;
-            }
-        }
+        self.policy.set_parameters(params);
     }
 
     /// Loss, Delta and the gradient (into `grad`, torch layout, flat-vector order) at the

@@ -1,0 +1,553 @@
+//! The networks' forward kernel, `y += sum_{j in active} x[j] W^T[j, :]`, in float64 and
+//! float32, with the outputs held in registers: a tile of up to 16 vectors of outputs is
+//! loaded once, every listed input adds its row's slice of the tile, and the tile is stored
+//! once (each weight is read once and no output goes through memory per input). Each output
+//! accumulates its inputs in the order listed, one multiplication and one addition each (no
+//! FMA): the AVX-512, AVX2 and portable variants give the same bits.
+
+use std::ops::{Add, Div, Mul};
+
+use crate::kernels::{has_avx2, has_avx512, simd, Simd};
+
+/// The element types of the networks' arithmetic: f64 (the spec's) and f32 (the option).
+pub trait Real:
+    Copy
+    + Default
+    + PartialEq
+    + PartialOrd
+    + Add<Output = Self>
+    + Mul<Output = Self>
+    + Div<Output = Self>
+    + 'static
+{
+    /// Zero.
+    const ZERO: Self;
+    /// From f64 (rounded to nearest).
+    fn from_f64(x: f64) -> Self;
+    /// To f64 (exact).
+    fn to_f64(self) -> f64;
+}
+
+impl Real for f64 {
+    const ZERO: Self = 0.0;
+    #[inline(always)]
+    fn from_f64(x: f64) -> Self {
+        x
+    }
+    #[inline(always)]
+    fn to_f64(self) -> f64 {
+        self
+    }
+}
+
+impl Real for f32 {
+    const ZERO: Self = 0.0;
+    #[inline(always)]
+    fn from_f64(x: f64) -> Self {
+        x as f32
+    }
+    #[inline(always)]
+    fn to_f64(self) -> f64 {
+        self as f64
+    }
+}
+
+/// One vector register of `T`: the operations the tile kernel needs.
+trait Vector<T: Real>: Copy {
+    const LANES: usize;
+    /// Vectors per tile (what the register file holds besides the inputs).
+    const TILE: usize;
+    /// # Safety
+    /// `p` valid for `LANES` reads (`n` for `load_n`), and the CPU has the extension.
+    unsafe fn load(p: *const T) -> Self;
+    unsafe fn load_n(p: *const T, n: usize) -> Self;
+    /// # Safety
+    /// `p` valid for `LANES` writes (`n` for `store_n`), and the CPU has the extension.
+    unsafe fn store(self, p: *mut T);
+    unsafe fn store_n(self, p: *mut T, n: usize);
+    /// # Safety
+    /// The CPU has the extension.
+    unsafe fn splat(x: T) -> Self;
+    /// `self + w * x`, rounded twice.
+    unsafe fn mul_add(self, w: Self, x: Self) -> Self;
+}
+
+/// Scalar "vectors" of one lane (the portable variant).
+#[derive(Clone, Copy)]
+struct One<T>(T);
+
+impl<T: Real> Vector<T> for One<T> {
+    const LANES: usize = 1;
+    const TILE: usize = 8;
+    #[inline(always)]
+    unsafe fn load(p: *const T) -> Self {
+        One(unsafe { *p })
+    }
+    #[inline(always)]
+    unsafe fn load_n(p: *const T, _n: usize) -> Self {
+        One(unsafe { *p })
+    }
+    #[inline(always)]
+    unsafe fn store(self, p: *mut T) {
+        unsafe { *p = self.0 }
+    }
+    #[inline(always)]
+    unsafe fn store_n(self, p: *mut T, _n: usize) {
+        unsafe { *p = self.0 }
+    }
+    #[inline(always)]
+    unsafe fn splat(x: T) -> Self {
+        One(x)
+    }
+    #[inline(always)]
+    unsafe fn mul_add(self, w: Self, x: Self) -> Self {
+        One(self.0 + w.0 * x.0)
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod x86 {
+    use super::Vector;
+    use std::arch::x86_64::*;
+
+    #[derive(Clone, Copy)]
+    pub(super) struct F64x8(__m512d);
+    #[derive(Clone, Copy)]
+    pub(super) struct F32x16(__m512);
+    #[derive(Clone, Copy)]
+    pub(super) struct F64x4(__m256d);
+    #[derive(Clone, Copy)]
+    pub(super) struct F32x8(__m256);
+
+    #[inline(always)]
+    fn mask(n: usize) -> u16 {
+        ((1u32 << n) - 1) as u16
+    }
+
+    impl Vector<f64> for F64x8 {
+        const LANES: usize = 8;
+        const TILE: usize = 16;
+        #[inline(always)]
+        unsafe fn load(p: *const f64) -> Self {
+            F64x8(unsafe { _mm512_loadu_pd(p) })
+        }
+        #[inline(always)]
+        unsafe fn load_n(p: *const f64, n: usize) -> Self {
+            F64x8(unsafe { _mm512_maskz_loadu_pd(mask(n) as u8, p) })
+        }
+        #[inline(always)]
+        unsafe fn store(self, p: *mut f64) {
+            unsafe { _mm512_storeu_pd(p, self.0) }
+        }
+        #[inline(always)]
+        unsafe fn store_n(self, p: *mut f64, n: usize) {
+            unsafe { _mm512_mask_storeu_pd(p, mask(n) as u8, self.0) }
+        }
+        #[inline(always)]
+        unsafe fn splat(x: f64) -> Self {
+            F64x8(unsafe { _mm512_set1_pd(x) })
+        }
+        #[inline(always)]
+        unsafe fn mul_add(self, w: Self, x: Self) -> Self {
+            F64x8(unsafe { _mm512_add_pd(self.0, _mm512_mul_pd(w.0, x.0)) })
+        }
+    }
+
+    impl Vector<f32> for F32x16 {
+        const LANES: usize = 16;
+        const TILE: usize = 16;
+        #[inline(always)]
+        unsafe fn load(p: *const f32) -> Self {
+            F32x16(unsafe { _mm512_loadu_ps(p) })
+        }
+        #[inline(always)]
+        unsafe fn load_n(p: *const f32, n: usize) -> Self {
+            F32x16(unsafe { _mm512_maskz_loadu_ps(mask(n), p) })
+        }
+        #[inline(always)]
+        unsafe fn store(self, p: *mut f32) {
+            unsafe { _mm512_storeu_ps(p, self.0) }
+        }
+        #[inline(always)]
+        unsafe fn store_n(self, p: *mut f32, n: usize) {
+            unsafe { _mm512_mask_storeu_ps(p, mask(n), self.0) }
+        }
+        #[inline(always)]
+        unsafe fn splat(x: f32) -> Self {
+            F32x16(unsafe { _mm512_set1_ps(x) })
+        }
+        #[inline(always)]
+        unsafe fn mul_add(self, w: Self, x: Self) -> Self {
+            F32x16(unsafe { _mm512_add_ps(self.0, _mm512_mul_ps(w.0, x.0)) })
+        }
+    }
+
+    /// AVX2 masks: lane i is on where i < n.
+    #[inline(always)]
+    unsafe fn mask_epi64(n: usize) -> __m256i {
+        let i = unsafe { _mm256_setr_epi64x(0, 1, 2, 3) };
+        unsafe { _mm256_cmpgt_epi64(_mm256_set1_epi64x(n as i64), i) }
+    }
+
+    #[inline(always)]
+    unsafe fn mask_epi32(n: usize) -> __m256i {
+        let i = unsafe { _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7) };
+        unsafe { _mm256_cmpgt_epi32(_mm256_set1_epi32(n as i32), i) }
+    }
+
+    impl Vector<f64> for F64x4 {
+        const LANES: usize = 4;
+        const TILE: usize = 12;
+        #[inline(always)]
+        unsafe fn load(p: *const f64) -> Self {
+            F64x4(unsafe { _mm256_loadu_pd(p) })
+        }
+        #[inline(always)]
+        unsafe fn load_n(p: *const f64, n: usize) -> Self {
+            F64x4(unsafe { _mm256_maskload_pd(p, mask_epi64(n)) })
+        }
+        #[inline(always)]
+        unsafe fn store(self, p: *mut f64) {
+            unsafe { _mm256_storeu_pd(p, self.0) }
+        }
+        #[inline(always)]
+        unsafe fn store_n(self, p: *mut f64, n: usize) {
+            unsafe { _mm256_maskstore_pd(p, mask_epi64(n), self.0) }
+        }
+        #[inline(always)]
+        unsafe fn splat(x: f64) -> Self {
+            F64x4(unsafe { _mm256_set1_pd(x) })
+        }
+        #[inline(always)]
+        unsafe fn mul_add(self, w: Self, x: Self) -> Self {
+            F64x4(unsafe { _mm256_add_pd(self.0, _mm256_mul_pd(w.0, x.0)) })
+        }
+    }
+
+    impl Vector<f32> for F32x8 {
+        const LANES: usize = 8;
+        const TILE: usize = 12;
+        #[inline(always)]
+        unsafe fn load(p: *const f32) -> Self {
+            F32x8(unsafe { _mm256_loadu_ps(p) })
+        }
+        #[inline(always)]
+        unsafe fn load_n(p: *const f32, n: usize) -> Self {
+            F32x8(unsafe { _mm256_maskload_ps(p, mask_epi32(n)) })
+        }
+        #[inline(always)]
+        unsafe fn store(self, p: *mut f32) {
+            unsafe { _mm256_storeu_ps(p, self.0) }
+        }
+        #[inline(always)]
+        unsafe fn store_n(self, p: *mut f32, n: usize) {
+            unsafe { _mm256_maskstore_ps(p, mask_epi32(n), self.0) }
+        }
+        #[inline(always)]
+        unsafe fn splat(x: f32) -> Self {
+            F32x8(unsafe { _mm256_set1_ps(x) })
+        }
+        #[inline(always)]
+        unsafe fn mul_add(self, w: Self, x: Self) -> Self {
+            F32x8(unsafe { _mm256_add_ps(self.0, _mm256_mul_ps(w.0, x.0)) })
+        }
+    }
+}
+
+/// One tile of `NV` vectors: outputs `[col, col + width)`, `width` in
+/// `((NV - 1) LANES, NV LANES]`.
+///
+/// # Safety
+/// `w_t` holds `inputs x outputs` values, every index in `active` is below `x.len()` and
+/// `inputs`, `y` holds `outputs` values, `col + width <= outputs`; the CPU has `V`'s extension.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+unsafe fn tile<T: Real, V: Vector<T>, const NV: usize>(
+    w_t: *const T,
+    outputs: usize,
+    col: usize,
+    width: usize,
+    x: &[T],
+    active: &[usize],
+    y: *mut T,
+) {
+    let last = width - (NV - 1) * V::LANES;
+    let mut acc = [unsafe { V::splat(T::ZERO) }; NV];
+    unsafe {
+        for (v, a) in acc.iter_mut().enumerate() {
+            let p = y.add(col + v * V::LANES);
+            *a = if v + 1 < NV {
+                V::load(p)
+            } else {
+                V::load_n(p, last)
+            };
+        }
+        for &j in active {
+            let xs = V::splat(*x.get_unchecked(j));
+            let row = w_t.add(j * outputs + col);
+            for (v, a) in acc.iter_mut().enumerate() {
+                let p = row.add(v * V::LANES);
+                let w = if v + 1 < NV {
+                    V::load(p)
+                } else {
+                    V::load_n(p, last)
+                };
+                *a = a.mul_add(w, xs);
+            }
+        }
+        for (v, a) in acc.iter().enumerate() {
+            let p = y.add(col + v * V::LANES);
+            if v + 1 < NV {
+                a.store(p)
+            } else {
+                a.store_n(p, last)
+            }
+        }
+    }
+}
+
+/// Every tile of the outputs.
+///
+/// # Safety
+/// As [`tile`], for the whole of `y`.
+#[inline(always)]
+unsafe fn tiles<T: Real, V: Vector<T>>(w_t: &[T], x: &[T], active: &[usize], y: &mut [T]) {
+    let outputs = y.len();
+    let span = V::TILE * V::LANES;
+    let (wp, yp) = (w_t.as_ptr(), y.as_mut_ptr());
+    let mut col = 0;
+    while col < outputs {
+        let width = span.min(outputs - col);
+        let nv = width.div_ceil(V::LANES);
+        macro_rules! go {
+            ($($k:literal)*) => {
+                match nv {
+                    $($k => unsafe { tile::<T, V, $k>(wp, outputs, col, width, x, active, yp) },)*
+                    _ => unreachable!(),
+                }
+            };
+        }
+        go!(1 2 3 4 5 6 7 8 9 10 11 12 13 14 15 16);
+        col += width;
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn accumulate_avx512_f64(w_t: &[f64], x: &[f64], active: &[usize], y: &mut [f64]) {
+    unsafe { tiles::<f64, x86::F64x8>(w_t, x, active, y) }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn accumulate_avx512_f32(w_t: &[f32], x: &[f32], active: &[usize], y: &mut [f32]) {
+    unsafe { tiles::<f32, x86::F32x16>(w_t, x, active, y) }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn accumulate_avx2_f64(w_t: &[f64], x: &[f64], active: &[usize], y: &mut [f64]) {
+    unsafe { tiles::<f64, x86::F64x4>(w_t, x, active, y) }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn accumulate_avx2_f32(w_t: &[f32], x: &[f32], active: &[usize], y: &mut [f32]) {
+    unsafe { tiles::<f32, x86::F32x8>(w_t, x, active, y) }
+}
+
+fn accumulate_portable<T: Real>(w_t: &[T], x: &[T], active: &[usize], y: &mut [T]) {
+    // SAFETY: scalar code; the bounds are checked by `accumulate_on`.
+    unsafe { tiles::<T, One<T>>(w_t, x, active, y) }
+}
+
+/// The element types the kernels are compiled for.
+pub trait Kernel: Real {
+    /// [`accumulate_on`] for this type.
+    fn accumulate(simd: Simd, w_t: &[Self], x: &[Self], active: &[usize], y: &mut [Self]);
+    /// `out[j] = sum_o w_t[j, o] d[o]` for `j` in `active`, 0 elsewhere (eight lanes and a
+    /// fixed reduction tree, as [`crate::kernels::transposed_product`]).
+    fn transposed(w_t: &[Self], outputs: usize, d: &[Self], active: &[usize], out: &mut [Self]);
+    /// `sqrt`.
+    fn sqrt(self) -> Self;
+}
+
+impl Kernel for f64 {
+    #[inline]
+    fn accumulate(simd: Simd, w_t: &[f64], x: &[f64], active: &[usize], y: &mut [f64]) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            // SAFETY: each variant runs only where this CPU has its extension; the bounds
+            // were checked by the caller.
+            if simd == Simd::Avx512 && has_avx512() {
+                return unsafe { accumulate_avx512_f64(w_t, x, active, y) };
+            }
+            if simd == Simd::Avx2 && has_avx2() {
+                return unsafe { accumulate_avx2_f64(w_t, x, active, y) };
+            }
+        }
+        let _ = simd;
+        accumulate_portable(w_t, x, active, y)
+    }
+    #[inline]
+    fn transposed(w_t: &[f64], outputs: usize, d: &[f64], active: &[usize], out: &mut [f64]) {
+        crate::kernels::transposed_product(w_t, outputs, d, active, out)
+    }
+    #[inline(always)]
+    fn sqrt(self) -> f64 {
+        f64::sqrt(self)
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn transposed_avx512_f32(
+    w_t: &[f32],
+    outputs: usize,
+    d: &[f32],
+    active: &[usize],
+    out: &mut [f32],
+) {
+    crate::kernels::transposed_generic(w_t, outputs, d, active, out)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn transposed_avx2_f32(
+    w_t: &[f32],
+    outputs: usize,
+    d: &[f32],
+    active: &[usize],
+    out: &mut [f32],
+) {
+    crate::kernels::transposed_generic(w_t, outputs, d, active, out)
+}
+
+impl Kernel for f32 {
+    #[inline]
+    fn accumulate(simd: Simd, w_t: &[f32], x: &[f32], active: &[usize], y: &mut [f32]) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            // SAFETY: as for f64.
+            if simd == Simd::Avx512 && has_avx512() {
+                return unsafe { accumulate_avx512_f32(w_t, x, active, y) };
+            }
+            if simd == Simd::Avx2 && has_avx2() {
+                return unsafe { accumulate_avx2_f32(w_t, x, active, y) };
+            }
+        }
+        let _ = simd;
+        accumulate_portable(w_t, x, active, y)
+    }
+    #[inline]
+    fn transposed(w_t: &[f32], outputs: usize, d: &[f32], active: &[usize], out: &mut [f32]) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            // SAFETY: each variant runs only where this CPU has its extension.
+            match simd() {
+                Simd::Avx512 => {
+                    return unsafe { transposed_avx512_f32(w_t, outputs, d, active, out) }
+                }
+                Simd::Avx2 => return unsafe { transposed_avx2_f32(w_t, outputs, d, active, out) },
+                Simd::Portable => {}
+            }
+        }
+        crate::kernels::transposed_generic(w_t, outputs, d, active, out)
+    }
+    #[inline(always)]
+    fn sqrt(self) -> f32 {
+        f32::sqrt(self)
+    }
+}
+
+/// `y += sum_{j in active} x[j] w_t[j, :]` for `w_t` row-major (inputs x outputs,
+/// `outputs = y.len()`): `W x` over the listed inputs added to `y`, each output summing its
+/// inputs in the listed order, on the given dispatch path.
+#[inline]
+pub(crate) fn accumulate_on<T: Kernel>(
+    simd: Simd,
+    w_t: &[T],
+    x: &[T],
+    active: &[usize],
+    y: &mut [T],
+) {
+    let outputs = y.len();
+    let inputs = w_t.len().checked_div(outputs).unwrap_or(0);
+    assert!(
+        outputs == 0 || w_t.len() == inputs * outputs,
+        "weights are not inputs x outputs"
+    );
+    assert!(
+        active.iter().all(|&j| j < inputs && j < x.len()),
+        "an active index is out of range"
+    );
+    if outputs > 0 {
+        T::accumulate(simd, w_t, x, active, y)
+    }
+}
+
+/// [`accumulate_on`] with this CPU's widest extension.
+#[inline]
+pub(crate) fn accumulate<T: Kernel>(w_t: &[T], x: &[T], active: &[usize], y: &mut [T]) {
+    accumulate_on(simd(), w_t, x, active, y)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn check<T: Kernel + std::fmt::Debug>(tol: f64) {
+        for (inputs, outputs) in [
+            (1, 1),
+            (5, 3),
+            (13, 7),
+            (37, 19),
+            (70, 64),
+            (9, 276),
+            (60, 128),
+            (64, 36),
+            (3, 300),
+        ] {
+            let w: Vec<T> = (0..inputs * outputs)
+                .map(|i| T::from_f64(((i * 7919) % 101) as f64 / 37.0 - 1.3))
+                .collect();
+            let x: Vec<T> = (0..inputs)
+                .map(|i| {
+                    T::from_f64(if i % 3 == 0 {
+                        0.0
+                    } else {
+                        i as f64 * 0.37 - 2.0
+                    })
+                })
+                .collect();
+            let active: Vec<usize> = (0..inputs).filter(|&j| x[j] != T::ZERO).collect();
+            let y0: Vec<T> = (0..outputs).map(|o| T::from_f64(o as f64 * 0.1)).collect();
+            let mut out = Vec::new();
+            for s in [Simd::Portable, Simd::Avx2, Simd::Avx512] {
+                let mut y = y0.clone();
+                accumulate_on(s, &w, &x, &active, &mut y);
+                out.push(y);
+            }
+            assert!(out.windows(2).all(|p| p[0] == p[1]), "{inputs}x{outputs}");
+            // the plain formula, summed in the same order
+            for o in 0..outputs {
+                let mut want = y0[o];
+                for &j in &active {
+                    want = want + w[j * outputs + o] * x[j];
+                }
+                assert_eq!(out[0][o], want);
+                let f: f64 = y0[o].to_f64()
+                    + (0..inputs)
+                        .map(|j| w[j * outputs + o].to_f64() * x[j].to_f64())
+                        .sum::<f64>();
+                assert!((out[0][o].to_f64() - f).abs() < tol, "{:?} {f}", out[0][o]);
+            }
+        }
+    }
+
+    #[test]
+    fn every_variant_equals_the_portable_one() {
+        check::<f64>(1e-12);
+        check::<f32>(1e-3);
+    }
+}
