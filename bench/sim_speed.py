@@ -2,7 +2,8 @@
 episode (controller + MuJoCo, one process), and test episodes per minute of `ngf sim eval` with
 1 and 2 worker processes (the same scenes, the same records).
 
-    python bench/sim_speed.py --data runs/sim_pick/pick.h5 --policy runs/sim_pick/ngf/policy.safetensors
+    python bench/sim_speed.py --data runs/sim_pick/pick.h5 \
+        --policy runs/sim_pick/ngf/policy.safetensors
 
 Without --policy the episodes are replays of the demonstrations.
 """
