@@ -35,6 +35,30 @@ fn bench(c: &mut Criterion) {
         .unwrap();
     let (q, qd) = (qs[steps * n..].to_vec(), qds[steps * n..].to_vec());
     fabric.acceleration(&mut d, &q, &qd, &target, None).unwrap();
+    // per-call times too: their median is robust to the preemption of a shared machine,
+    // which inflates criterion's means (it times batches)
+    let mut t = Vec::with_capacity(20_000);
+    for _ in 0..20_000 {
+        let t0 = std::time::Instant::now();
+        fabric
+            .acceleration(
+                &mut d,
+                black_box(&q),
+                black_box(&qd),
+                black_box(&target),
+                None,
+            )
+            .unwrap();
+        t.push(t0.elapsed().as_nanos() as f64 / 1e3);
+    }
+    t.sort_by(f64::total_cmp);
+    println!(
+        "fabric_step per call: median {:.2} us, p99 {:.2} us ({} rows, {} calls)",
+        t[t.len() / 2],
+        t[t.len() * 99 / 100],
+        d.info.rows,
+        t.len()
+    );
     c.bench_function("fabric_step", |b| {
         b.iter(|| {
             fabric
