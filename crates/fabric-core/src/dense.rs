@@ -42,25 +42,30 @@ fn cholesky_s<R: Rows>(
         if pivot.is_nan() || pivot <= 0.0 {
             return Err(k);
         }
-        let dk = pivot.sqrt();
-        let ik = 1.0 / dk;
-        inv[k] = ik;
-        // row k of L^T: the entries past the diagonal scaled, the rest (what the updates
-        // left before the diagonal included) cleared
-        for (j, v) in row.iter_mut().enumerate() {
-            *v = if j > k { *v * ik } else { 0.0 };
-        }
-        // trailing update of the rows j > k from the chunk holding column j: the columns up
-        // to k get row k's zeros, those in (k, j) junk (cleared when j is the pivot), those
-        // from j on the Schur complement's upper triangle
+        // The chain from pivot to pivot is one division, not a square root and a division:
+        // the rows below are updated with row k before it is scaled, `U_j -= (U_kj / p) U_k`.
+        let ip = 1.0 / pivot;
+        // trailing update of the rows j > k from the chunk holding column j: the columns
+        // before j there get junk (cleared when j is the pivot), those from j on the Schur
+        // complement's upper triangle
         for (i, rj) in below[..(n - k - 1) * s].chunks_exact_mut(s).enumerate() {
             let j = k + 1 + i;
             let c = j & !7;
-            v.axmy(&mut rj[c..], row[j], &row[c..]);
+            v.axmy(&mut rj[c..], row[j] * ip, &row[c..]);
         }
-        // column k of L, row-major (what the backward substitution reads)
+        // column k of L (`U_k / sqrt(p)` past the diagonal) into row-major L, whose row k is
+        // complete now: scaled by its pivot's reciprocal; row k of L^T over its pivot
+        // (`U_k / p`), the rest cleared: the factors the solves read
+        let ik = 1.0 / pivot.sqrt();
+        inv[k] = ik;
         for i in k + 1..n {
-            l[i * s + k] = row[i];
+            l[i * s + k] = row[i] * ik;
+        }
+        for x in &mut l[k * s..k * s + k] {
+            *x *= ik;
+        }
+        for (j, x) in row.iter_mut().enumerate() {
+            *x = if j > k { *x * ip } else { 0.0 };
         }
     }
     Ok(())
@@ -93,36 +98,14 @@ fn solve2_g<R: Rows>(
     with_stride!(padded(n), |s| solve2_s(v, s, l, lt, inv, n, b0, b1))
 }
 
-#[inline(always)]
-#[allow(clippy::too_many_arguments)]
-fn pullback_g<R: Rows>(
-    v: R,
-    m2: &[f64],
-    m1: &[f64],
-    j1: &[f64],
-    j1_rows: &[(usize, usize)],
-    a2: &[f64],
-    w: &[f64],
-    wf: Option<&[f64]>,
-    scale: f64,
-    n: usize,
-    m1j1: &mut [f64],
-    mt: &mut [f64],
-    f0: &mut [f64],
-    f1: &mut [f64],
-) {
-    with_stride!(padded(n), |s| pullback_s(
-        v, s, m2, m1, j1, j1_rows, a2, w, wf, scale, n, m1j1, mt, f0, f1
-    ))
-}
-
 dispatched! {
     /// Cholesky factorisation `A = L L^T` of the symmetric positive definite `a` (n x n,
     /// row-major with stride `s` = [`padded`]`(n)`; its upper triangle and diagonal are read,
-    /// the padding must be zero). Writes the strictly lower part of `L` row-major into `l` and
-    /// as `L^T` row-major into `lt` (both stride `s`, zero on and above the diagonal and in the
-    /// padding) and the reciprocals of `L`'s diagonal into `inv`. Right-looking on the rows of
-    /// `L^T` (contiguous): after pivot k, each row below is updated with the whole of row k.
+    /// the padding must be zero), scaled for the solves: the strictly lower part of
+    /// `diag(L)^-1 L` row-major into `l` and of `L diag(L)^-1` as its transpose, row-major,
+    /// into `lt` (both stride `s`, zero on and above the diagonal and in the padding), and
+    /// the reciprocals of `L`'s diagonal into `inv`. Right-looking on the rows of
+    /// `L^T` (contiguous): after pivot k, each row below is updated with row k.
     /// `Err(k)` where pivot k is not positive (or not a number).
     pub(crate) fn cholesky / cholesky_on = cholesky_g(
         a: &[f64],
@@ -146,23 +129,28 @@ fn solve2_s<R: Rows>(
     b1: &mut [f64],
 ) {
     let (b0, b1) = (&mut b0[..s], &mut b1[..s]);
-    // L y = b: y_j = b_j / L_jj, then b_i -= L_ij y_j for i > j (row j of L^T, zero up to j)
+    // L y = b with y = w / diag(L): w_i -= (L_ij / L_jj) w_j for i > j (row j of the scaled
+    // L^T, zero up to j), so the chain from step to step is one multiply-subtract
     for j in 0..n {
-        let (y0, y1) = (b0[j] * inv[j], b1[j] * inv[j]);
-        b0[j] = y0;
-        b1[j] = y1;
+        let (w0, w1) = (b0[j], b1[j]);
         let row = &lt[j * s..(j + 1) * s];
-        v.axmy(b0, y0, row);
-        v.axmy(b1, y1, row);
+        v.axmy(b0, w0, row);
+        v.axmy(b1, w1, row);
     }
-    // L^T x = y: x_i = y_i / L_ii, then y_j -= L_ij x_i for j < i (row i of L, zero from i)
+    for i in 0..n {
+        b0[i] *= inv[i];
+        b1[i] *= inv[i];
+    }
+    // L^T x = y likewise, by the rows of the scaled L (zero from the diagonal on)
     for i in (0..n).rev() {
-        let (x0, x1) = (b0[i] * inv[i], b1[i] * inv[i]);
-        b0[i] = x0;
-        b1[i] = x1;
+        let (w0, w1) = (b0[i], b1[i]);
         let row = &l[i * s..(i + 1) * s];
-        v.axmy(b0, x0, row);
-        v.axmy(b1, x1, row);
+        v.axmy(b0, w0, row);
+        v.axmy(b1, w1, row);
+    }
+    for i in 0..n {
+        b0[i] *= inv[i];
+        b1[i] *= inv[i];
     }
 }
 
@@ -200,7 +188,7 @@ fn pullback_s<R: Rows>(
     f0: &mut [f64],
     f1: &mut [f64],
 ) {
-    let d1 = j1_rows.len();
+    let d1 = w.len();
     let s1 = padded(d1);
     #[inline(always)]
     fn row(m: &[f64], s: usize, r: usize) -> &[f64] {
@@ -208,16 +196,19 @@ fn pullback_s<R: Rows>(
     }
     for (r, a) in m1j1[..d1 * s].chunks_exact_mut(s).enumerate() {
         a.fill(0.0);
-        for q in 0..d1 {
-            v.axpy(a, m1[r * s1 + q], row(j1, s, q));
+        for (q, &(c0, c1)) in j1_rows.iter().enumerate() {
+            v.axpy(&mut a[c0..c1], m1[r * s1 + q], &row(j1, s, q)[c0..c1]);
         }
     }
+    // the upper triangle, each row from the chunk holding its diagonal
     for (i, out) in mt[..n * s].chunks_exact_mut(s).enumerate() {
-        out.copy_from_slice(row(m2, s, i));
+        let c = i & !7;
+        let out = &mut out[c..];
+        out.copy_from_slice(&row(m2, s, i)[c..]);
         for r in 0..d1 {
             let jri = j1[r * s + i];
             if jri != 0.0 {
-                v.axpy(out, scale * jri, row(m1j1, s, r));
+                v.axpy(out, scale * jri, &row(m1j1, s, r)[c..]);
             }
         }
     }
@@ -228,22 +219,47 @@ fn pullback_s<R: Rows>(
     for j in 0..n {
         v.axpy(f0, a2[j], row(m2, s, j));
     }
-    for r in 0..d1 {
-        v.axpy(f0, w[r], row(j1, s, r));
+    for (r, &(c0, c1)) in j1_rows.iter().enumerate() {
+        let jr = &row(j1, s, r)[c0..c1];
+        v.axpy(&mut f0[c0..c1], w[r], jr);
         if let Some(wf) = wf {
-            v.axpy(f1, wf[r], row(j1, s, r));
+            v.axpy(&mut f1[c0..c1], wf[r], jr);
         }
     }
 }
 
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn pullback_g<R: Rows>(
+    v: R,
+    m2: &[f64],
+    m1: &[f64],
+    j1: &[f64],
+    j1_rows: &[(usize, usize)],
+    a2: &[f64],
+    w: &[f64],
+    wf: Option<&[f64]>,
+    scale: f64,
+    n: usize,
+    m1j1: &mut [f64],
+    mt: &mut [f64],
+    f0: &mut [f64],
+    f1: &mut [f64],
+) {
+    with_stride!(padded(n), |s| pullback_s(
+        v, s, m2, m1, j1, j1_rows, a2, w, wf, scale, n, m1j1, mt, f0, f1
+    ))
+}
+
 dispatched! {
     /// The pullback of Algorithm 1 on padded rows (stride `s` = [`padded`]`(n)`): `Mt = M2 +
-    /// scale J1^T M1 J1` into `mt` (whole rows; [`cholesky`] reads the upper triangle), with
-    /// `M1 J1` into `m1j1` (d1 x s), and the right-hand sides `f0 = M2 a2 + J1^T w`,
-    /// `f1 = J1^T wf` (zero without `wf`). `m2` is the whole symmetric M2 (n x s), `m1` M1
-    /// (d1 x padded(d1)), `j1` J1 (d1 x s, `d1 = j1_rows.len()`); only J1's non-zero
-    /// entries are visited (its palm rows touch the arm's columns, its eigenspace rows the
-    /// hand's). `a2` is padded.
+    /// scale J1^T M1 J1` into `mt` (its upper triangle, each row from the chunk holding the
+    /// diagonal: what [`cholesky`] reads), with `M1 J1` into `m1j1` (d1 x s), and the
+    /// right-hand sides `f0 = M2 a2 + J1^T w`, `f1 = J1^T wf` (zero without `wf`). `m2` is
+    /// the whole symmetric M2 (n x s), `m1` M1 (d1 x padded(d1)), `j1` J1 (d1 x s, `d1 = w.len()`) whose row r is
+    /// non-zero only on the columns `j1_rows[r]` (whole chunks); only J1's non-zero chunks
+    /// and entries are visited (its palm rows touch the arm's columns, its eigenspace rows
+    /// the hand's). `a2` is padded.
     pub(crate) fn pullback / pullback_on = pullback_g(
         m2: &[f64],
         m1: &[f64],
@@ -310,12 +326,19 @@ mod tests {
                 // L L^T = A, and A x = b
                 for i in 0..n {
                     for j in 0..=i {
-                        let lij =
-                            |i: usize, j: usize| if i == j { 1.0 / inv[i] } else { l[i * s + j] };
+                        // l holds L_ij / L_ii, lt L_ij / L_jj (transposed)
+                        let lij = |i: usize, j: usize| {
+                            if i == j {
+                                1.0 / inv[i]
+                            } else {
+                                l[i * s + j] / inv[i]
+                            }
+                        };
                         let v: f64 = (0..=j).map(|k| lij(i, k) * lij(j, k)).sum();
                         assert!((v - a[j * s + i]).abs() < 1e-12 * n as f64, "{n} {i} {j}");
                         if j < i {
-                            assert_eq!(lt[j * s + i], l[i * s + j]);
+                            let want = lij(i, j) * inv[j];
+                            assert!((lt[j * s + i] - want).abs() <= 1e-14 * want.abs());
                         }
                     }
                     for j in i..s {

@@ -258,12 +258,12 @@ mod x86 {
 /// `((NV - 1) LANES, NV LANES]`.
 ///
 /// # Safety
-/// `w_t` holds `inputs x outputs` values, every index in `active` is below `x.len()` and
-/// `inputs`, `y` holds `outputs` values, `col + width <= outputs`; the CPU has `V`'s extension.
+/// `y` holds `outputs` values, `col + width <= outputs`; the CPU has `V`'s extension. (The
+/// rows of `w_t` and the entries of `x` that `active` names are bounds-checked.)
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 unsafe fn tile<T: Real, V: Vector<T>, const NV: usize>(
-    w_t: *const T,
+    w_t: &[T],
     outputs: usize,
     col: usize,
     width: usize,
@@ -283,8 +283,9 @@ unsafe fn tile<T: Real, V: Vector<T>, const NV: usize>(
             };
         }
         for &j in active {
-            let xs = V::splat(*x.get_unchecked(j));
-            let row = w_t.add(j * outputs + col);
+            // checked: row j of the weights and x[j] exist
+            let xs = V::splat(x[j]);
+            let row = w_t[j * outputs + col..j * outputs + col + width].as_ptr();
             for (v, a) in acc.iter_mut().enumerate() {
                 let p = row.add(v * V::LANES);
                 let w = if v + 1 < NV {
@@ -309,12 +310,12 @@ unsafe fn tile<T: Real, V: Vector<T>, const NV: usize>(
 /// Every tile of the outputs.
 ///
 /// # Safety
-/// As [`tile`], for the whole of `y`.
+/// The CPU has `V`'s extension.
 #[inline(always)]
 unsafe fn tiles<T: Real, V: Vector<T>>(w_t: &[T], x: &[T], active: &[usize], y: &mut [T]) {
     let outputs = y.len();
     let span = V::TILE * V::LANES;
-    let (wp, yp) = (w_t.as_ptr(), y.as_mut_ptr());
+    let yp = y.as_mut_ptr();
     let mut col = 0;
     while col < outputs {
         let width = span.min(outputs - col);
@@ -322,7 +323,7 @@ unsafe fn tiles<T: Real, V: Vector<T>>(w_t: &[T], x: &[T], active: &[usize], y: 
         macro_rules! go {
             ($($k:literal)*) => {
                 match nv {
-                    $($k => unsafe { tile::<T, V, $k>(wp, outputs, col, width, x, active, yp) },)*
+                    $($k => unsafe { tile::<T, V, $k>(w_t, outputs, col, width, x, active, yp) },)*
                     _ => unreachable!(),
                 }
             };
@@ -461,8 +462,8 @@ impl Kernel for f32 {
 }
 
 /// `y += sum_{j in active} x[j] w_t[j, :]` for `w_t` row-major (inputs x outputs,
-/// `outputs = y.len()`): `W x` over the listed inputs added to `y`, each output summing its
-/// inputs in the listed order, on the given dispatch path.
+/// `outputs = y.len()`): `W x` over the listed inputs (ascending) added to `y`, each output
+/// summing its inputs in the listed order, on the given dispatch path.
 #[inline]
 pub(crate) fn accumulate_on<T: Kernel>(
     simd: Simd,
@@ -477,10 +478,7 @@ pub(crate) fn accumulate_on<T: Kernel>(
         outputs == 0 || w_t.len() == inputs * outputs,
         "weights are not inputs x outputs"
     );
-    assert!(
-        active.iter().all(|&j| j < inputs && j < x.len()),
-        "an active index is out of range"
-    );
+
     if outputs > 0 {
         T::accumulate(simd, w_t, x, active, y)
     }

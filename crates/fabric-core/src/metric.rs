@@ -13,8 +13,9 @@ pub const fn tril_len(d: usize) -> usize {
     d * (d + 1) / 2
 }
 
+/// `L^T` (padded rows) from the raw outputs, the diagonal through softplus.
 #[inline(always)]
-fn metric_g<R: Rows>(v: R, raw: &[f64], d: usize, lt: &mut [f64], m: &mut [f64]) {
+fn fill_factor(raw: &[f64], d: usize, lt: &mut [f64]) {
     debug_assert_eq!(raw.len(), tril_len(d));
     let s = padded(d);
     lt[..d * s].fill(0.0);
@@ -29,6 +30,12 @@ fn metric_g<R: Rows>(v: R, raw: &[f64], d: usize, lt: &mut [f64], m: &mut [f64])
             k += 1;
         }
     }
+}
+
+#[inline(always)]
+fn metric_g<R: Rows>(v: R, raw: &[f64], d: usize, lt: &mut [f64], m: &mut [f64]) {
+    fill_factor(raw, d, lt);
+    let s = padded(d);
     crate::dense::with_stride!(s, |s| lower_times_upper(v, s, d, lt, m));
 }
 
