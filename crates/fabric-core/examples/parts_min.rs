@@ -1,5 +1,6 @@
 //! Minimum-of-runs timing of the NGF step's parts (robust to a busy machine):
-//! `cargo run --release -p fabric-core --example parts_min`.
+//! `cargo run --release -p fabric-core --example parts_min [hidden sizes] [spin]` (`spin`:
+//! steps only, for a profiler).
 use fabric_core::{Part, Policy};
 use std::time::Instant;
 
@@ -14,8 +15,11 @@ fn main() {
         rng.vec(23, -1.0, 1.0),
         rng.vec(14, -1.0, 1.0),
     );
-    let hidden: Vec<usize> = std::env::args()
-        .skip(1)
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let spin = args.iter().any(|a| a == "spin");
+    let hidden: Vec<usize> = args
+        .iter()
+        .filter(|a| *a != "spin")
         .map(|a| a.parse().unwrap())
         .collect();
     let hidden = if hidden.is_empty() {
@@ -27,6 +31,13 @@ fn main() {
     let policy = Policy::from_bytes(&bytes, &model, None).unwrap();
     let mut d = policy.data();
     policy.acceleration(&mut d, &q, &qd, &p).unwrap();
+    if spin {
+        // `parts_min spin`: steps only, for a profiler
+        for _ in 0..300_000 {
+            policy.acceleration(&mut d, &q, &qd, &p).unwrap();
+        }
+        return;
+    }
     let mut parts: Vec<(String, Option<Part>)> = vec![("step".into(), None)];
     parts.push(("kinematics".into(), Some(Part::Kinematics)));
     for (slot, name) in policy.network_names().iter().enumerate() {

@@ -45,13 +45,11 @@ fn cholesky_s<R: Rows>(
         // The chain from pivot to pivot is one division, not a square root and a division:
         // the rows below are updated with row k before it is scaled, `U_j -= (U_kj / p) U_k`.
         let ip = 1.0 / pivot;
-        // trailing update of the rows j > k from the chunk holding column j: the columns
-        // before j there get junk (cleared when j is the pivot), those from j on the Schur
-        // complement's upper triangle
+        // trailing update of the rows j > k, whole rows (a fixed length: fully unrolled):
+        // the columns before j get junk (cleared when j is the pivot), those from j on the
+        // Schur complement's upper triangle
         for (i, rj) in below[..(n - k - 1) * s].chunks_exact_mut(s).enumerate() {
-            let j = k + 1 + i;
-            let c = j & !7;
-            v.axmy(&mut rj[c..], row[j] * ip, &row[c..]);
+            v.axmy(rj, row[k + 1 + i] * ip, row);
         }
         // column k of L (`U_k / sqrt(p)` past the diagonal) into row-major L, whose row k is
         // complete now: scaled by its pivot's reciprocal; row k of L^T over its pivot
@@ -200,15 +198,13 @@ fn pullback_s<R: Rows>(
             v.axpy(&mut a[c0..c1], m1[r * s1 + q], &row(j1, s, q)[c0..c1]);
         }
     }
-    // the upper triangle, each row from the chunk holding its diagonal
+    // whole rows (a fixed length: fully unrolled; the Cholesky reads the upper triangle)
     for (i, out) in mt[..n * s].chunks_exact_mut(s).enumerate() {
-        let c = i & !7;
-        let out = &mut out[c..];
-        out.copy_from_slice(&row(m2, s, i)[c..]);
+        out.copy_from_slice(row(m2, s, i));
         for r in 0..d1 {
             let jri = j1[r * s + i];
             if jri != 0.0 {
-                v.axpy(out, scale * jri, &row(m1j1, s, r)[c..]);
+                v.axpy(out, scale * jri, row(m1j1, s, r));
             }
         }
     }
@@ -253,8 +249,7 @@ fn pullback_g<R: Rows>(
 
 dispatched! {
     /// The pullback of Algorithm 1 on padded rows (stride `s` = [`padded`]`(n)`): `Mt = M2 +
-    /// scale J1^T M1 J1` into `mt` (its upper triangle, each row from the chunk holding the
-    /// diagonal: what [`cholesky`] reads), with `M1 J1` into `m1j1` (d1 x s), and the
+    /// scale J1^T M1 J1` into `mt` (whole rows; [`cholesky`] reads the upper triangle), with `M1 J1` into `m1j1` (d1 x s), and the
     /// right-hand sides `f0 = M2 a2 + J1^T w`, `f1 = J1^T wf` (zero without `wf`). `m2` is
     /// the whole symmetric M2 (n x s), `m1` M1 (d1 x padded(d1)), `j1` J1 (d1 x s, `d1 = w.len()`) whose row r is
     /// non-zero only on the columns `j1_rows[r]` (whole chunks); only J1's non-zero chunks

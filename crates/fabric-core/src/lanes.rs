@@ -362,6 +362,131 @@ fn accumulate_portable<T: Real>(w_t: &[T], x: &[T], active: &[usize], y: &mut [T
     unsafe { tiles::<T, One<T>>(w_t, x, active, y) }
 }
 
+/// `relu_index` in AVX-512 registers: eight (f64) or sixteen (f32) entries at a time, the
+/// indices of the non-zero ones stored by a compressing store.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn relu_index_avx512_f64(
+    y: &mut [f64],
+    relu: bool,
+    start: usize,
+    out: &mut [usize],
+) -> usize {
+    use std::arch::x86_64::*;
+    let n = y.len();
+    assert!(out.len() >= n);
+    let (yp, op) = (y.as_mut_ptr(), out.as_mut_ptr() as *mut i64);
+    let lane = _mm512_setr_epi64(0, 1, 2, 3, 4, 5, 6, 7);
+    let zero = _mm512_setzero_pd();
+    let mut m = 0usize;
+    let mut c = 0;
+    while c < n {
+        let k = (n - c).min(8);
+        let tail: u8 = if k == 8 {
+            0xff
+        } else {
+            ((1u32 << k) - 1) as u8
+        };
+        // SAFETY: the masked lanes are inside y; out has room for n indices.
+        unsafe {
+            let v = _mm512_maskz_loadu_pd(tail, yp.add(c));
+            let keep = if relu {
+                let pos = _mm512_mask_cmp_pd_mask::<_CMP_GT_OQ>(tail, v, zero);
+                _mm512_mask_storeu_pd(yp.add(c), tail, _mm512_maskz_mov_pd(pos, v));
+                pos
+            } else {
+                _mm512_mask_cmp_pd_mask::<_CMP_NEQ_UQ>(tail, v, zero)
+            };
+            let idx = _mm512_add_epi64(lane, _mm512_set1_epi64((start + c) as i64));
+            _mm512_mask_compressstoreu_epi64(op.add(m) as *mut _, keep, idx);
+            m += keep.count_ones() as usize;
+        }
+        c += 8;
+    }
+    m
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn relu_index_avx512_f32(
+    y: &mut [f32],
+    relu: bool,
+    start: usize,
+    out: &mut [usize],
+) -> usize {
+    use std::arch::x86_64::*;
+    let n = y.len();
+    assert!(out.len() >= n);
+    let (yp, op) = (y.as_mut_ptr(), out.as_mut_ptr() as *mut i64);
+    let lane = _mm512_setr_epi64(0, 1, 2, 3, 4, 5, 6, 7);
+    let zero = _mm512_setzero_ps();
+    let mut m = 0usize;
+    let mut c = 0;
+    while c < n {
+        let k = (n - c).min(16);
+        let tail: u16 = if k == 16 {
+            0xffff
+        } else {
+            ((1u32 << k) - 1) as u16
+        };
+        // SAFETY: the masked lanes are inside y; out has room for n indices.
+        unsafe {
+            let v = _mm512_maskz_loadu_ps(tail, yp.add(c));
+            let keep = if relu {
+                let pos = _mm512_mask_cmp_ps_mask::<_CMP_GT_OQ>(tail, v, zero);
+                _mm512_mask_storeu_ps(yp.add(c), tail, _mm512_maskz_mov_ps(pos, v));
+                pos
+            } else {
+                _mm512_mask_cmp_ps_mask::<_CMP_NEQ_UQ>(tail, v, zero)
+            };
+            for half in 0..2 {
+                let bits = (keep >> (8 * half)) as u8;
+                let idx = _mm512_add_epi64(lane, _mm512_set1_epi64((start + c + 8 * half) as i64));
+                _mm512_mask_compressstoreu_epi64(op.add(m) as *mut _, bits, idx);
+                m += bits.count_ones() as usize;
+            }
+        }
+        c += 16;
+    }
+    m
+}
+
+/// The portable `relu_index`.
+#[inline(always)]
+fn relu_index_portable<T: Real>(y: &mut [T], relu: bool, start: usize, out: &mut [usize]) -> usize {
+    if relu {
+        for v in y.iter_mut() {
+            // not "> 0" (NaN included): 0
+            *v = if *v > T::ZERO { *v } else { T::ZERO };
+        }
+    }
+    crate::kernels::nonzero_indices_from(y, start, out)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn relu_index_avx2<T: Real>(
+    y: &mut [T],
+    relu: bool,
+    start: usize,
+    out: &mut [usize],
+) -> usize {
+    relu_index_portable(y, relu, start, out)
+}
+
+/// With `relu`, `y = max(y, 0)` (entries not above zero, NaN included, become 0); then the
+/// indices (`start +` position) of `y`'s non-zero entries, ascending, into the front of `out`
+/// (at least `y.len()` long); returns how many. What the next layer's kernel visits.
+#[inline]
+pub(crate) fn relu_index<T: Kernel>(
+    y: &mut [T],
+    relu: bool,
+    start: usize,
+    out: &mut [usize],
+) -> usize {
+    T::relu_index(simd(), y, relu, start, out)
+}
+
 /// The element types the kernels are compiled for.
 pub trait Kernel: Real {
     /// [`accumulate_on`] for this type.
@@ -371,6 +496,9 @@ pub trait Kernel: Real {
     fn transposed(w_t: &[Self], outputs: usize, d: &[Self], active: &[usize], out: &mut [Self]);
     /// `sqrt`.
     fn sqrt(self) -> Self;
+    /// [`relu_index`] on the given dispatch path.
+    fn relu_index(simd: Simd, y: &mut [Self], relu: bool, start: usize, out: &mut [usize])
+        -> usize;
 }
 
 impl Kernel for f64 {
@@ -397,6 +525,21 @@ impl Kernel for f64 {
     #[inline(always)]
     fn sqrt(self) -> f64 {
         f64::sqrt(self)
+    }
+    #[inline]
+    fn relu_index(simd: Simd, y: &mut [f64], relu: bool, start: usize, out: &mut [usize]) -> usize {
+        #[cfg(target_arch = "x86_64")]
+        {
+            // SAFETY: each variant runs only where this CPU has its extension.
+            if simd == Simd::Avx512 && has_avx512() {
+                return unsafe { relu_index_avx512_f64(y, relu, start, out) };
+            }
+            if simd == Simd::Avx2 && has_avx2() {
+                return unsafe { relu_index_avx2(y, relu, start, out) };
+            }
+        }
+        let _ = simd;
+        relu_index_portable(y, relu, start, out)
     }
 }
 
@@ -458,6 +601,21 @@ impl Kernel for f32 {
     #[inline(always)]
     fn sqrt(self) -> f32 {
         f32::sqrt(self)
+    }
+    #[inline]
+    fn relu_index(simd: Simd, y: &mut [f32], relu: bool, start: usize, out: &mut [usize]) -> usize {
+        #[cfg(target_arch = "x86_64")]
+        {
+            // SAFETY: each variant runs only where this CPU has its extension.
+            if simd == Simd::Avx512 && has_avx512() {
+                return unsafe { relu_index_avx512_f32(y, relu, start, out) };
+            }
+            if simd == Simd::Avx2 && has_avx2() {
+                return unsafe { relu_index_avx2(y, relu, start, out) };
+            }
+        }
+        let _ = simd;
+        relu_index_portable(y, relu, start, out)
     }
 }
 
@@ -547,5 +705,46 @@ mod tests {
     fn every_variant_equals_the_portable_one() {
         check::<f64>(1e-12);
         check::<f32>(1e-3);
+        relu_check::<f64>();
+        relu_check::<f32>();
+    }
+
+    fn relu_check<T: Kernel + std::fmt::Debug>() {
+        for n in [1, 7, 8, 9, 16, 17, 31, 64, 128, 276] {
+            let y0: Vec<T> = (0..n)
+                .map(|i| {
+                    T::from_f64(match i % 5 {
+                        0 => 0.0,
+                        1 => -1.5,
+                        2 => f64::NAN,
+                        3 => -0.0,
+                        _ => i as f64 * 0.25,
+                    })
+                })
+                .collect();
+            for relu in [false, true] {
+                let mut out = Vec::new();
+                for s in [Simd::Portable, Simd::Avx2, Simd::Avx512] {
+                    let mut y = y0.clone();
+                    let mut idx = vec![0; n];
+                    let m = T::relu_index(s, &mut y, relu, 3, &mut idx);
+                    let bits: Vec<u64> = y.iter().map(|v| v.to_f64().to_bits()).collect();
+                    out.push((bits, idx[..m].to_vec()));
+                }
+                assert!(out.windows(2).all(|p| p[0] == p[1]), "{n} {relu}");
+                let want: Vec<usize> = (0..n)
+                    .filter(|&i| {
+                        let v = y0[i].to_f64();
+                        if relu {
+                            v > 0.0
+                        } else {
+                            v != 0.0
+                        }
+                    })
+                    .map(|i| i + 3)
+                    .collect();
+                assert_eq!(out[0].1, want);
+            }
+        }
     }
 }

@@ -15,7 +15,6 @@
 //! others, so that the partial sum after the tail can be kept and reused while the tail does not
 //! change (the same bits either way). Optionally a float32 copy of every layer.
 
-use crate::kernels::{nonzero_indices, nonzero_indices_from};
 use crate::lanes::{self, Kernel};
 
 /// One affine layer, weights stored transposed: `w_t[j * outputs + o] = W[o][j]`.
@@ -81,15 +80,6 @@ impl Layer {
 }
 
 impl<T: Kernel> Layer<T> {
-    /// `y = W x + b`. Inputs that are exactly zero (half of them after a ReLU) are skipped:
-    /// they add nothing.
-    #[inline]
-    fn forward(&self, x: &[T], y: &mut [T], active: &mut [usize]) {
-        let m = nonzero_indices(x, active);
-        y.copy_from_slice(&self.bias);
-        lanes::accumulate(&self.w_t, x, &active[..m], y);
-    }
-
     /// `g_in[j] = (W^T g_out)[j]` for the inputs `j` in `active`, 0 elsewhere: dot products
     /// over the forward layout, so a layer's weights are stored (and cached) once. Callers
     /// list the inputs whose gradient is needed (a ReLU's active units, the state inputs).
@@ -331,32 +321,35 @@ impl Mlp {
             *z = T::from_f64(x);
         }
         let (done, later) = rec.acts.split_at_mut(1);
-        let (x, y) = (&done[0], &mut later[0]);
-        let fill = |c: &mut [T], active: &mut [usize]| {
+        let (x, y) = (&mut done[0], &mut later[0]);
+        let fill = |c: &mut [T], x: &mut [T], active: &mut [usize]| {
             c.copy_from_slice(&first.bias);
-            let m = nonzero_indices_from(&x[head..], head, active);
+            let m = lanes::relu_index(&mut x[head..], false, head, active);
             lanes::accumulate(&first.w_t, x, &active[..m], c);
         };
         match cache {
             Some((c, true)) => y.copy_from_slice(c),
             Some((c, false)) => {
-                fill(c, active);
+                fill(c, x, active);
                 y.copy_from_slice(c);
             }
-            None => fill(y, active),
+            None => fill(y, x, active),
         }
-        let m = nonzero_indices(&x[..head], active);
+        let m = lanes::relu_index(&mut x[..head], false, 0, active);
         lanes::accumulate(&first.w_t, x, &active[..m], y);
-        let last = rest.len();
-        if last > 0 {
-            relu(y);
-        }
+        // each layer's ReLU and the list of its non-zero outputs (the next layer's inputs)
+        let mut m = if rest.is_empty() {
+            0
+        } else {
+            lanes::relu_index(y, true, 0, active)
+        };
         for (i, layer) in rest.iter().enumerate() {
             let (done, later) = rec.acts.split_at_mut(i + 2);
             let y = &mut later[0];
-            layer.forward(&done[i + 1], y, active);
-            if i + 1 < last {
-                relu(y);
+            y.copy_from_slice(&layer.bias);
+            lanes::accumulate(&layer.w_t, &done[i + 1], &active[..m], y);
+            if i + 1 < rest.len() {
+                m = lanes::relu_index(y, true, 0, active);
             }
         }
     }
@@ -404,7 +397,7 @@ impl Mlp {
             // ReLU of layer i-1: the gradient passes where its output was positive (> 0, i.e.
             // non-zero); at the input, only the asked-for entries are computed.
             if i > 0 {
-                let m = nonzero_indices(&s.acts[i], active);
+                let m = lanes::relu_index(&mut s.acts[i], false, 0, active);
                 rest[i - 1].backward(&above[0], &mut below[i], &active[..m]);
             } else {
                 for (k, a) in active[..out.len()].iter_mut().enumerate() {
@@ -417,16 +410,6 @@ impl Mlp {
             *o = s.grad[0][start + k].to_f64();
         }
         norm.to_f64()
-    }
-}
-
-#[inline]
-fn relu<T: Kernel>(y: &mut [T]) {
-    for v in y.iter_mut() {
-        // not "> 0" (NaN included): 0
-        if (*v).partial_cmp(&T::ZERO) != Some(std::cmp::Ordering::Greater) {
-            *v = T::ZERO;
-        }
     }
 }
 
