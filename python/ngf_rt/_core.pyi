@@ -2,7 +2,7 @@
 
 from collections.abc import Mapping, Sequence
 from os import PathLike
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -55,9 +55,16 @@ class Robot:
 
 class Policy:
     @staticmethod
-    def load(path: _Path, urdf: Robot | _Path | None = None, check_urdf: bool = True) -> Policy: ...
+    def load(
+        path: _Path,
+        urdf: Robot | _Path | None = None,
+        check_urdf: bool = True,
+        precision: Literal["float64", "float32"] = "float64",
+    ) -> Policy: ...
     @property
     def kind(self) -> str: ...
+    @property
+    def precision(self) -> str: ...
     @property
     def dof(self) -> int: ...
     @property

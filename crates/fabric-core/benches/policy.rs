@@ -1,12 +1,13 @@
 //! One NGF step (Algorithm 1) on the bundled 23-DOF robot: hidden (128, 64), k = 5,
 //! 14 features; its parts (each network, the potential, metrics, pullback, factorisation,
 //! solves, energisation, kinematics), the floor (one pass reading every weight of the same
-//! policy once, with the kernels' SIMD width), and the baselines, for scale. Everything in one
+//! policy once, with the kernels' SIMD width), the step with features that change every step,
+//! the float32 step and its floor, and the baselines, for scale. Everything in one
 //! criterion run, so that ratios compare like with like: `bench/criterion_summary.py` prints
 //! the medians and the ratios to the floor.
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use fabric_core::{Part, Policy};
+use fabric_core::{Part, Policy, Precision};
 use std::hint::black_box;
 use std::time::Duration;
 
@@ -45,6 +46,32 @@ fn steps(c: &mut Criterion) {
         if kind == "ngf" {
             c.bench_function("ngf_floor_weights_sum", |b| {
                 b.iter(|| black_box(policy.weights_sum()))
+            });
+            // the features change every step: the first layers' feature sums recomputed
+            let p2: Vec<f64> = p.iter().map(|v| v + 1e-3).collect();
+            let mut flip = false;
+            c.bench_function("ngf_step_23dof_new_p", |b| {
+                b.iter(|| {
+                    flip = !flip;
+                    let pp = if flip { &p2 } else { &p };
+                    policy
+                        .acceleration(&mut d, black_box(&q), black_box(&qd), black_box(pp))
+                        .unwrap();
+                    black_box(&d.qdd);
+                })
+            });
+            let single = policy.clone().with_precision(Precision::F32);
+            let mut d32 = single.data();
+            c.bench_function("ngf_step_23dof_f32", |b| {
+                b.iter(|| {
+                    single
+                        .acceleration(&mut d32, black_box(&q), black_box(&qd), black_box(&p))
+                        .unwrap();
+                    black_box(&d32.qdd);
+                })
+            });
+            c.bench_function("ngf_floor_weights_sum_f32", |b| {
+                b.iter(|| black_box(single.weights_sum()))
             });
         }
     }

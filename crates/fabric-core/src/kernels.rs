@@ -488,6 +488,38 @@ unsafe fn sum_avx2(x: &[f64]) -> f64 {
     reduce8(&lanes, x[full..].iter().sum())
 }
 
+/// [`sum`] for float32: 64 lanes (four 16-lane AVX-512 vectors) on AVX-512, a plain sum
+/// elsewhere (the floor benchmark of float32 weights; its bits are not compared).
+pub(crate) fn sum_f32(x: &[f32]) -> f32 {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if simd() == Simd::Avx512 {
+            // SAFETY: simd() reports only extensions this CPU has.
+            return unsafe { sum_avx512_f32(x) };
+        }
+    }
+    x.iter().sum()
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn sum_avx512_f32(x: &[f32]) -> f32 {
+    use std::arch::x86_64::*;
+    let full = x.len() / 64 * 64;
+    let p = x.as_ptr();
+    let mut acc = [_mm512_setzero_ps(); 4];
+    let mut c = 0;
+    while c < full {
+        for r in 0..4 {
+            // SAFETY: c + 64 <= full <= x.len().
+            acc[r] = _mm512_add_ps(acc[r], unsafe { _mm512_loadu_ps(p.add(c + 16 * r)) });
+        }
+        c += 64;
+    }
+    let s = _mm512_add_ps(_mm512_add_ps(acc[0], acc[1]), _mm512_add_ps(acc[2], acc[3]));
+    _mm512_reduce_add_ps(s) + x[full..].iter().sum::<f32>()
+}
+
 /// `sum_k x[k]` with the widest vectors this CPU has (the same bits on every path).
 #[inline]
 pub(crate) fn sum(x: &[f64]) -> f64 {

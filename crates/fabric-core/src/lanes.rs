@@ -543,18 +543,9 @@ impl Kernel for f64 {
     }
 }
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-unsafe fn transposed_avx512_f32(
-    w_t: &[f32],
-    outputs: usize,
-    d: &[f32],
-    active: &[usize],
-    out: &mut [f32],
-) {
-    crate::kernels::transposed_generic(w_t, outputs, d, active, out)
-}
-
+/// [`crate::kernels::transposed_generic`] for float32 with explicit 8-lane (ymm) vectors,
+/// four rows at a time: lane k accumulates exactly the products the portable `dot8`'s lane k
+/// does, in the same order, and the same reduction tree follows (the same bits).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 unsafe fn transposed_avx2_f32(
@@ -564,7 +555,63 @@ unsafe fn transposed_avx2_f32(
     active: &[usize],
     out: &mut [f32],
 ) {
-    crate::kernels::transposed_generic(w_t, outputs, d, active, out)
+    use std::arch::x86_64::*;
+    out.fill(0.0);
+    let full = outputs / 8 * 8;
+    assert!(d.len() >= outputs);
+    let dp = d.as_ptr();
+    let reduce = |l: &[f32; 8], tail: f32| {
+        ((l[0] + l[1]) + (l[2] + l[3])) + ((l[4] + l[5]) + (l[6] + l[7])) + tail
+    };
+    let tail_dot = |row: &[f32]| {
+        let mut t = 0.0f32;
+        for k in full..outputs {
+            t += row[k] * d[k];
+        }
+        t
+    };
+    let mut lanes = [[0.0f32; 8]; 4];
+    let mut blocks = active.chunks_exact(4);
+    for b in &mut blocks {
+        let rows = [b[0], b[1], b[2], b[3]].map(|j| &w_t[j * outputs..(j + 1) * outputs]);
+        let mut acc = [_mm256_setzero_ps(); 4];
+        let mut c = 0;
+        while c < full {
+            // SAFETY: c + 8 <= full <= outputs = the length of each row, and of d (asserted).
+            let dv = unsafe { _mm256_loadu_ps(dp.add(c)) };
+            for r in 0..4 {
+                let wv = unsafe { _mm256_loadu_ps(rows[r].as_ptr().add(c)) };
+                acc[r] = _mm256_add_ps(acc[r], _mm256_mul_ps(wv, dv));
+            }
+            c += 8;
+        }
+        for r in 0..4 {
+            // SAFETY: lanes[r] has 8 values.
+            unsafe { _mm256_storeu_ps(lanes[r].as_mut_ptr(), acc[r]) };
+            out[b[r]] = reduce(&lanes[r], tail_dot(rows[r]));
+        }
+    }
+    for &j in blocks.remainder() {
+        let row = &w_t[j * outputs..(j + 1) * outputs];
+        let mut acc = _mm256_setzero_ps();
+        let mut c = 0;
+        while c < full {
+            // SAFETY: as above.
+            unsafe {
+                acc = _mm256_add_ps(
+                    acc,
+                    _mm256_mul_ps(
+                        _mm256_loadu_ps(row.as_ptr().add(c)),
+                        _mm256_loadu_ps(dp.add(c)),
+                    ),
+                );
+            }
+            c += 8;
+        }
+        // SAFETY: lanes[0] has 8 values.
+        unsafe { _mm256_storeu_ps(lanes[0].as_mut_ptr(), acc) };
+        out[j] = reduce(&lanes[0], tail_dot(row));
+    }
 }
 
 impl Kernel for f32 {
@@ -588,12 +635,8 @@ impl Kernel for f32 {
         #[cfg(target_arch = "x86_64")]
         {
             // SAFETY: each variant runs only where this CPU has its extension.
-            match simd() {
-                Simd::Avx512 => {
-                    return unsafe { transposed_avx512_f32(w_t, outputs, d, active, out) }
-                }
-                Simd::Avx2 => return unsafe { transposed_avx2_f32(w_t, outputs, d, active, out) },
-                Simd::Portable => {}
+            if matches!(simd(), Simd::Avx512 | Simd::Avx2) {
+                return unsafe { transposed_avx2_f32(w_t, outputs, d, active, out) };
             }
         }
         crate::kernels::transposed_generic(w_t, outputs, d, active, out)
@@ -707,6 +750,29 @@ mod tests {
         check::<f32>(1e-3);
         relu_check::<f64>();
         relu_check::<f32>();
+        transposed_check();
+    }
+
+    fn transposed_check() {
+        for (inputs, outputs) in [
+            (1, 1),
+            (5, 3),
+            (13, 7),
+            (37, 19),
+            (70, 64),
+            (9, 276),
+            (64, 8),
+        ] {
+            let w: Vec<f32> = (0..inputs * outputs)
+                .map(|i| ((i * 7919) % 101) as f32 / 37.0 - 1.3)
+                .collect();
+            let d: Vec<f32> = (0..outputs).map(|o| 0.3 - o as f32 * 0.07).collect();
+            let active: Vec<usize> = (0..inputs).filter(|j| j % 3 != 1).collect();
+            let (mut a, mut b) = (vec![9.0f32; inputs], vec![7.0f32; inputs]);
+            f32::transposed(&w, outputs, &d, &active, &mut a);
+            crate::kernels::transposed_generic(&w, outputs, &d, &active, &mut b);
+            assert_eq!(a, b, "{inputs}x{outputs}");
+        }
     }
 
     fn relu_check<T: Kernel + std::fmt::Debug>() {

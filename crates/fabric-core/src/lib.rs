@@ -11,6 +11,7 @@
 // Index loops mirror the formulas (q[i], M[i][j]); iterator rewrites would obscure them.
 #![allow(clippy::needless_range_loop)]
 
+pub mod batch;
 pub mod controller;
 pub mod data;
 pub(crate) mod dense;
@@ -37,6 +38,7 @@ pub mod rt;
 pub mod training;
 mod urdf;
 
+pub use batch::{BatchData, BatchError};
 pub use controller::{Command, Controller, ControllerConfig, Integration};
 pub use data::Data;
 pub use drive::DriveModel;

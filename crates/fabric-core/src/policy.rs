@@ -301,11 +301,22 @@ impl Policy {
 
     /// The floor of a step's memory traffic, for benchmarks: one pass that reads every
     /// weight and bias of the policy's networks once, summed with the kernels' SIMD width.
+    /// In float32, the float32 copies.
     pub fn weights_sum(&self) -> f64 {
         let mut s = 0.0;
-        for slot in 0..self.net_names().len() {
-            for l in &self.net(slot).layers {
-                s += crate::kernels::sum(&l.w_t) + crate::kernels::sum(&l.bias);
+        for net in &self.nets {
+            match &net.single {
+                Some(single) if self.precision == Precision::F32 => {
+                    for l in single {
+                        s += f64::from(crate::kernels::sum_f32(&l.w_t))
+                            + f64::from(crate::kernels::sum_f32(&l.bias));
+                    }
+                }
+                _ => {
+                    for l in &net.layers {
+                        s += crate::kernels::sum(&l.w_t) + crate::kernels::sum(&l.bias);
+                    }
+                }
             }
         }
         s

@@ -90,24 +90,49 @@ fn policy_steps_do_not_allocate() {
     let model = common::kuka_allegro();
     let mut rng = common::Rng(2);
     for kind in ["ngf", "rmp", "nn"] {
-        let bytes = common::random_policy(&model, kind, &[128, 64], 4, 1.0);
-        let policy = fabric_core::Policy::from_bytes(&bytes, &model, None).unwrap();
-        let mut d = policy.data();
-        let (q, qd, p) = (
-            rng.vec(23, -1.0, 1.0),
-            rng.vec(23, -1.0, 1.0),
-            rng.vec(14, -1.0, 1.0),
-        );
-        let steps = 50;
-        let (mut qs, mut qds) = (vec![0.0; (steps + 1) * 23], vec![0.0; (steps + 1) * 23]);
-        policy.acceleration(&mut d, &q, &qd, &p).unwrap(); // warm
-        let before = allocations();
-        for _ in 0..20 {
-            policy.acceleration(&mut d, &q, &qd, &p).unwrap();
+        for precision in [fabric_core::Precision::F64, fabric_core::Precision::F32] {
+            let bytes = common::random_policy(&model, kind, &[128, 64], 4, 1.0);
+            let policy = fabric_core::Policy::from_bytes(&bytes, &model, None)
+                .unwrap()
+                .with_precision(precision);
+            let mut d = policy.data();
+            let (q, qd, p) = (
+                rng.vec(23, -1.0, 1.0),
+                rng.vec(23, -1.0, 1.0),
+                rng.vec(14, -1.0, 1.0),
+            );
+            let p2 = rng.vec(14, -1.0, 1.0);
+            let steps = 50;
+            let (mut qs, mut qds) = (vec![0.0; (steps + 1) * 23], vec![0.0; (steps + 1) * 23]);
+            policy.acceleration(&mut d, &q, &qd, &p).unwrap(); // warm
+            let before = allocations();
+            for i in 0..20 {
+                // the features' cache, reused and refilled
+                let pp = if i % 3 == 0 { &p2 } else { &p };
+                policy.acceleration(&mut d, &q, &qd, pp).unwrap();
+            }
+            for part in [
+                fabric_core::Part::Kinematics,
+                fabric_core::Part::Network(0),
+                fabric_core::Part::Potential,
+                fabric_core::Part::Metrics,
+                fabric_core::Part::Pullback,
+                fabric_core::Part::Factorise,
+                fabric_core::Part::Solve,
+                fabric_core::Part::Energise,
+            ] {
+                policy.run_part(&mut d, part, &q, &qd, &p).unwrap();
+            }
+            fabric_core::rollout(&policy, &mut d, &q, &qd, &p, steps, 0.01, &mut qs, &mut qds)
+                .unwrap();
+            let after = allocations();
+            assert_eq!(
+                after - before,
+                0,
+                "{kind} {precision:?}: {} allocations",
+                after - before
+            );
         }
-        fabric_core::rollout(&policy, &mut d, &q, &qd, &p, steps, 0.01, &mut qs, &mut qds).unwrap();
-        let after = allocations();
-        assert_eq!(after - before, 0, "{kind}: {} allocations", after - before);
     }
 }
 

@@ -29,19 +29,33 @@ impl Policy {
     ///
     /// `urdf`: a `Robot`, a URDF path, or None for the bundled kuka_allegro. The file's
     /// `urdf_sha256` (when present) must match the robot's URDF unless `check_urdf=False`.
+    /// `precision`: "float64" (the spec's) or "float32": the networks run on float32 copies
+    /// of their weights (the file stays float64, and so do the kinematics and the solves).
     /// Raises FileNotFoundError / OSError, or `ngf_rt.PolicyFileError` (a ValueError) naming
     /// what is wrong with the file.
     #[staticmethod]
-    #[pyo3(signature = (path, urdf=None, check_urdf=true))]
+    #[pyo3(signature = (path, urdf=None, check_urdf=true, precision="float64"))]
     fn load(
         py: Python<'_>,
         path: std::path::PathBuf,
         urdf: Option<&Bound<'_, PyAny>>,
         check_urdf: bool,
+        precision: &str,
     ) -> PyResult<Self> {
+        let precision = match precision {
+            "float64" => fc::Precision::F64,
+            "float32" => fc::Precision::F32,
+            other => {
+                return Err(PyValueError::new_err(format!(
+                    "precision must be \"float64\" or \"float32\", got {other:?}"
+                )))
+            }
+        };
         let model = model_arg(py, urdf)?;
         let sha = check_urdf.then(|| model.urdf_sha256.clone());
-        let policy = fc::Policy::from_file(&path, &model, sha.as_deref()).map_err(policy_err)?;
+        let policy = fc::Policy::from_file(&path, &model, sha.as_deref())
+            .map_err(policy_err)?
+            .with_precision(precision);
         let data = Mutex::new(policy.data());
         Ok(Policy { policy, data })
     }
@@ -50,6 +64,12 @@ impl Policy {
     #[getter]
     fn kind(&self) -> &'static str {
         self.policy.kind().as_str()
+    }
+
+    /// The networks' precision: "float64" or "float32".
+    #[getter]
+    fn precision(&self) -> &'static str {
+        self.policy.precision().as_str()
     }
 
     /// Number of joints.
@@ -171,11 +191,12 @@ impl Policy {
 
     fn __repr__(&self) -> String {
         format!(
-            "Policy(kind={:?}, dof={}, features={}, dt={})",
+            "Policy(kind={:?}, dof={}, features={}, dt={}, precision={:?})",
             self.policy.kind().as_str(),
             self.policy.dof(),
             self.policy.n_features(),
-            self.policy.file.dt
+            self.policy.file.dt,
+            self.policy.precision().as_str()
         )
     }
 }
