@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -96,6 +97,16 @@ def test_bad_settings_are_refused(
     ctl = ngf_rt.Controller(policy)
     with pytest.raises(ValueError, match="p has length 2, expected 14"):
         ctl.reset(home(robot), np.zeros(23), np.zeros(2))
+
+
+def test_run_loop_real_time_measures_end_with_the_loop(policy: ngf_rt.Policy) -> None:
+    """run_loop(realtime=True) pins, raises and locks its own thread, not the caller's."""
+    before = (os.sched_getscheduler(0), os.sched_getaffinity(0))
+    stats = ngf_rt.run_loop(policy, 0.05, realtime=True)
+    assert stats["ticks"] == 50
+    assert (os.sched_getscheduler(0), os.sched_getaffinity(0)) == before
+    for what in ("pinned to CPU", "SCHED_FIFO", "mlockall", "stack pre-faulted"):
+        assert what in stats["report"], stats["report"]
 
 
 def test_run_loop_unthrottled(policy: ngf_rt.Policy) -> None:

@@ -83,6 +83,16 @@ class Policy:
     def rollout(
         self, q0: _Vec, qd0: _Vec, p: _Vec, steps: int, dt: float | None = None
     ) -> tuple[_F64, _F64]: ...
+    def acceleration_batch(self, q: Any, qd: Any, p: Any, threads: int = 0) -> _F64: ...
+    def rollout_batch(
+        self,
+        q0: Any,
+        qd0: Any,
+        p: Any,
+        steps: int,
+        dt: float | None = None,
+        threads: int = 0,
+    ) -> tuple[_F64, _F64]: ...
 
 class TrainingBatch:
     def __init__(

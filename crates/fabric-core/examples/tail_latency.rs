@@ -4,12 +4,16 @@
 //!
 //! Default: 1 000 000 steps of a random-weight NGF (hidden (128, 64), k = 5, 14 features) on
 //! the bundled 23-DOF robot, along a rollout so the states change like they do in control.
-//! Prints p50, p99, p99.9, max. Target (issue 3): p99.9 <= 25 us. With `controller`, times
-//! whole controller ticks (policy step + gravity + PD + safety) instead; target (issue 6):
-//! p99.9 <= 30 us.
+//! Prints p50, p99, p99.9, max, twice: on a plain thread, and on a thread under the real-time
+//! setup (`fabric_core::rt::RealtimeSetup::full`: pinned to one CPU, SCHED_FIFO, memory
+//! locked, stack pre-faulted, each where the system permits it; the lines above the table say
+//! which were refused). With `controller`, times whole controller ticks (policy step +
+//! gravity + PD + safety) instead. Target (issue 15): the tick's p99.9 <= 3x its median under
+//! the real-time setup.
 
 use std::time::Instant;
 
+use fabric_core::rt::RealtimeSetup;
 use fabric_core::Policy;
 use hdrhistogram::Histogram;
 
@@ -33,15 +37,58 @@ fn main() {
         .unwrap(),
     };
     let controller_mode = args.next().as_deref() == Some("controller");
+    let us = |v: u64| v as f64 / 1000.0;
+    let what = if controller_mode {
+        "controller tick"
+    } else {
+        "policy step"
+    };
+    println!("{what}, {steps} calls ({} policy):", policy.kind().as_str());
+    println!("| setup | p50 | p99 | p99.9 | max | p99.9 / p50 |");
+    println!("|---|---:|---:|---:|---:|---:|");
+    for (name, setup) in [
+        ("plain thread", RealtimeSetup::none()),
+        ("real-time setup", RealtimeSetup::full()),
+    ] {
+        // a thread of its own: the scheduler and the affinity end with it
+        let (hist, lines) = std::thread::scope(|s| {
+            s.spawn(|| {
+                let (lines, _guard) = setup.apply();
+                (measure(&policy, &model, steps, controller_mode), lines)
+            })
+            .join()
+            .expect("the measuring thread")
+        });
+        for line in lines {
+            eprintln!("  {name}: {line}");
+        }
+        println!(
+            "| {name} | {:.2} us | {:.2} us | {:.2} us | {:.2} us | {:.1} |",
+            us(hist.value_at_quantile(0.5)),
+            us(hist.value_at_quantile(0.99)),
+            us(hist.value_at_quantile(0.999)),
+            us(hist.max()),
+            hist.value_at_quantile(0.999) as f64 / hist.value_at_quantile(0.5) as f64
+        );
+    }
+}
+
+/// Every call of `steps` timed into a histogram (ns), along restarted rollouts.
+fn measure(
+    policy: &Policy,
+    model: &fabric_core::Model,
+    steps: usize,
+    controller_mode: bool,
+) -> Histogram<u64> {
     let mut data = policy.data();
     let mut ctl = fabric_core::Controller::new(
         policy.clone(),
-        fabric_core::ControllerConfig::defaults(&model),
+        fabric_core::ControllerConfig::defaults(model),
     )
     .unwrap();
     let mut rng = common::Rng(3);
     let (mut q, mut qd) = (
-        common::inside_limits(&model, rng.vec(23, -0.5, 0.5)),
+        common::inside_limits(model, rng.vec(23, -0.5, 0.5)),
         rng.vec(23, -0.2, 0.2),
     );
     let p = rng.vec(policy.n_features(), -1.0, 1.0);
@@ -77,20 +124,5 @@ fn main() {
             qd[j] += data.qdd[j] * dt;
         }
     }
-    let us = |v: u64| v as f64 / 1000.0;
-    let what = if controller_mode {
-        "controller tick"
-    } else {
-        "policy step"
-    };
-    println!("{what}, {steps} calls ({} policy):", policy.kind().as_str());
-    println!("| p50 | p99 | p99.9 | max |");
-    println!("|---:|---:|---:|---:|");
-    println!(
-        "| {:.2} us | {:.2} us | {:.2} us | {:.2} us |",
-        us(hist.value_at_quantile(0.5)),
-        us(hist.value_at_quantile(0.99)),
-        us(hist.value_at_quantile(0.999)),
-        us(hist.max())
-    );
+    hist
 }

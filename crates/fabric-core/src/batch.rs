@@ -1,19 +1,36 @@
 //! Batched evaluation: Algorithm 1 for many states and Algorithm 2 from many initial states
-//! at once, the rows split over worker threads (scoped; each with its own workspace), for the
-//! evaluation of Delta over a test set, simulation of many episodes and data-set checks.
+//! at once, for the evaluation of Delta over a test set, simulation of many episodes and
+//! data-set checks.
 //!
-//! Every row is computed by exactly the single-state code path ([`Policy::acceleration`],
-//! [`crate::rollout`]) on its worker's workspace, so a batch gives the same bits as the
-//! single calls, for any number of threads. Not for a control loop: starting the workers
+//! Two levels. Each worker thread (scoped; its own workspaces) takes a contiguous range of
+//! rows and evaluates them in groups of [`ROWS`]: the group's networks run together, each
+//! layer's weights read once for all of its rows ([`crate::lanes::accumulate_rows`]), which
+//! is where a single step spends most of its time (streaming the weights); every other part
+//! (kinematics, metrics, pullback, factorisation, solves, energisation) runs per row on the
+//! single-state code. Rollouts run a group in lock-step, one Euler step for all its rows at
+//! a time. The bits are those of the single calls (the multi-row kernel sums the same
+//! products in the same order; only the sign of an exact zero may differ), for any number
+//! of threads. Where a group fails, its rows are rerun one by one so that the error is the
+//! one the single calls in row order give. Not for a control loop: starting the workers
 //! allocates (a tick uses [`Policy::acceleration`]).
 
 use crate::error::EvalError;
-use crate::policy::{Policy, PolicyData};
-use crate::rollout::rollout;
+pub use crate::lanes::ROWS;
+use crate::mlp::MlpRecord;
+use crate::policy::{finite, Input, Policy, PolicyData, Precision};
+use crate::policy_file::PolicyKind;
+use crate::rollout::{euler, rollout};
 
-/// Workspaces for batched evaluation, one per worker.
+/// One worker's buffers: a workspace per row of a group, and the kernels' index lists.
+struct Worker {
+    rows: [PolicyData; ROWS],
+    active: Vec<usize>,
+    union: Vec<usize>,
+}
+
+/// Workspaces for batched evaluation, one set per worker thread.
 pub struct BatchData {
-    workers: Vec<PolicyData>,
+    workers: Vec<Worker>,
 }
 
 impl BatchData {
@@ -59,8 +76,15 @@ impl Policy {
         } else {
             threads
         };
+        let widest = self.nets.iter().map(|m| m.widest()).max().unwrap_or(0);
         BatchData {
-            workers: (0..threads.max(1)).map(|_| self.data()).collect(),
+            workers: (0..threads.max(1))
+                .map(|_| Worker {
+                    rows: std::array::from_fn(|_| self.data()),
+                    active: vec![0; widest],
+                    union: vec![0; widest],
+                })
+                .collect(),
         }
     }
 
@@ -77,9 +101,10 @@ impl Policy {
         }
     }
 
-    /// Runs `f(worker workspace, first row, row count, its rows of each output)` over
-    /// contiguous row ranges, one per worker (in this thread when there is one worker or one
-    /// row). `outs[k]` holds `rows` rows of `row_len[k]` values. The lowest failing row wins.
+    /// Runs `f(worker, first row, row count, its rows of each output)` over contiguous row
+    /// ranges (whole groups of [`ROWS`] but the last), one per worker (in this thread when
+    /// there is one worker or one group). `outs[k]` holds `rows` rows of `row_len[k]` values.
+    /// The lowest failing row wins.
     fn split_rows<const K: usize, F>(
         &self,
         d: &mut BatchData,
@@ -89,18 +114,22 @@ impl Policy {
         f: F,
     ) -> Result<(), BatchError>
     where
-        F: Fn(&mut PolicyData, usize, usize, [&mut [f64]; K]) -> Result<(), BatchError> + Sync,
+        F: Fn(&mut Worker, usize, usize, [&mut [f64]; K]) -> Result<(), BatchError> + Sync,
     {
-        let workers = d.workers.len().min(rows).max(1);
+        let workers = d.workers.len().min(rows.div_ceil(ROWS)).max(1);
         if workers == 1 {
             return f(&mut d.workers[0], 0, rows, outs);
         }
-        let per = rows.div_ceil(workers);
+        let per = rows.div_ceil(workers).next_multiple_of(ROWS);
+        let range = |w: usize| {
+            let start = (w * per).min(rows);
+            (start, per.min(rows - start))
+        };
         // each output cut into the workers' row ranges
         let mut parts: Vec<[&mut [f64]; K]> = Vec::with_capacity(workers);
         let mut rest = outs;
         for w in 0..workers {
-            let count = per.min(rows - (w * per).min(rows));
+            let count = range(w).1;
             let mut here: [&mut [f64]; K] = std::array::from_fn(|_| <&mut [f64]>::default());
             for k in 0..K {
                 let (a, b) = std::mem::take(&mut rest[k]).split_at_mut(count * row_len[k]);
@@ -114,11 +143,10 @@ impl Policy {
                 .iter_mut()
                 .zip(parts)
                 .enumerate()
-                .map(|(w, (data, part))| {
+                .map(|(w, (worker, part))| {
                     let f = &f;
-                    let start = (w * per).min(rows);
-                    let count = per.min(rows - start);
-                    s.spawn(move || f(data, start, count, part))
+                    let (start, count) = range(w);
+                    s.spawn(move || f(worker, start, count, part))
                 })
                 .collect();
             handles
@@ -132,7 +160,7 @@ impl Policy {
 
     /// `qdd` for `rows = q.len() / n` states: `q`, `qd` row-major (rows x n), `p` one feature
     /// row for all (m) or one per state (rows x m); `out` receives the rows of qdd
-    /// (rows x n). Equal, bit for bit, to [`Policy::acceleration`] row by row.
+    /// (rows x n). Equal to [`Policy::acceleration`] row by row (see the module's note).
     pub fn acceleration_batch(
         &self,
         d: &mut BatchData,
@@ -149,13 +177,29 @@ impl Policy {
         crate::kinematics::check_len("qd", qd, rows * n).map_err(shape)?;
         crate::kinematics::check_len("out", out, rows * n).map_err(shape)?;
         self.check_batch(rows, p, "p").map_err(shape)?;
-        self.split_rows(d, rows, [out], [n], |data, start, count, [out]| {
-            for (i, dst) in out.chunks_exact_mut(n).take(count).enumerate() {
-                let b = start + i;
+        self.split_rows(d, rows, [out], [n], |wk, start, count, [out]| {
+            let state = |b: usize| {
                 let r = b * n..(b + 1) * n;
-                self.acceleration(data, &q[r.clone()], &qd[r], features(p, m, b))
-                    .map_err(|error| BatchError { row: b, error })?;
-                dst.copy_from_slice(&data.qdd);
+                (&q[r.clone()], &qd[r], features(p, m, b))
+            };
+            let mut b = start;
+            for group in out[..count * n].chunks_mut(ROWS * n) {
+                if group.len() == ROWS * n {
+                    let s: [_; ROWS] = std::array::from_fn(|r| state(b + r));
+                    self.group_accelerations(wk, s.map(|x| x.0), s.map(|x| x.1), s.map(|x| x.2))
+                        .or_else(|_| self.one_by_one(wk, b, ROWS, |r| state(b + r)))?;
+                    for (r, dst) in group.chunks_exact_mut(n).enumerate() {
+                        dst.copy_from_slice(&wk.rows[r].qdd);
+                    }
+                } else {
+                    for (i, dst) in group.chunks_exact_mut(n).enumerate() {
+                        let (qb, qdb, pb) = state(b + i);
+                        self.acceleration(&mut wk.rows[0], qb, qdb, pb)
+                            .map_err(|error| BatchError { row: b + i, error })?;
+                        dst.copy_from_slice(&wk.rows[0].qdd);
+                    }
+                }
+                b += ROWS;
             }
             Ok(())
         })
@@ -163,8 +207,8 @@ impl Policy {
 
     /// Algorithm 2 from `rows = q0.len() / n` initial states (`q0`, `qd0` rows x n; `p` as in
     /// [`Policy::acceleration_batch`]): `q_out` and `qd_out` receive rows x (steps + 1) x n,
-    /// row b's trajectory at `[b (steps + 1) n, (b + 1) (steps + 1) n)`. Equal, bit for bit,
-    /// to [`crate::rollout`] row by row.
+    /// row b's trajectory at `[b (steps + 1) n, (b + 1) (steps + 1) n)`. Equal to
+    /// [`crate::rollout`] row by row (see the module's note).
     #[allow(clippy::too_many_arguments)]
     pub fn rollout_batch(
         &self,
@@ -188,35 +232,211 @@ impl Policy {
         crate::kinematics::check_len("qd_out", qd_out, rows * len).map_err(shape)?;
         self.check_batch(rows, p, "p").map_err(shape)?;
         let outs = [q_out, qd_out];
-        self.split_rows(
-            d,
-            rows,
-            outs,
-            [len, len],
-            |data, start, count, [qo, qdo]| {
-                for (i, (qo, qdo)) in qo
-                    .chunks_exact_mut(len)
-                    .zip(qdo.chunks_exact_mut(len))
-                    .take(count)
-                    .enumerate()
-                {
-                    let b = start + i;
-                    let r = b * n..(b + 1) * n;
+        self.split_rows(d, rows, outs, [len, len], |wk, start, count, [qo, qdo]| {
+            let mut b = start;
+            let groups = qo[..count * len]
+                .chunks_mut(ROWS * len)
+                .zip(qdo[..count * len].chunks_mut(ROWS * len));
+            for (gq, gqd) in groups {
+                let here = gq.len() / len;
+                let single = |wk: &mut Worker, i: usize, qo: &mut [f64], qdo: &mut [f64]| {
+                    let r = (b + i) * n..(b + i + 1) * n;
+                    let pb = features(p, m, b + i);
                     rollout(
                         self,
-                        data,
+                        &mut wk.rows[0],
                         &q0[r.clone()],
                         &qd0[r],
-                        features(p, m, b),
+                        pb,
                         steps,
                         dt,
                         qo,
                         qdo,
                     )
-                    .map_err(|error| BatchError { row: b, error })?;
+                    .map_err(|error| BatchError { row: b + i, error })
+                };
+                let lockstep = here == ROWS
+                    && self
+                        .group_rollout(wk, b, gq, gqd, q0, qd0, p, steps, dt)
+                        .is_ok();
+                if !lockstep {
+                    // a partial group, or a failed one: the single rollouts, in row order
+                    for (i, (qo, qdo)) in gq.chunks_mut(len).zip(gqd.chunks_mut(len)).enumerate() {
+                        single(wk, i, qo, qdo)?;
+                    }
                 }
-                Ok(())
-            },
-        )
+                b += ROWS;
+            }
+            Ok(())
+        })
+    }
+
+    /// One group's rollouts in lock-step (rows `b .. b + ROWS`); `Err` on the first failure
+    /// (the caller reruns the rows one by one for the exact error).
+    #[allow(clippy::too_many_arguments)]
+    fn group_rollout(
+        &self,
+        wk: &mut Worker,
+        b: usize,
+        gq: &mut [f64],
+        gqd: &mut [f64],
+        q0: &[f64],
+        qd0: &[f64],
+        p: &[f64],
+        steps: usize,
+        dt: f64,
+    ) -> Result<(), ()> {
+        let (n, m) = (self.dof(), self.n_features());
+        let len = (steps + 1) * n;
+        let ps: [&[f64]; ROWS] = std::array::from_fn(|r| features(p, m, b + r));
+        let mut tq: [&mut [f64]; ROWS] = Default::default();
+        let mut tqd: [&mut [f64]; ROWS] = Default::default();
+        for (r, (a, c)) in gq
+            .chunks_exact_mut(len)
+            .zip(gqd.chunks_exact_mut(len))
+            .enumerate()
+        {
+            a[..n].copy_from_slice(&q0[(b + r) * n..(b + r + 1) * n]);
+            c[..n].copy_from_slice(&qd0[(b + r) * n..(b + r + 1) * n]);
+            tq[r] = a;
+            tqd[r] = c;
+        }
+        for s in 0..steps {
+            {
+                let q: [&[f64]; ROWS] = std::array::from_fn(|r| &tq[r][s * n..(s + 1) * n]);
+                let qd: [&[f64]; ROWS] = std::array::from_fn(|r| &tqd[r][s * n..(s + 1) * n]);
+                self.group_accelerations(wk, q, qd, ps).map_err(|_| ())?;
+            }
+            for r in 0..ROWS {
+                let (done_q, next_q) = tq[r].split_at_mut((s + 1) * n);
+                let (done_qd, next_qd) = tqd[r].split_at_mut((s + 1) * n);
+                euler(
+                    &done_q[s * n..],
+                    &done_qd[s * n..],
+                    &wk.rows[r].qdd,
+                    dt,
+                    &mut next_q[..n],
+                    &mut next_qd[..n],
+                );
+            }
+        }
+        Ok(())
+    }
+
+    /// The single calls for `count` rows from `b`, in order: the first error, as the single
+    /// path gives it (what a failed group reports).
+    fn one_by_one<'a>(
+        &self,
+        wk: &mut Worker,
+        b: usize,
+        count: usize,
+        state: impl Fn(usize) -> (&'a [f64], &'a [f64], &'a [f64]),
+    ) -> Result<(), BatchError> {
+        for r in 0..count {
+            let (q, qd, p) = state(r);
+            self.acceleration(&mut wk.rows[r], q, qd, p)
+                .map_err(|error| BatchError { row: b + r, error })?;
+        }
+        Ok(())
+    }
+
+    /// Algorithm 1 for one group of [`ROWS`] states: row r's acceleration in
+    /// `wk.rows[r].qdd`. `Err` carries the first row that failed in the group's order of
+    /// work (not necessarily the lowest).
+    fn group_accelerations(
+        &self,
+        wk: &mut Worker,
+        q: [&[f64]; ROWS],
+        qd: [&[f64]; ROWS],
+        p: [&[f64]; ROWS],
+    ) -> Result<(), EvalError> {
+        let fabric = self.file.kind != PolicyKind::Nn;
+        for (r, d) in wk.rows.iter_mut().enumerate() {
+            self.begin(&mut d.work, &mut d.tape, &d.qdd, q[r], qd[r], p[r])?;
+            if fabric {
+                self.task_space(&mut d.work, &mut d.tape, q[r], qd[r])?;
+            }
+        }
+        for slot in 0..self.nets.len() {
+            let mut input = Input::Task;
+            for (r, d) in wk.rows.iter_mut().enumerate() {
+                input = self.fill_input(slot, &mut d.work, &d.tape, q[r], qd[r], p[r]);
+            }
+            self.group_network(slot, input, wk);
+        }
+        for (r, d) in wk.rows.iter_mut().enumerate() {
+            let PolicyData {
+                work,
+                tape,
+                qdd,
+                damping,
+            } = d;
+            if fabric {
+                self.after_networks(work, tape, qdd, qd[r])?;
+            } else {
+                qdd.copy_from_slice(tape.nets[0].output());
+            }
+            finite(qdd)?;
+            *damping = tape.damping;
+        }
+        Ok(())
+    }
+
+    /// Network `slot` for the group's rows (their inputs in buffer `input`), into each row's
+    /// tape as the single path's `run_net` leaves it.
+    fn group_network(&self, slot: usize, input: Input, wk: &mut Worker) {
+        let net = &self.nets[slot];
+        let Worker {
+            rows,
+            active,
+            union,
+        } = wk;
+        let mut us: [&[f64]; ROWS] = [&[]; ROWS];
+        match self.precision {
+            Precision::F64 => {
+                let mut recs: [Option<&mut MlpRecord>; ROWS] = Default::default();
+                let mut caches: [Option<(&mut [f64], bool)>; ROWS] = Default::default();
+                for (r, d) in rows.iter_mut().enumerate() {
+                    let (u, nn) = d.work.input_and_nets(input);
+                    let ok = std::mem::replace(&mut nn.cache_ok[slot], true);
+                    us[r] = u;
+                    recs[r] = Some(&mut d.tape.nets[slot]);
+                    caches[r] = Some((&mut nn.cache[slot], ok));
+                }
+                net.forward_rows_t::<f64>(
+                    us,
+                    recs.map(Option::unwrap),
+                    caches.map(Option::unwrap),
+                    active,
+                    union,
+                );
+            }
+            Precision::F32 => {
+                {
+                    let mut recs: [Option<&mut MlpRecord<f32>>; ROWS] = Default::default();
+                    let mut caches: [Option<(&mut [f32], bool)>; ROWS] = Default::default();
+                    for (r, d) in rows.iter_mut().enumerate() {
+                        let (u, nn) = d.work.input_and_nets(input);
+                        let ok = std::mem::replace(&mut nn.cache_ok[slot], true);
+                        us[r] = u;
+                        recs[r] = Some(&mut nn.nets32[slot]);
+                        caches[r] = Some((&mut nn.cache32[slot], ok));
+                    }
+                    net.forward_rows_t::<f32>(
+                        us,
+                        recs.map(Option::unwrap),
+                        caches.map(Option::unwrap),
+                        active,
+                        union,
+                    );
+                }
+                for d in rows.iter_mut() {
+                    let out = d.tape.nets[slot].acts.last_mut().expect("a layer");
+                    for (o, &v) in out.iter_mut().zip(d.work.nn.nets32[slot].output()) {
+                        *o = f64::from(v);
+                    }
+                }
+            }
+        }
     }
 }

@@ -57,6 +57,9 @@ trait Vector<T: Real>: Copy {
     const LANES: usize;
     /// Vectors per tile (what the register file holds besides the inputs).
     const TILE: usize;
+    /// Vectors per row in a tile of [`ROWS`] rows ([`ROWS`] times this, plus the rows' inputs
+    /// and one weight vector, fit the register file).
+    const TILE_ROWS: usize;
     /// # Safety
     /// `p` valid for `LANES` reads (`n` for `load_n`), and the CPU has the extension.
     unsafe fn load(p: *const T) -> Self;
@@ -79,6 +82,7 @@ struct One<T>(T);
 impl<T: Real> Vector<T> for One<T> {
     const LANES: usize = 1;
     const TILE: usize = 8;
+    const TILE_ROWS: usize = 4;
     #[inline(always)]
     unsafe fn load(p: *const T) -> Self {
         One(unsafe { *p })
@@ -127,6 +131,7 @@ mod x86 {
     impl Vector<f64> for F64x8 {
         const LANES: usize = 8;
         const TILE: usize = 16;
+        const TILE_ROWS: usize = 6;
         #[inline(always)]
         unsafe fn load(p: *const f64) -> Self {
             F64x8(unsafe { _mm512_loadu_pd(p) })
@@ -156,6 +161,7 @@ mod x86 {
     impl Vector<f32> for F32x16 {
         const LANES: usize = 16;
         const TILE: usize = 16;
+        const TILE_ROWS: usize = 6;
         #[inline(always)]
         unsafe fn load(p: *const f32) -> Self {
             F32x16(unsafe { _mm512_loadu_ps(p) })
@@ -198,6 +204,7 @@ mod x86 {
     impl Vector<f64> for F64x4 {
         const LANES: usize = 4;
         const TILE: usize = 12;
+        const TILE_ROWS: usize = 2;
         #[inline(always)]
         unsafe fn load(p: *const f64) -> Self {
             F64x4(unsafe { _mm256_loadu_pd(p) })
@@ -227,6 +234,7 @@ mod x86 {
     impl Vector<f32> for F32x8 {
         const LANES: usize = 8;
         const TILE: usize = 12;
+        const TILE_ROWS: usize = 2;
         #[inline(always)]
         unsafe fn load(p: *const f32) -> Self {
             F32x8(unsafe { _mm256_loadu_ps(p) })
@@ -331,6 +339,175 @@ unsafe fn tiles<T: Real, V: Vector<T>>(w_t: &[T], x: &[T], active: &[usize], y: 
         go!(1 2 3 4 5 6 7 8 9 10 11 12 13 14 15 16);
         col += width;
     }
+}
+
+/// The number of states the multi-row kernel evaluates together.
+pub const ROWS: usize = 4;
+
+/// [`tile`] for [`ROWS`] rows at once: every weight vector loaded once is used by every row.
+/// Each row adds `w_t[j, :] x_r[j]` for every `j` in `union` (ascending): a row whose
+/// `x_r[j]` is zero adds zeros, so each output sums the same products in the same order as
+/// the one-row kernel over that row's own non-zero inputs (the same bits, up to the sign of
+/// an exact zero).
+///
+/// # Safety
+/// As [`tile`], for every row's `y`.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+unsafe fn tile_rows<T: Real, V: Vector<T>, const NV: usize>(
+    w_t: &[T],
+    outputs: usize,
+    col: usize,
+    width: usize,
+    xs: &[&[T]; ROWS],
+    union: &[usize],
+    ys: &[*mut T; ROWS],
+) {
+    let last = width - (NV - 1) * V::LANES;
+    let mut acc = [[unsafe { V::splat(T::ZERO) }; NV]; ROWS];
+    unsafe {
+        for (r, row_acc) in acc.iter_mut().enumerate() {
+            for (v, a) in row_acc.iter_mut().enumerate() {
+                let p = ys[r].add(col + v * V::LANES);
+                *a = if v + 1 < NV {
+                    V::load(p)
+                } else {
+                    V::load_n(p, last)
+                };
+            }
+        }
+        for &j in union {
+            // checked: row j of the weights and every x_r[j] exist
+            let xv: [V; ROWS] = std::array::from_fn(|r| V::splat(xs[r][j]));
+            let row = w_t[j * outputs + col..j * outputs + col + width].as_ptr();
+            for v in 0..NV {
+                let p = row.add(v * V::LANES);
+                let w = if v + 1 < NV {
+                    V::load(p)
+                } else {
+                    V::load_n(p, last)
+                };
+                for r in 0..ROWS {
+                    acc[r][v] = acc[r][v].mul_add(w, xv[r]);
+                }
+            }
+        }
+        for (r, row_acc) in acc.iter().enumerate() {
+            for (v, a) in row_acc.iter().enumerate() {
+                let p = ys[r].add(col + v * V::LANES);
+                if v + 1 < NV {
+                    a.store(p)
+                } else {
+                    a.store_n(p, last)
+                }
+            }
+        }
+    }
+}
+
+/// Every tile of the outputs, for [`ROWS`] rows.
+///
+/// # Safety
+/// The CPU has `V`'s extension; every `ys[r]` holds `outputs` values.
+#[inline(always)]
+unsafe fn tiles_rows<T: Real, V: Vector<T>>(
+    w_t: &[T],
+    outputs: usize,
+    xs: &[&[T]; ROWS],
+    union: &[usize],
+    ys: &[*mut T; ROWS],
+) {
+    let span = V::TILE_ROWS * V::LANES;
+    let mut col = 0;
+    while col < outputs {
+        let width = span.min(outputs - col);
+        let nv = width.div_ceil(V::LANES);
+        macro_rules! go {
+            ($($k:literal)*) => {
+                match nv {
+                    $($k => unsafe {
+                        tile_rows::<T, V, $k>(w_t, outputs, col, width, xs, union, ys)
+                    },)*
+                    _ => unreachable!(),
+                }
+            };
+        }
+        go!(1 2 3 4 5 6);
+        col += width;
+    }
+}
+
+macro_rules! rows_variant {
+    ($name:ident, $feature:literal, $t:ty, $v:ty) => {
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = $feature)]
+        unsafe fn $name(
+            w_t: &[$t],
+            outputs: usize,
+            xs: &[&[$t]; ROWS],
+            union: &[usize],
+            ys: &[*mut $t; ROWS],
+        ) {
+            unsafe { tiles_rows::<$t, $v>(w_t, outputs, xs, union, ys) }
+        }
+    };
+}
+rows_variant!(accumulate_rows_avx512_f64, "avx512f", f64, x86::F64x8);
+rows_variant!(accumulate_rows_avx512_f32, "avx512f", f32, x86::F32x16);
+rows_variant!(accumulate_rows_avx2_f64, "avx2", f64, x86::F64x4);
+rows_variant!(accumulate_rows_avx2_f32, "avx2", f32, x86::F32x8);
+
+/// `y_r += sum_{j in union} x_r[j] w_t[j, :]` for [`ROWS`] rows (`w_t` inputs x outputs,
+/// `outputs = y_r.len()`), on the given dispatch path: per row the bits of [`accumulate_on`]
+/// over that row's non-zero inputs, where `union` lists (ascending) every input non-zero in
+/// some row. The weights are read once for all rows.
+pub(crate) fn accumulate_rows_on<T: Kernel>(
+    simd: Simd,
+    w_t: &[T],
+    xs: &[&[T]; ROWS],
+    union: &[usize],
+    ys: [&mut [T]; ROWS],
+) {
+    let outputs = ys[0].len();
+    let inputs = w_t.len().checked_div(outputs).unwrap_or(0);
+    assert!(
+        outputs == 0 || w_t.len() == inputs * outputs,
+        "weights are not inputs x outputs"
+    );
+    assert!(
+        ys.iter().all(|y| y.len() == outputs),
+        "rows of unequal width"
+    );
+    if outputs == 0 {
+        return;
+    }
+    let ys = ys.map(|y| y.as_mut_ptr());
+    T::accumulate_rows(simd, w_t, outputs, xs, union, &ys)
+}
+
+/// [`accumulate_rows_on`] with this CPU's widest extension.
+#[inline]
+pub(crate) fn accumulate_rows<T: Kernel>(
+    w_t: &[T],
+    xs: &[&[T]; ROWS],
+    union: &[usize],
+    ys: [&mut [T]; ROWS],
+) {
+    accumulate_rows_on(simd(), w_t, xs, union, ys)
+}
+
+/// The ascending indices `start + j` of the entries non-zero (NaN included) in some row of
+/// `xs`, into the front of `out`; returns how many.
+pub(crate) fn union_nonzero<T: Real>(xs: &[&[T]; ROWS], start: usize, out: &mut [usize]) -> usize {
+    let len = xs[0].len();
+    let mut m = 0;
+    for j in 0..len {
+        if xs.iter().any(|x| x[j] != T::ZERO) {
+            out[m] = start + j;
+            m += 1;
+        }
+    }
+    m
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -499,9 +676,42 @@ pub trait Kernel: Real {
     /// [`relu_index`] on the given dispatch path.
     fn relu_index(simd: Simd, y: &mut [Self], relu: bool, start: usize, out: &mut [usize])
         -> usize;
+    /// [`accumulate_rows_on`] for this type (`ys` checked to hold `outputs` values each).
+    fn accumulate_rows(
+        simd: Simd,
+        w_t: &[Self],
+        outputs: usize,
+        xs: &[&[Self]; ROWS],
+        union: &[usize],
+        ys: &[*mut Self; ROWS],
+    );
 }
 
 impl Kernel for f64 {
+    #[inline]
+    fn accumulate_rows(
+        simd: Simd,
+        w_t: &[f64],
+        outputs: usize,
+        xs: &[&[f64]; ROWS],
+        union: &[usize],
+        ys: &[*mut f64; ROWS],
+    ) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            // SAFETY: each variant runs only where this CPU has its extension; the rows'
+            // lengths were checked by the caller, the weights' rows and x_r[j] are checked.
+            if simd == Simd::Avx512 && has_avx512() {
+                return unsafe { accumulate_rows_avx512_f64(w_t, outputs, xs, union, ys) };
+            }
+            if simd == Simd::Avx2 && has_avx2() {
+                return unsafe { accumulate_rows_avx2_f64(w_t, outputs, xs, union, ys) };
+            }
+        }
+        let _ = simd;
+        // SAFETY: scalar code; as above.
+        unsafe { tiles_rows::<f64, One<f64>>(w_t, outputs, xs, union, ys) }
+    }
     #[inline]
     fn accumulate(simd: Simd, w_t: &[f64], x: &[f64], active: &[usize], y: &mut [f64]) {
         #[cfg(target_arch = "x86_64")]
@@ -615,6 +825,30 @@ unsafe fn transposed_avx2_f32(
 }
 
 impl Kernel for f32 {
+    #[inline]
+    fn accumulate_rows(
+        simd: Simd,
+        w_t: &[f32],
+        outputs: usize,
+        xs: &[&[f32]; ROWS],
+        union: &[usize],
+        ys: &[*mut f32; ROWS],
+    ) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            // SAFETY: each variant runs only where this CPU has its extension; the rows'
+            // lengths were checked by the caller, the weights' rows and x_r[j] are checked.
+            if simd == Simd::Avx512 && has_avx512() {
+                return unsafe { accumulate_rows_avx512_f32(w_t, outputs, xs, union, ys) };
+            }
+            if simd == Simd::Avx2 && has_avx2() {
+                return unsafe { accumulate_rows_avx2_f32(w_t, outputs, xs, union, ys) };
+            }
+        }
+        let _ = simd;
+        // SAFETY: scalar code; as above.
+        unsafe { tiles_rows::<f32, One<f32>>(w_t, outputs, xs, union, ys) }
+    }
     #[inline]
     fn accumulate(simd: Simd, w_t: &[f32], x: &[f32], active: &[usize], y: &mut [f32]) {
         #[cfg(target_arch = "x86_64")]
@@ -751,6 +985,61 @@ mod tests {
         relu_check::<f64>();
         relu_check::<f32>();
         transposed_check();
+        rows_check::<f64>();
+        rows_check::<f32>();
+    }
+
+    /// The multi-row kernel gives every row the bits of the one-row kernel over that row's
+    /// own non-zero inputs, on every dispatch path, for widths off the tiles' multiples.
+    fn rows_check<T: Kernel + std::fmt::Debug>() {
+        for (inputs, outputs) in [
+            (1, 1),
+            (5, 3),
+            (13, 7),
+            (37, 19),
+            (70, 64),
+            (9, 276),
+            (60, 128),
+            (64, 49),
+            (3, 97),
+        ] {
+            let w: Vec<T> = (0..inputs * outputs)
+                .map(|i| T::from_f64(((i * 7919) % 101) as f64 / 37.0 - 1.3))
+                .collect();
+            // each row its own zeros (so the union is wider than any row's list)
+            let xs: Vec<Vec<T>> = (0..ROWS)
+                .map(|r| {
+                    (0..inputs)
+                        .map(|i| {
+                            T::from_f64(if (i + r) % 3 == 0 {
+                                0.0
+                            } else {
+                                i as f64 * 0.37 - 2.0 + r as f64 * 0.11
+                            })
+                        })
+                        .collect()
+                })
+                .collect();
+            let x_refs: [&[T]; ROWS] = std::array::from_fn(|r| xs[r].as_slice());
+            let mut union = vec![0; inputs];
+            let m = union_nonzero(&x_refs, 0, &mut union);
+            let y0: Vec<T> = (0..outputs).map(|o| T::from_f64(o as f64 * 0.1)).collect();
+            for s in [Simd::Portable, Simd::Avx2, Simd::Avx512] {
+                let mut ys: Vec<Vec<T>> = (0..ROWS).map(|_| y0.clone()).collect();
+                {
+                    let [a, b, c, d] = &mut ys[..] else {
+                        unreachable!()
+                    };
+                    accumulate_rows_on(s, &w, &x_refs, &union[..m], [a, b, c, d]);
+                }
+                for r in 0..ROWS {
+                    let active: Vec<usize> = (0..inputs).filter(|&j| xs[r][j] != T::ZERO).collect();
+                    let mut one = y0.clone();
+                    accumulate_on(s, &w, &xs[r], &active, &mut one);
+                    assert_eq!(ys[r], one, "{inputs}x{outputs} row {r} {s:?}");
+                }
+            }
+        }
     }
 
     fn transposed_check() {

@@ -354,6 +354,57 @@ impl Mlp {
         }
     }
 
+    /// [`Mlp::forward_t`] with its cache for [`lanes::ROWS`] states at once: each row's
+    /// cached first-layer part filled where stale, then every layer's weights read once for
+    /// all rows ([`lanes::accumulate_rows`]). Each row's record holds the bits `forward_t`
+    /// gives that row (up to the sign of an exact zero).
+    pub(crate) fn forward_rows_t<T: Element>(
+        &self,
+        us: [&[f64]; lanes::ROWS],
+        mut recs: [&mut MlpRecord<T>; lanes::ROWS],
+        caches: [(&mut [T], bool); lanes::ROWS],
+        active: &mut [usize],
+        union: &mut [usize],
+    ) {
+        let (first, rest) = T::layers(self);
+        let head = self.inputs() - self.tail;
+        for ((rec, u), (c, ok)) in recs.iter_mut().zip(us).zip(caches) {
+            debug_assert_eq!(u.len(), self.inputs());
+            for (z, &x) in rec.acts[0].iter_mut().zip(u) {
+                *z = T::from_f64(x);
+            }
+            let (done, later) = rec.acts.split_at_mut(1);
+            if !ok {
+                c.copy_from_slice(&first.bias);
+                let m = lanes::relu_index(&mut done[0][head..], false, head, active);
+                lanes::accumulate(&first.w_t, &done[0], &active[..m], c);
+            }
+            later[0].copy_from_slice(c);
+        }
+        let layers = 1 + rest.len();
+        for l in 0..layers {
+            let (w_t, bias_of) = if l == 0 {
+                (&first.w_t, None)
+            } else {
+                (&rest[l - 1].w_t, Some(&rest[l - 1].bias))
+            };
+            let (xs, mut ys) = split_layer(&mut recs, l);
+            if let Some(bias) = bias_of {
+                for y in ys.iter_mut() {
+                    y.copy_from_slice(bias);
+                }
+            }
+            let width = if l == 0 { head } else { xs[0].len() };
+            let m = lanes::union_nonzero(&std::array::from_fn(|r| &xs[r][..width]), 0, union);
+            lanes::accumulate_rows(w_t, &xs, &union[..m], ys.each_mut().map(|y| &mut **y));
+            if l + 1 < layers {
+                for y in ys {
+                    lanes::relu_index(y, true, 0, active);
+                }
+            }
+        }
+    }
+
     /// Gradient of `|h|_e = sqrt(h.h + 1e-12)` of the last [`Mlp::forward`] output with respect
     /// to the raw inputs `u[start..start + out.len()]` (back-propagation through the ReLU masks
     /// and the input normalisation). Writes into `out`; returns `|h|_e`.
@@ -418,6 +469,21 @@ impl MlpScratch {
     pub fn output(&self) -> &[f64] {
         self.rec.output()
     }
+}
+
+/// Layer `l`'s inputs and outputs in every row's record.
+fn split_layer<'a, T>(
+    recs: &'a mut [&mut MlpRecord<T>; lanes::ROWS],
+    l: usize,
+) -> ([&'a [T]; lanes::ROWS], [&'a mut [T]; lanes::ROWS]) {
+    let mut xs: [&[T]; lanes::ROWS] = [&[]; lanes::ROWS];
+    let mut ys: [&mut [T]; lanes::ROWS] = Default::default();
+    for (r, rec) in recs.iter_mut().enumerate() {
+        let (done, later) = rec.acts.split_at_mut(l + 1);
+        xs[r] = &done[l];
+        ys[r] = &mut later[0];
+    }
+    (xs, ys)
 }
 
 #[cfg(test)]

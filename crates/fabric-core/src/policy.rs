@@ -597,6 +597,24 @@ impl Policy {
         qd: &[f64],
         p: &[f64],
     ) -> Result<(), EvalError> {
+        self.begin(w, t, qdd, q, qd, p)?;
+        match self.file.kind {
+            PolicyKind::Nn => self.nn(w, t, qdd, q, qd, p),
+            PolicyKind::Ngf | PolicyKind::Rmp => self.fabric(w, t, qdd, q, qd, p)?,
+        }
+        finite(qdd)
+    }
+
+    /// An evaluation's checks and set-up: lengths, the workspace, the features' cache.
+    pub(crate) fn begin(
+        &self,
+        w: &mut PolicyWork,
+        t: &mut PolicyTape,
+        qdd: &[f64],
+        q: &[f64],
+        qd: &[f64],
+        p: &[f64],
+    ) -> Result<(), EvalError> {
         check_len("q", q, self.n)?;
         check_len("qd", qd, self.n)?;
         check_len("p", p, self.np)?;
@@ -604,17 +622,7 @@ impl Policy {
         self.check_work(w)?;
         self.check_features(&mut w.nn, p);
         t.damping = 0.0;
-        match self.file.kind {
-            PolicyKind::Nn => self.nn(w, t, qdd, q, qd, p),
-            PolicyKind::Ngf | PolicyKind::Rmp => self.fabric(w, t, qdd, q, qd, p)?,
-        }
-        if qdd.iter().all(|v| v.is_finite()) {
-            Ok(())
-        } else {
-            Err(EvalError::NonFinite {
-                what: "the policy's acceleration",
-            })
-        }
+        Ok(())
     }
 
     fn nn(
@@ -626,13 +634,12 @@ impl Policy {
         qd: &[f64],
         p: &[f64],
     ) {
-        concat3(&mut w.u_config_vel, q, qd, p);
-        self.run_net(0, &w.u_config_vel, &mut w.nn, t);
+        self.network(0, w, t, q, qd, p);
         qdd.copy_from_slice(t.nets[0].output());
     }
 
     /// The task map: x1, J1 (row-major d1 x n), Jd1 qd, xd1, and the palm chain's record.
-    fn task_space(
+    pub(crate) fn task_space(
         &self,
         w: &mut PolicyWork,
         t: &mut PolicyTape,
@@ -686,6 +693,18 @@ impl Policy {
         for slot in 0..self.net_names().len() {
             self.network(slot, w, t, q, qd, p);
         }
+        self.after_networks(w, t, qdd, qd)
+    }
+
+    /// The fabric's parts after its networks: potential, metrics, pullback, factorisation,
+    /// solves, energisation.
+    pub(crate) fn after_networks(
+        &self,
+        w: &mut PolicyWork,
+        t: &mut PolicyTape,
+        qdd: &mut [f64],
+        qd: &[f64],
+    ) -> Result<(), EvalError> {
         self.potential(w, t);
         self.metrics(w, t, qd);
         self.pullback(w, t);
@@ -705,26 +724,39 @@ impl Policy {
         qd: &[f64],
         p: &[f64],
     ) {
-        let ngf = self.file.kind == PolicyKind::Ngf;
-        let u: &[f64] = match (slot, ngf) {
-            (0, true) => {
+        let input = self.fill_input(slot, w, t, q, qd, p);
+        let (u, nn) = w.input_and_nets(input);
+        self.run_net(slot, u, nn, t);
+    }
+
+    /// Writes network `slot`'s input into the work and says which buffer holds it.
+    pub(crate) fn fill_input(
+        &self,
+        slot: usize,
+        w: &mut PolicyWork,
+        t: &PolicyTape,
+        q: &[f64],
+        qd: &[f64],
+        p: &[f64],
+    ) -> Input {
+        match (self.file.kind, slot) {
+            (PolicyKind::Ngf, 0) => {
                 concat2(&mut w.u_task, &w.x1, p);
-                &w.u_task
+                Input::Task
             }
-            (1, true) => {
+            (PolicyKind::Ngf, 1) => {
                 concat2(&mut w.u_config, q, p);
-                &w.u_config
+                Input::Config
             }
-            (0, false) | (2, _) => {
+            (PolicyKind::Rmp, 0) | (PolicyKind::Ngf | PolicyKind::Rmp, 2) => {
                 concat3(&mut w.u_task_vel, &w.x1, &t.xd1, p);
-                &w.u_task_vel
+                Input::TaskVel
             }
             _ => {
                 concat3(&mut w.u_config_vel, q, qd, p);
-                &w.u_config_vel
+                Input::ConfigVel
             }
-        };
-        self.run_net(slot, u, &mut w.nn, t);
+        }
     }
 
     /// Part (NGF): the potential's task acceleration `g + Jd1 qd`, `g = d |h_task|_e / d x1`,
@@ -835,6 +867,43 @@ impl Policy {
             let a_geo = t.rhs[i] - qd[i] * proj;
             qdd[i] = -a_geo - t.rhs[n + i] - b * qd[i];
         }
+    }
+}
+
+/// Which of a work's input buffers a network reads.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Input {
+    /// `[x1, p]` (NGF h_task).
+    Task,
+    /// `[q, p]` (NGF h_config).
+    Config,
+    /// `[x1, xd1, p]`.
+    TaskVel,
+    /// `[q, qd, p]`.
+    ConfigVel,
+}
+
+impl PolicyWork {
+    /// The input buffer `input` and the networks' scratch, borrowed together.
+    pub(crate) fn input_and_nets(&mut self, input: Input) -> (&[f64], &mut NetScratch) {
+        let u = match input {
+            Input::Task => &self.u_task,
+            Input::Config => &self.u_config,
+            Input::TaskVel => &self.u_task_vel,
+            Input::ConfigVel => &self.u_config_vel,
+        };
+        (u, &mut self.nn)
+    }
+}
+
+/// `Ok` where every entry of the acceleration is finite.
+pub(crate) fn finite(qdd: &[f64]) -> Result<(), EvalError> {
+    if qdd.iter().all(|v| v.is_finite()) {
+        Ok(())
+    } else {
+        Err(EvalError::NonFinite {
+            what: "the policy's acceleration",
+        })
     }
 }
 

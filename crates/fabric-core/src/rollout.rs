@@ -47,10 +47,24 @@ pub fn rollout(
         let (done_qd, next_qd) = qd_out.split_at_mut((s + 1) * n);
         let (q, qd) = (&done_q[s * n..], &done_qd[s * n..]);
         policy.acceleration(data, q, qd, p)?;
-        for i in 0..n {
-            next_q[i] = q[i] + qd[i] * dt;
-            next_qd[i] = qd[i] + data.qdd[i] * dt;
-        }
+        euler(q, qd, &data.qdd, dt, &mut next_q[..n], &mut next_qd[..n]);
     }
     Ok(())
+}
+
+/// Algorithm 2's update from `(q, qd)` with acceleration `qdd`: `q' = q + qd dt`,
+/// `qd' = qd + qdd dt` (the new position uses the old velocity).
+#[inline]
+pub(crate) fn euler(
+    q: &[f64],
+    qd: &[f64],
+    qdd: &[f64],
+    dt: f64,
+    next_q: &mut [f64],
+    next_qd: &mut [f64],
+) {
+    for i in 0..next_q.len() {
+        next_q[i] = q[i] + qd[i] * dt;
+        next_qd[i] = qd[i] + qdd[i] * dt;
+    }
 }

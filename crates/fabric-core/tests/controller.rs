@@ -430,3 +430,70 @@ fn configuration_errors_name_the_setting() {
     cfg.period = 0.0;
     assert_eq!(cfg.validate(model.dof()).unwrap_err().setting, "period");
 }
+
+/// The loop's real-time measures apply to its own thread and end with it: after
+/// `run_loop_paced` the caller's scheduler, priority and affinity are what they were, and
+/// memory is unlocked again; every measure is reported (on, or refused with the reason).
+#[test]
+fn real_time_setup_stays_inside_the_loop() {
+    use fabric_core::rt::{run_loop_paced, Pacing, RealtimeSetup};
+    let sched = || unsafe { libc::sched_getscheduler(0) };
+    let affinity = || unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set);
+        (0..libc::CPU_SETSIZE as usize)
+            .filter(|&c| libc::CPU_ISSET(c, &set))
+            .collect::<Vec<_>>()
+    };
+    let locked_kb = || {
+        std::fs::read_to_string("/proc/self/status")
+            .ok()
+            .and_then(|s| {
+                s.lines()
+                    .find(|l| l.starts_with("VmLck:"))
+                    .and_then(|l| l.split_whitespace().nth(1)?.parse::<u64>().ok())
+            })
+            .unwrap_or(0)
+    };
+    let (before, cpus, locked) = (sched(), affinity(), locked_kb());
+    let model = common::kuka_allegro();
+    let mut ctl = constant_controller(0.0);
+    let q0 = home(model.dof());
+    let mut plant = SimulatedPlant::new(&model, &q0, 1e-3);
+    let setup = RealtimeSetup::full();
+    let stats = run_loop_paced(
+        &mut ctl,
+        &mut plant,
+        &[0.0; 14],
+        30,
+        Pacing::Deadlines(setup),
+    );
+    assert_eq!((stats.ticks, stats.fault_ticks), (30, 0));
+    for what in [
+        "pinned to CPU",
+        "SCHED_FIFO",
+        "mlockall",
+        "stack pre-faulted",
+    ] {
+        assert!(
+            stats.setup.iter().any(|l| l.contains(what)),
+            "{what} not reported: {:?}",
+            stats.setup
+        );
+    }
+    assert_eq!(sched(), before, "the caller's scheduler changed");
+    assert_eq!(affinity(), cpus, "the caller's affinity changed");
+    assert!(locked_kb() <= locked, "memory left locked");
+    // the comparison setup takes no measure and says so
+    let plain = run_loop_paced(
+        &mut ctl,
+        &mut plant,
+        &[0.0; 14],
+        5,
+        Pacing::Deadlines(RealtimeSetup::none()),
+    );
+    assert_eq!(
+        plain.setup,
+        vec!["deadlines without real-time measures".to_string()]
+    );
+}

@@ -197,7 +197,8 @@ fn batches_equal_single_calls() {
         let policy = Policy::from_bytes(&bytes, &model, None)
             .unwrap()
             .with_precision(precision);
-        let rows = 7;
+        // three whole groups of fabric_core::batch::ROWS and a partial one
+        let rows = 3 * fabric_core::batch::ROWS + 1;
         let q = rng.vec(rows * 23, -1.0, 1.0);
         let qd = rng.vec(rows * 23, -1.0, 1.0);
         let p_rows = rng.vec(rows * 14, -1.0, 1.0);
@@ -262,12 +263,20 @@ fn batches_equal_single_calls() {
         let mut out = vec![0.0; rows * 23];
         if kind != "nn" {
             let mut bad = q.clone();
-            bad[4 * 23 + 3] = f64::NAN;
-            bad[6 * 23] = f64::NAN;
+            // two failing rows in one group, the later one failing first in the group's order
+            // of work (kinematics) where the earlier one fails later (the factorisation)
+            bad[5 * 23 + 3] = f64::NAN;
+            bad[6 * 23] = f64::INFINITY;
             let e = policy
                 .acceleration_batch(&mut d, &bad, &qd, &p_one, &mut out)
                 .unwrap_err();
-            assert_eq!(e.row, 4, "{e}");
+            assert_eq!(e.row, 5, "{e}");
+            let mut single = policy.data();
+            let r5 = 5 * 23..6 * 23;
+            let want = policy
+                .acceleration(&mut single, &bad[r5.clone()], &qd[r5], &p_one)
+                .unwrap_err();
+            assert_eq!(e.error, want, "the single call's error");
         }
         assert!(policy
             .acceleration_batch(&mut d, &q, &qd, &p_one[..13], &mut out)

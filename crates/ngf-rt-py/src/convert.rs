@@ -52,6 +52,69 @@ pub fn eval_err(e: EvalError) -> PyErr {
     }
 }
 
+/// Errors of a batched call: the single-state error's exception, its message prefixed with
+/// the row.
+pub fn batch_err(e: fabric_core::BatchError) -> PyErr {
+    let msg = e.to_string();
+    match e.error {
+        EvalError::NonFinite { .. } | EvalError::NotPositiveDefinite(_) => {
+            PyFloatingPointError::new_err(msg)
+        }
+        _ => PyValueError::new_err(msg),
+    }
+}
+
+/// A contiguous float64 (rows, `cols`) matrix with finite entries, from any 2-D array-like
+/// of numbers (a contiguous float64 array is used without a copy); with `one_row_ok`, a 1-D
+/// array of `cols` is taken as one row for all. Returns the array and whether it was one row.
+pub fn matrix<'py>(
+    obj: &Bound<'py, PyAny>,
+    what: &str,
+    cols: usize,
+    one_row_ok: bool,
+) -> PyResult<(PyReadonlyArray1<'py, f64>, usize)> {
+    let np = obj.py().import("numpy")?;
+    let shape_err = |detail: String| {
+        let one = if one_row_ok {
+            format!(" (or a 1-D array of {cols}: one row for all)")
+        } else {
+            String::new()
+        };
+        PyValueError::new_err(format!(
+            "{what} must be a (rows, {cols}) array of floats{one} ({detail})"
+        ))
+    };
+    let arr = np
+        .call_method1("asarray", (obj,))
+        .map_err(|e| shape_err(e.to_string()))?;
+    let kind: String = arr.getattr("dtype")?.getattr("kind")?.extract()?;
+    if !matches!(kind.as_str(), "i" | "u" | "f") {
+        let dtype = arr.getattr("dtype")?.str()?.to_string();
+        return Err(shape_err(format!("got an array of dtype {dtype}")));
+    }
+    let shape: Vec<usize> = arr.getattr("shape")?.extract()?;
+    let rows = match shape.as_slice() {
+        [c] if one_row_ok && *c == cols => 1,
+        [r, c] if *c == cols => *r,
+        _ => return Err(shape_err(format!("got shape {shape:?}"))),
+    };
+    let flat = np
+        .call_method1("ascontiguousarray", (arr, "float64"))?
+        .call_method1("reshape", (-1,))?
+        .cast_into::<PyArray1<f64>>()?;
+    let ro = flat.readonly();
+    let s = ro.as_slice()?;
+    if let Some(i) = s.iter().position(|v| !v.is_finite()) {
+        return Err(PyValueError::new_err(format!(
+            "{what}[{}, {}] is not finite ({})",
+            i / cols.max(1),
+            i % cols.max(1),
+            s[i]
+        )));
+    }
+    Ok((ro, rows))
+}
+
 /// A contiguous float64 vector of length `n` with finite entries, from any array-like of
 /// numbers. A float64 numpy array that is already contiguous is used without a copy; anything
 /// else (lists, int arrays, strided views) is converted once. Strings, booleans, complex

@@ -7,10 +7,29 @@ use numpy::{PyArray1, PyArray2, PyArrayMethods};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 
-use crate::convert::{eval_err, model_arg, policy_err, vector};
+use crate::convert::{batch_err, eval_err, matrix, model_arg, policy_err, vector};
 
 /// `(q, qd)`, each (steps + 1, n).
 type Trajectory<'py> = (Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>);
+type Trajectory3<'py> = (
+    Bound<'py, numpy::PyArray3<f64>>,
+    Bound<'py, numpy::PyArray3<f64>>,
+);
+
+/// The rows of a batch's arguments agree (`p` may be one row for all).
+fn same_rows(rows: usize, rows_qd: usize, rows_p: usize) -> PyResult<()> {
+    if rows_qd != rows {
+        return Err(PyValueError::new_err(format!(
+            "q has {rows} rows but qd has {rows_qd}"
+        )));
+    }
+    if rows_p != rows && rows_p != 1 {
+        return Err(PyValueError::new_err(format!(
+            "p has {rows_p} rows; expected {rows} (one per state) or one for all"
+        )));
+    }
+    Ok(())
+}
 
 /// A trained policy loaded from its file, evaluated without torch.
 ///
@@ -185,6 +204,85 @@ impl Policy {
                 fc::rollout(&self.policy, &mut d, q0, qd0, p, rows - 1, dt, bq, bqd)
             })
             .map_err(eval_err)?;
+        }
+        Ok((qs, qds))
+    }
+
+    /// (B, n) accelerations for B states at once: `q`, `qd` (B, n); `p` (m,) for all or
+    /// (B, m). Equal to `acceleration` row by row (bit for bit); runs on `threads` worker
+    /// threads (0: one per core) with the GIL released. Errors name the first failing row.
+    #[pyo3(signature = (q, qd, p, threads=0))]
+    fn acceleration_batch<'py>(
+        &self,
+        py: Python<'py>,
+        q: &Bound<'py, PyAny>,
+        qd: &Bound<'py, PyAny>,
+        p: &Bound<'py, PyAny>,
+        threads: usize,
+    ) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        let (n, m) = (self.policy.dof(), self.policy.n_features());
+        let (q, rows) = matrix(q, "q", n, false)?;
+        let (qd, rows_qd) = matrix(qd, "qd", n, false)?;
+        let (p, rows_p) = matrix(p, "p", m, true)?;
+        same_rows(rows, rows_qd, rows_p)?;
+        let (q, qd, p) = (q.as_slice()?, qd.as_slice()?, p.as_slice()?);
+        let out = PyArray2::<f64>::zeros(py, [rows, n], false);
+        {
+            let mut w = out.readwrite();
+            let buf = w.as_slice_mut()?;
+            py.detach(|| {
+                let mut d = self.policy.batch_data(threads);
+                self.policy.acceleration_batch(&mut d, q, qd, p, buf)
+            })
+            .map_err(batch_err)?;
+        }
+        Ok(out)
+    }
+
+    /// Algorithm 2 from B initial states at once: `q0`, `qd0` (B, n); `p` (m,) for all or
+    /// (B, m). Returns (q, qd), each (B, steps + 1, n). Equal to `rollout` row by row (bit
+    /// for bit); `threads` and errors as `acceleration_batch`.
+    #[pyo3(signature = (q0, qd0, p, steps, dt=None, threads=0))]
+    #[allow(clippy::too_many_arguments)]
+    fn rollout_batch<'py>(
+        &self,
+        py: Python<'py>,
+        q0: &Bound<'py, PyAny>,
+        qd0: &Bound<'py, PyAny>,
+        p: &Bound<'py, PyAny>,
+        steps: i64,
+        dt: Option<f64>,
+        threads: usize,
+    ) -> PyResult<Trajectory3<'py>> {
+        let (n, m) = (self.policy.dof(), self.policy.n_features());
+        if steps < 0 {
+            return Err(PyValueError::new_err(format!(
+                "steps must be >= 0, got {steps}"
+            )));
+        }
+        let dt = dt.unwrap_or(self.policy.file.dt);
+        if !(dt.is_finite() && dt > 0.0) {
+            return Err(PyValueError::new_err(format!(
+                "dt must be a positive finite number, got {dt}"
+            )));
+        }
+        let (q0, rows) = matrix(q0, "q0", n, false)?;
+        let (qd0, rows_qd) = matrix(qd0, "qd0", n, false)?;
+        let (p, rows_p) = matrix(p, "p", m, true)?;
+        same_rows(rows, rows_qd, rows_p)?;
+        let (q0, qd0, p) = (q0.as_slice()?, qd0.as_slice()?, p.as_slice()?);
+        let steps = steps as usize;
+        let qs = numpy::PyArray3::<f64>::zeros(py, [rows, steps + 1, n], false);
+        let qds = numpy::PyArray3::<f64>::zeros(py, [rows, steps + 1, n], false);
+        {
+            let (mut wq, mut wqd) = (qs.readwrite(), qds.readwrite());
+            let (bq, bqd) = (wq.as_slice_mut()?, wqd.as_slice_mut()?);
+            py.detach(|| {
+                let mut d = self.policy.batch_data(threads);
+                self.policy
+                    .rollout_batch(&mut d, q0, qd0, p, steps, dt, bq, bqd)
+            })
+            .map_err(batch_err)?;
         }
         Ok((qs, qds))
     }

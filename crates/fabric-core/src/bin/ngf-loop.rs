@@ -1,11 +1,17 @@
 //! `ngf-loop POLICY [--urdf FILE] [--seconds 60] [--integration control_period|policy_dt]
-//! [--unthrottled]`: runs the controller at 1 kHz against the simulated plant and prints the
-//! compute-time and period-error percentiles and the missed deadlines.
+//! [--unthrottled | --plain] [--cpu N]`: runs the controller at 1 kHz against the simulated
+//! plant and prints the compute-time and period-error percentiles and the missed deadlines.
+//!
+//! By default the loop thread is pinned to the CPU it starts on (`--cpu N`: to N), runs under
+//! SCHED_FIFO with memory locked and its stack pre-faulted, each where the system permits it
+//! (the report says which were refused). `--plain`: the same deadlines without those measures
+//! (the comparison); `--unthrottled`: no sleeping at all.
 
 use fabric_core::controller::{ControllerConfig, Integration};
+use fabric_core::rt::{Pacing, RealtimeSetup};
 use fabric_core::{Controller, Model, Policy, SimulatedPlant};
 
-const USAGE: &str = "usage: ngf-loop POLICY [--urdf FILE] [--seconds S] [--integration control_period|policy_dt] [--unthrottled]";
+const USAGE: &str = "usage: ngf-loop POLICY [--urdf FILE] [--seconds S] [--integration control_period|policy_dt] [--unthrottled | --plain] [--cpu N]";
 
 fn main() {
     if let Err(e) = run() {
@@ -16,13 +22,13 @@ fn main() {
 
 fn run() -> Result<(), String> {
     let mut args = std::env::args().skip(1);
-    let (mut policy, mut urdf, mut seconds, mut integration, mut realtime) = (
+    let (mut policy, mut urdf, mut seconds, mut integration) = (
         None,
         concat!(env!("CARGO_MANIFEST_DIR"), "/../../urdf/kuka_allegro.urdf").to_string(),
         60.0,
         Integration::ControlPeriod,
-        true,
     );
+    let (mut mode, mut cpu) = ("realtime", None);
     while let Some(a) = args.next() {
         match a.as_str() {
             "--urdf" => urdf = args.next().ok_or("--urdf needs a file")?,
@@ -40,7 +46,15 @@ fn run() -> Result<(), String> {
                     _ => return Err("--integration is control_period or policy_dt".into()),
                 }
             }
-            "--unthrottled" => realtime = false,
+            "--unthrottled" => mode = "unthrottled",
+            "--plain" => mode = "plain",
+            "--cpu" => {
+                cpu = Some(
+                    args.next()
+                        .and_then(|s| s.parse::<usize>().ok())
+                        .ok_or("--cpu needs a CPU number")?,
+                )
+            }
             "-h" | "--help" => {
                 println!("{USAGE}");
                 return Ok(());
@@ -52,6 +66,17 @@ fn run() -> Result<(), String> {
         }
     }
     let policy_path = policy.ok_or("a policy file is required")?;
+    let pacing = match (mode, cpu) {
+        ("unthrottled", None) => Pacing::Unthrottled,
+        ("plain", None) => Pacing::Deadlines(RealtimeSetup::none()),
+        ("realtime", cpu) => Pacing::Deadlines(RealtimeSetup {
+            cpu: cpu.or(RealtimeSetup::full().cpu),
+            ..RealtimeSetup::full()
+        }),
+        _ => {
+            return Err("--cpu goes with the real-time setup, not --plain or --unthrottled".into())
+        }
+    };
     let model = Model::from_urdf_file(&urdf).map_err(|e| e.to_string())?;
     let policy = Policy::from_file(&policy_path, &model, Some(&model.urdf_sha256))
         .map_err(|e| e.to_string())?;
@@ -66,7 +91,7 @@ fn run() -> Result<(), String> {
     let mut ctl = Controller::new(policy, cfg).map_err(|e| e.to_string())?;
     let mut plant = SimulatedPlant::new(&model, &q0, 1e-3);
     println!("{policy_path}: {seconds} s at 1 kHz ({integration:?}), simulated plant");
-    let stats = fabric_core::rt::run_loop(&mut ctl, &mut plant, &p, ticks, realtime);
+    let stats = fabric_core::rt::run_loop_paced(&mut ctl, &mut plant, &p, ticks, pacing);
     print!("{}", stats.report());
     Ok(())
 }
