@@ -31,7 +31,10 @@ def main() -> None:
     ]
     robot = ngf_rt.Robot(ngf_rt.default_urdf())
     data = load_demos(args.data)
-    print("| policy | max accel. error / max |accel.| | rollout drift (rad) | test Delta f64 (mm) | f32 (mm) | change (mm) |")
+    print(
+        "| policy | max accel. error / max |accel.| | rollout drift (rad) "
+        "| test Delta f64 (mm) | f32 (mm) | change (mm) |"
+    )
     print("|---|---:|---:|---:|---:|---:|")
     for f in files:
         # the study's data set predates the bundled URDF's inertia balancing (issue 11): the
@@ -52,7 +55,8 @@ def main() -> None:
         e64 = evaluate(p64, data.test, dt=data.dt, robot=robot).delta * 1e3
         e32 = evaluate(p32, data.test, dt=data.dt, robot=robot).delta * 1e3
         name = f"{p64.kind} ({f.parent.name})"
-        print(f"| {name} | {worst / scale:.2e} | {drift:.2e} | {e64:.3f} | {e32:.3f} | {e32 - e64:+.2e} |")
+        cells = [f"{worst / scale:.2e}", f"{drift:.2e}", f"{e64:.3f}", f"{e32:.3f}"]
+        print(f"| {name} | " + " | ".join(cells) + f" | {e32 - e64:+.2e} |")
 
 
 if __name__ == "__main__":
