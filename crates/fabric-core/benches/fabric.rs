@@ -59,6 +59,38 @@ fn bench(c: &mut Criterion) {
         d.info.rows,
         t.len()
     );
+    // the reverse mode (EEF-GF's training): one backward after the step, per call
+    let mut g = fabric.grad_scratch();
+    let nh = fabric.hand_indices().len();
+    let w: Vec<f64> = (0..n).map(|i| ((i * 7 % 11) as f64 - 5.0) / 5.0).collect();
+    let (mut qb, mut qdb, mut pb, mut hb) =
+        (vec![0.0; n], vec![0.0; n], vec![0.0; 7], vec![0.0; nh]);
+    let mut tb = Vec::with_capacity(20_000);
+    for _ in 0..20_000 {
+        let t0 = std::time::Instant::now();
+        fabric
+            .acceleration_backward(
+                &d,
+                &mut g,
+                black_box(&q),
+                black_box(&qd),
+                black_box(&target),
+                black_box(&w),
+                &mut qb,
+                &mut qdb,
+                &mut pb,
+                &mut hb,
+            )
+            .unwrap();
+        tb.push(t0.elapsed().as_nanos() as f64 / 1e3);
+    }
+    tb.sort_by(f64::total_cmp);
+    println!(
+        "fabric_backward per call: median {:.2} us, p99 {:.2} us ({} calls)",
+        tb[tb.len() / 2],
+        tb[tb.len() * 99 / 100],
+        tb.len()
+    );
     c.bench_function("fabric_step", |b| {
         b.iter(|| {
             fabric

@@ -75,10 +75,10 @@ pub struct Primitive {
 /// A primitive in the root frame after an evaluation's kinematics.
 #[derive(Debug, Clone, Copy, Default)]
 pub(crate) struct WorldPrim {
-    a: Vector3<f64>,
-    b: Vector3<f64>,
-    centre: Vector3<f64>,
-    bound: f64,
+    pub(crate) a: Vector3<f64>,
+    pub(crate) b: Vector3<f64>,
+    pub(crate) centre: Vector3<f64>,
+    pub(crate) bound: f64,
 }
 
 /// The primitives, the pairs checked, and the Jacobian columns their rows touch.
@@ -272,8 +272,14 @@ impl CollisionSet {
         (set, meshes)
     }
 
-    fn cols_of(&self, prim: usize) -> &[usize] {
+    pub(crate) fn cols_of(&self, prim: usize) -> &[usize] {
         let (o, l) = self.prim_cols[prim];
+        &self.cols[o..o + l]
+    }
+
+    /// The Jacobian columns of pair `k` (the union of both primitives' supports).
+    pub(crate) fn pair_cols_of(&self, k: usize) -> &[usize] {
+        let (o, l) = self.pair_cols[k];
         &self.cols[o..o + l]
     }
 
