@@ -16,6 +16,8 @@ pub mod controller;
 pub mod data;
 pub(crate) mod dense;
 pub mod drive;
+pub mod eef_gf;
+pub mod eef_training;
 pub mod error;
 pub mod fabric;
 pub mod jacobian;

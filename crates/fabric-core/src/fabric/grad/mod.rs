@@ -362,6 +362,39 @@ impl Fabric {
         palm_bar: &mut [f64],
         hand_bar: &mut [f64],
     ) -> Result<(), EvalError> {
+        self.backward_links(
+            d,
+            g,
+            q,
+            qd,
+            palm_target,
+            qdd_bar,
+            q_bar,
+            qd_bar,
+            palm_bar,
+            hand_bar,
+        )?;
+        self.backward_sweep(d, g, q, qd, q_bar, qd_bar);
+        Ok(())
+    }
+
+    /// [`Fabric::acceleration_backward`] up to the links: the link quantities' adjoints are
+    /// left in `g.kb` (a caller may add its own, for quantities at the same `q`, before
+    /// [`Fabric::backward_sweep`] pulls them back to `q` and `qd`).
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn backward_links(
+        &self,
+        d: &FabricData,
+        g: &mut FabricGrad,
+        q: &[f64],
+        qd: &[f64],
+        palm_target: &[f64],
+        qdd_bar: &[f64],
+        q_bar: &mut [f64],
+        qd_bar: &mut [f64],
+        palm_bar: &mut [f64],
+        hand_bar: &mut [f64],
+    ) -> Result<(), EvalError> {
         let n = self.dof();
         check_len("q", q, n)?;
         check_len("qd", qd, n)?;
@@ -445,11 +478,23 @@ impl Fabric {
         terms::fingers(self, w, q, qd, &pull, q_bar, qd_bar, hand_bar);
         terms::table(self, w, &pull, &mut sc, kb);
         pairs::pairs(self, w, &pull, &mut sc, kb);
-        // 5. kinematics
-        kin::sweep_backward(&self.model, kin, q, qd, kb, q_bar, qd_bar);
         if self.cfg.orientation.attractor.enabled {
             quaternion_backward(&palm_target[3..7], target_rot_bar, &mut palm_bar[3..7]);
         }
         Ok(())
+    }
+
+    /// Step 5, the kinematics: adds to `q_bar`, `qd_bar` the pull-back of the link adjoints
+    /// in `g.kb` through the sweep of `d` (at `(q, qd)`).
+    pub(crate) fn backward_sweep(
+        &self,
+        d: &FabricData,
+        g: &mut FabricGrad,
+        q: &[f64],
+        qd: &[f64],
+        q_bar: &mut [f64],
+        qd_bar: &mut [f64],
+    ) {
+        kin::sweep_backward(&self.model, &d.work.kin, q, qd, &mut g.kb, q_bar, qd_bar);
     }
 }
