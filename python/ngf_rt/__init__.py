@@ -1,7 +1,8 @@
 """ngf_rt: neural geometric fabrics, trained in torch and run in Rust.
 
 The runtime (this package's top level) never imports torch: `Robot` gives URDF kinematics and
-gravity torques, `Policy` runs a policy file (Algorithms 1 and 2), `Fabric` is the
+gravity torques, `Policy` runs a policy file (Algorithms 1 and 2; an `eef_gf` file loads as
+an `EefGfPolicy`: a network over the fabric), `Fabric` is the
 hand-designed geometric fabric (palm pose and hand targets, limits, collisions), `Controller`
 tracks either at 1 kHz (PD + gravity, safety layer), and `loss_and_gradient` /
 `TrainingBatch` give the training loss and its exact gradient (the training engine), all
@@ -16,6 +17,7 @@ from pathlib import Path
 from ngf_rt._core import (
     Command,
     Controller,
+    EefGfPolicy,
     Fabric,
     Policy,
     PolicyFileError,
@@ -30,6 +32,7 @@ __all__ = [
     "KUKA_ALLEGRO_FRAMES",
     "Command",
     "Controller",
+    "EefGfPolicy",
     "Fabric",
     "Policy",
     "PolicyFileError",

@@ -26,6 +26,7 @@
 //! Outputs depend only on the inputs (no clocks inside), so runs are bitwise reproducible.
 
 use crate::data::Data;
+use crate::eef_gf::{EefGf, EefGfData};
 use crate::error::{ConfigError, EvalError};
 use crate::fabric::{Fabric, FabricData};
 use crate::model::Model;
@@ -313,6 +314,9 @@ pub struct Controller {
     pdata: Option<PolicyData>,
     /// The hand-designed fabric, when it is what the controller steps ([`Controller::with_fabric`]).
     fabric: Option<(Fabric, FabricData)>,
+    /// EEF-GF, when it is what the controller steps ([`Controller::with_eef_gf`]), and its
+    /// state at the start of the current segment (a re-plan steps from there again).
+    eef: Option<Box<EefRun>>,
     model: Model,
     /// The policy's dt (s); 0 without a policy.
     policy_dt: f64,
@@ -334,6 +338,15 @@ pub struct Controller {
     braking: Vec<bool>,
     fault: u8,
     cmd: Command,
+}
+
+/// An EEF-GF policy in a controller: the policy, its data, and its state (previous `q`,
+/// summed targets) before the current segment's step.
+struct EefRun {
+    policy: EefGf,
+    data: EefGfData,
+    saved_prev: Vec<f64>,
+    saved_carry: Vec<f64>,
 }
 
 impl Controller {
@@ -376,6 +389,51 @@ impl Controller {
         Ok(c)
     }
 
+    /// A controller that steps an EEF-GF policy ([`crate::eef_gf`]) at its training dt:
+    /// `cfg.integration` must be [`Integration::PolicyDt`] (the network's offsets are per
+    /// policy step; stepping it every control period would sum them that much faster). New
+    /// features re-plan the current segment from the policy's state at its start.
+    pub fn with_eef_gf(policy: EefGf, cfg: ControllerConfig) -> Result<Self, ConfigError> {
+        let dt = policy.file.dt;
+        if cfg.integration != Integration::PolicyDt {
+            return Err(ConfigError::new(
+                "integration",
+                None,
+                "an eef_gf policy steps at its training dt: use integration at the policy's dt \
+                 (Python: integration=\"policy_dt\")"
+                    .into(),
+            ));
+        }
+        if dt < cfg.period {
+            return Err(ConfigError::new(
+                "integration",
+                None,
+                format!(
+                    "integration at the policy's dt ({dt} s) needs dt >= the control period ({} s)",
+                    cfg.period
+                ),
+            ));
+        }
+        let mut c = Self::build(None, policy.model().clone(), cfg)?;
+        c.p = vec![0.0; policy.n_features()];
+        c.policy_dt = dt;
+        let data = policy.data();
+        let n = policy.dof();
+        let nc = policy.n_targets();
+        c.eef = Some(Box::new(EefRun {
+            policy,
+            data,
+            saved_prev: vec![0.0; n],
+            saved_carry: vec![0.0; nc],
+        }));
+        Ok(c)
+    }
+
+    /// The EEF-GF policy (`Some` for a [`Controller::with_eef_gf`] controller).
+    pub fn eef_gf(&self) -> Option<&EefGf> {
+        self.eef.as_ref().map(|e| &e.policy)
+    }
+
     /// A controller without a policy, for [`Controller::track`] only (replaying recorded
     /// trajectories through the same safety layer and PD); [`Controller::step`] on it latches
     /// a policy fault. Its feature vector is empty.
@@ -394,6 +452,7 @@ impl Controller {
         Ok(Controller {
             pdata: policy.as_ref().map(Policy::data),
             fabric: None,
+            eef: None,
             kin: Data::new(&model),
             p: vec![0.0; policy.as_ref().map_or(0, Policy::n_features)],
             policy_dt: policy.as_ref().map_or(0.0, |p| p.file.dt),
@@ -471,21 +530,38 @@ impl Controller {
         self.hold_q.copy_from_slice(&self.q_d);
         self.fault = 0;
         self.seg_time = 0.0;
+        if let Some(e) = &mut self.eef {
+            e.policy.reset(&mut e.data, &self.q_d, &self.qd_d)?;
+        }
         if self.cfg.integration == Integration::PolicyDt {
             self.seg_q[0].copy_from_slice(&self.q_d);
             self.seg_qd[0].copy_from_slice(&self.qd_d);
-            self.policy_segment();
+            self.policy_segment(false);
         }
         Ok(())
     }
 
     /// One policy step of `dt` from `(q, qd)`; on success the acceleration is in `pdata.qdd`.
-    fn policy_accel(&mut self, at: EvalPoint) -> Result<(), u8> {
+    /// `replan`: the step of the current segment again (EEF-GF restores its state first).
+    fn policy_accel(&mut self, at: EvalPoint, replan: bool) -> Result<(), u8> {
         let (q, qd) = match at {
             EvalPoint::Desired => (&self.q_d, &self.qd_d),
             EvalPoint::SegmentStart => (&self.seg_q[0], &self.seg_qd[0]),
         };
-        let qdd = if let Some((fabric, fdata)) = &mut self.fabric {
+        let qdd = if let Some(e) = &mut self.eef {
+            let d = &mut e.data;
+            if replan {
+                d.prev_q.copy_from_slice(&e.saved_prev);
+                d.carry.copy_from_slice(&e.saved_carry);
+            } else {
+                e.saved_prev.copy_from_slice(&d.prev_q);
+                e.saved_carry.copy_from_slice(&d.carry);
+            }
+            e.policy
+                .step(d, q, qd, &self.p)
+                .map_err(|_| fault::POLICY)?;
+            &d.qdd
+        } else if let Some((fabric, fdata)) = &mut self.fabric {
             fabric
                 .acceleration_features(fdata, q, qd, &self.p)
                 .map_err(|_| fault::POLICY)?;
@@ -506,9 +582,10 @@ impl Controller {
         Ok(())
     }
 
-    /// PolicyDt mode: computes the end of the current segment from its start.
-    fn policy_segment(&mut self) {
-        match self.policy_accel(EvalPoint::SegmentStart) {
+    /// PolicyDt mode: computes the end of the current segment from its start (`replan`: again,
+    /// for new features).
+    fn policy_segment(&mut self, replan: bool) {
+        match self.policy_accel(EvalPoint::SegmentStart, replan) {
             Ok(()) => {
                 let dt = self.policy_dt;
                 for i in 0..self.q_d.len() {
@@ -524,7 +601,7 @@ impl Controller {
     fn advance(&mut self, p_changed: bool) {
         let n = self.q_d.len();
         match self.cfg.integration {
-            Integration::ControlPeriod => match self.policy_accel(EvalPoint::Desired) {
+            Integration::ControlPeriod => match self.policy_accel(EvalPoint::Desired, false) {
                 Ok(()) => {
                     let t = self.cfg.period;
                     for i in 0..n {
@@ -537,7 +614,7 @@ impl Controller {
             },
             Integration::PolicyDt => {
                 if p_changed {
-                    self.policy_segment(); // new features: re-plan the current segment now
+                    self.policy_segment(true); // new features: re-plan the current segment now
                 }
                 let dt = self.policy_dt;
                 self.seg_time += self.cfg.period;
@@ -547,7 +624,7 @@ impl Controller {
                     a.copy_from_slice(b);
                     let [a, b] = &mut self.seg_qd;
                     a.copy_from_slice(b);
-                    self.policy_segment();
+                    self.policy_segment(false);
                 }
                 if self.fault == 0 {
                     let s = self.seg_time / dt;

@@ -349,6 +349,16 @@ pub fn read_eef_gf(
     })
 }
 
+/// The bytes of a policy file (the error as [`crate::Policy::from_file`]'s).
+pub fn read_file(path: impl AsRef<std::path::Path>) -> Result<Vec<u8>, PolicyError> {
+    let path = path.as_ref();
+    std::fs::read(path).map_err(|e| PolicyError::Io {
+        path: path.display().to_string(),
+        message: e.to_string(),
+        not_found: e.kind() == std::io::ErrorKind::NotFound,
+    })
+}
+
 /// A loaded EEF-GF policy bound to a robot: the network and the fabric.
 #[derive(Debug, Clone)]
 pub struct EefGf {
@@ -392,13 +402,7 @@ impl EefGf {
         model: &Model,
         urdf_sha256: Option<&str>,
     ) -> Result<Self, PolicyError> {
-        let path = path.as_ref();
-        let bytes = std::fs::read(path).map_err(|e| PolicyError::Io {
-            path: path.display().to_string(),
-            message: e.to_string(),
-            not_found: e.kind() == std::io::ErrorKind::NotFound,
-        })?;
-        Self::from_bytes(&bytes, model, urdf_sha256)
+        Self::from_bytes(&read_file(path)?, model, urdf_sha256)
     }
 
     fn bind(file: EefGfFile, fabric: Fabric) -> Self {

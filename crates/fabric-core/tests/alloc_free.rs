@@ -270,8 +270,12 @@ fn runtime_source_has_no_locks() {
     assert!(files.len() > 10);
     for path in files {
         // The offline training engine is no tick: its workers take demonstrations from a
-        // shared counter and each locks its own result slot once per demonstration.
-        if path.file_name().is_some_and(|f| f == "training.rs") {
+        // shared counter and each locks its own result slot once per demonstration (EEF-GF's
+        // engine, eef_training.rs, likewise).
+        if path
+            .file_name()
+            .is_some_and(|f| f == "training.rs" || f == "eef_training.rs")
+        {
             continue;
         }
         let text = std::fs::read_to_string(&path).unwrap();

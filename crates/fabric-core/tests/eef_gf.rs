@@ -519,3 +519,38 @@ fn training_steps_lower_the_loss() {
     assert!(loss < first, "{loss} vs {first}");
     eprintln!("loss {first:.6} -> {loss:.6}");
 }
+
+#[test]
+fn the_controller_steps_it_at_its_dt() {
+    use fabric_core::controller::{ControllerConfig, Integration};
+    use fabric_core::Controller;
+    let model = common::kuka_allegro();
+    let pol = policy(&model, &[16, 8], 14);
+    let mut cfg = ControllerConfig::defaults(&model);
+    let e = Controller::with_eef_gf(pol.clone(), cfg.clone())
+        .err()
+        .unwrap();
+    assert!(e.message.contains("training dt"), "{}", e.message);
+    cfg.integration = Integration::PolicyDt;
+    let q0 = FabricConfig::kuka_allegro().default_config;
+    let qd0 = [0.0; 23];
+    let p: Vec<f64> = (0..NP).map(|i| 0.1 * i as f64 - 0.5).collect();
+    let other: Vec<f64> = p.iter().map(|v| v + 0.3).collect();
+    let mut a = Controller::with_eef_gf(pol.clone(), cfg.clone()).unwrap();
+    let mut b = Controller::with_eef_gf(pol, cfg).unwrap();
+    a.reset(&q0, &qd0, &p).unwrap();
+    b.reset(&q0, &qd0, &p).unwrap();
+    // a re-plans the current segment twice (other features, then the first again): it steps
+    // from the policy's state at the segment's start, so it ends where b does
+    for tick in 0..200 {
+        let pa = match tick {
+            40 => Some(other.as_slice()),
+            41 => Some(p.as_slice()),
+            _ => None,
+        };
+        let ca = a.step(&q0, &qd0, pa).clone();
+        let cb = b.step(&q0, &qd0, None).clone();
+        assert_eq!(ca.fault, 0);
+        assert_eq!(ca.q, cb.q, "tick {tick}");
+    }
+}

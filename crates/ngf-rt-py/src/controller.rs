@@ -13,6 +13,7 @@ use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
 use crate::convert::{eval_err, vector};
+use crate::eef_gf::EefGfPolicy;
 use crate::fabric::Fabric;
 use crate::policy::Policy;
 use crate::robot::Robot;
@@ -65,8 +66,10 @@ fn names(bits: u8, table: &[(u8, &'static str)]) -> Vec<&'static str> {
 /// compensation, behind an always-on safety layer (see `docs/controller.md`).
 ///
 /// `Controller(policy, robot=None, period=1e-3, kp=None, kd=None, position_margin=0.02,
-/// max_acceleration=1000.0, integration="control_period")`; `integration="policy_dt"` steps the
-/// policy at its training dt and interpolates. Defaults are documented in `docs/controller.md`.
+/// max_acceleration=1000.0, integration=None)`; `integration="policy_dt"` steps the
+/// policy at its training dt and interpolates, "control_period" every tick (the default, but
+/// for an `ngf_rt.EefGfPolicy`, which steps at its dt only). Defaults are documented in
+/// `docs/controller.md`.
 /// `Controller(None, robot)` is a tracking-only controller: `track` replays a given desired
 /// state through the same safety layer and PD; `step` on it faults ("policy").
 /// `Controller(fabric)` steps an `ngf_rt.Fabric` instead: its features `p` are
@@ -82,7 +85,7 @@ pub struct Controller {
 #[pymethods]
 impl Controller {
     #[new]
-    #[pyo3(signature = (policy, robot=None, *, period=None, kp=None, kd=None, position_margin=None, max_acceleration=None, integration="control_period"))]
+    #[pyo3(signature = (policy, robot=None, *, period=None, kp=None, kd=None, position_margin=None, max_acceleration=None, integration=None))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         policy: Option<&Bound<'_, PyAny>>,
@@ -92,19 +95,36 @@ impl Controller {
         kd: Option<&Bound<'_, PyAny>>,
         position_margin: Option<f64>,
         max_acceleration: Option<f64>,
-        integration: &str,
+        integration: Option<&str>,
     ) -> PyResult<Self> {
         // a Policy, or the hand-designed Fabric (its features: the palm and hand targets)
         let fabric = match policy.map(|p| p.cast::<Fabric>()) {
             Some(Ok(f)) => Some(f.get().fabric.clone()),
             _ => None,
         };
+        // an EEF-GF policy (format version 2): stepped at its training dt
+        let eef = match policy.map(|p| p.cast::<EefGfPolicy>()) {
+            Some(Ok(e)) => Some(e.get().policy.clone()),
+            _ => None,
+        };
+        let integration = integration.unwrap_or(if eef.is_some() {
+            "policy_dt"
+        } else {
+            "control_period"
+        });
+        if let (Some(e), Some(r)) = (&eef, robot) {
+            if r.get().model.urdf_sha256 != e.model().urdf_sha256 {
+                return Err(PyValueError::new_err(
+                    "robot is not the robot the policy was loaded for (different URDF); load the policy with urdf=robot",
+                ));
+            }
+        }
         let policy = match policy {
-            Some(p) if fabric.is_none() => Some(
+            Some(p) if fabric.is_none() && eef.is_none() => Some(
                 p.cast::<Policy>()
                     .map_err(|_| {
                         pyo3::exceptions::PyTypeError::new_err(
-                            "policy must be an ngf_rt.Policy, an ngf_rt.Fabric or None",
+                            "policy must be an ngf_rt.Policy, an ngf_rt.EefGfPolicy, an ngf_rt.Fabric or None",
                         )
                     })?
                     .get()
@@ -122,6 +142,7 @@ impl Controller {
         }
         let model = match (&policy, robot) {
             _ if fabric.is_some() => fabric.as_ref().expect("checked").model().clone(),
+            _ if eef.is_some() => eef.as_ref().expect("checked").model().clone(),
             (Some(p), Some(r)) if r.get().model.urdf_sha256 != p.model().urdf_sha256 => {
                 return Err(PyValueError::new_err(
                     "robot is not the robot the policy was loaded for (different URDF); load the policy with urdf=robot",
@@ -152,6 +173,7 @@ impl Controller {
         cfg.max_acceleration = max_acceleration.unwrap_or(DEFAULT_MAX_ACCELERATION);
         set_gains_and_integration(&mut cfg, n, kp, kd, integration)?;
         let inner = match (policy, fabric) {
+            _ if eef.is_some() => fc::Controller::with_eef_gf(eef.expect("checked"), cfg),
             (_, Some(f)) => fc::Controller::with_fabric(f, cfg),
             (Some(p), None) => fc::Controller::new(p, cfg),
             (None, None) => fc::Controller::tracking(model, cfg),

@@ -3,6 +3,7 @@
 
 mod controller;
 mod convert;
+mod eef_gf;
 mod fabric;
 mod policy;
 mod robot;
@@ -15,6 +16,7 @@ use pyo3::prelude::*;
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<robot::Robot>()?;
     m.add_class::<policy::Policy>()?;
+    m.add_class::<eef_gf::EefGfPolicy>()?;
     m.add_class::<controller::Controller>()?;
     m.add_class::<controller::Command>()?;
     m.add_class::<fabric::Fabric>()?;

@@ -51,7 +51,8 @@ impl Policy {
     /// `precision`: "float64" (the spec's) or "float32": the networks run on float32 copies
     /// of their weights (the file stays float64, and so do the kinematics and the solves).
     /// Raises FileNotFoundError / OSError, or `ngf_rt.PolicyFileError` (a ValueError) naming
-    /// what is wrong with the file.
+    /// what is wrong with the file. An `eef_gf` file (format version 2) gives an
+    /// `ngf_rt.EefGfPolicy`.
     #[staticmethod]
     #[pyo3(signature = (path, urdf=None, check_urdf=true, precision="float64"))]
     fn load(
@@ -60,7 +61,7 @@ impl Policy {
         urdf: Option<&Bound<'_, PyAny>>,
         check_urdf: bool,
         precision: &str,
-    ) -> PyResult<Self> {
+    ) -> PyResult<Py<PyAny>> {
         let precision = match precision {
             "float64" => fc::Precision::F64,
             "float32" => fc::Precision::F32,
@@ -72,11 +73,23 @@ impl Policy {
         };
         let model = model_arg(py, urdf)?;
         let sha = check_urdf.then(|| model.urdf_sha256.clone());
-        let policy = fc::Policy::from_file(&path, &model, sha.as_deref())
+        let bytes = fc::eef_gf::read_file(&path).map_err(policy_err)?;
+        if fc::eef_gf::is_eef_gf(&bytes) {
+            // format version 2: the EEF-GF policy (a network over the hand-designed fabric)
+            if precision != fc::Precision::F64 {
+                return Err(PyValueError::new_err(
+                    "an eef_gf policy runs in float64 only",
+                ));
+            }
+            let policy = fc::eef_gf::EefGf::from_bytes(&bytes, &model, sha.as_deref())
+                .map_err(policy_err)?;
+            return Ok(Py::new(py, crate::eef_gf::EefGfPolicy::new(policy))?.into_any());
+        }
+        let policy = fc::Policy::from_bytes(&bytes, &model, sha.as_deref())
             .map_err(policy_err)?
             .with_precision(precision);
         let data = Mutex::new(policy.data());
-        Ok(Policy { policy, data })
+        Ok(Py::new(py, Policy { policy, data })?.into_any())
     }
 
     /// "ngf", "rmp" or "nn".

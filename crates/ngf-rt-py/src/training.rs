@@ -2,7 +2,9 @@
 
 use std::sync::Mutex;
 
-use fabric_core::{self as fc, InitialVelocity};
+use fabric_core::eef_gf::{is_eef_gf, read_file, EefGf};
+use fabric_core::eef_training::EefGfBatch;
+use fabric_core::{self as fc, InitialVelocity, LossValue, TrainError};
 use numpy::{PyArray1, PyArrayMethods, PyReadonlyArray2, PyUntypedArrayMethods};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
@@ -17,7 +19,7 @@ use crate::convert::{model_arg, policy_err, train_err};
 /// Deterministic for any `threads`; the GIL is released while computing.
 #[pyclass(module = "ngf_rt", frozen)]
 pub struct TrainingBatch {
-    batch: Mutex<fc::TrainingBatch>,
+    batch: Mutex<Engine>,
     names: Vec<(String, Vec<usize>)>,
     threads: usize,
 }
@@ -46,14 +48,23 @@ impl TrainingBatch {
     ) -> PyResult<Self> {
         let model = model_arg(py, urdf)?;
         let sha = check_urdf.then(|| model.urdf_sha256.clone());
-        let policy =
-            fc::Policy::from_file(&policy_path, &model, sha.as_deref()).map_err(policy_err)?;
+        let bytes = read_file(&policy_path).map_err(policy_err)?;
+        let policy = if is_eef_gf(&bytes) {
+            Loaded::Eef(EefGf::from_bytes(&bytes, &model, sha.as_deref()).map_err(policy_err)?)
+        } else {
+            Loaded::Policy(
+                fc::Policy::from_bytes(&bytes, &model, sha.as_deref()).map_err(policy_err)?,
+            )
+        };
         let init = InitialVelocity::from_name(initial_velocity).ok_or_else(|| {
             PyValueError::new_err(format!(
                 "initial_velocity must be 'difference' or 'zero', got {initial_velocity:?}"
             ))
         })?;
-        let n = policy.dof();
+        let (n, np) = match &policy {
+            Loaded::Policy(p) => (p.dof(), p.n_features()),
+            Loaded::Eef(p) => (p.dof(), p.n_features()),
+        };
         for (i, d) in demos_q.iter().enumerate() {
             if d.shape()[1] != n {
                 return Err(PyValueError::new_err(format!(
@@ -68,7 +79,6 @@ impl TrainingBatch {
             .map(|d| d.as_slice())
             .collect::<Result<_, _>>()
             .map_err(|_| PyValueError::new_err("demos_q arrays must be C-contiguous"))?;
-        let np = policy.n_features();
         if features.shape() != [qs.len(), np] {
             return Err(PyValueError::new_err(format!(
                 "features has shape ({}, {}), expected ({}, {np}): one row of the policy's \
@@ -98,7 +108,15 @@ impl TrainingBatch {
             None => std::thread::available_parallelism().map_or(1, |v| v.get()),
         };
         let batch = py
-            .detach(|| fc::TrainingBatch::new(policy, &qs, &ps, lam, init, &frame_refs, threads))
+            .detach(|| match policy {
+                Loaded::Policy(p) => {
+                    fc::TrainingBatch::new(p, &qs, &ps, lam, init, &frame_refs, threads)
+                        .map(Engine::Policy)
+                }
+                Loaded::Eef(p) => {
+                    EefGfBatch::new(p, &qs, &ps, lam, init, &frame_refs, threads).map(Engine::Eef)
+                }
+            })
             .map_err(train_err)?;
         let names = batch.parameter_names();
         Ok(TrainingBatch {
@@ -175,11 +193,39 @@ impl TrainingBatch {
         Ok((value.loss, value.delta, grad))
     }
 
+    /// eef_gf only: the engine's forward rollouts at `params`, one (T_i + 1, n) array per
+    /// demonstration in input order (what the loss is computed on).
+    fn rollouts<'py>(
+        &self,
+        py: Python<'py>,
+        params: &Bound<'py, PyAny>,
+    ) -> PyResult<Vec<Bound<'py, numpy::PyArray2<f64>>>> {
+        let len = self.lock().parameter_count();
+        let params = crate::convert::vector(params, "params", len)?;
+        let params = params.as_slice()?;
+        let out = py
+            .detach(|| match &mut *self.lock() {
+                Engine::Eef(b) => b.rollouts(params).map(|r| (r, b.policy().dof())),
+                Engine::Policy(_) => Err(TrainError::Input(
+                    "rollouts: only the eef_gf engine keeps them (use Policy.rollout)".into(),
+                )),
+            })
+            .map_err(train_err)?;
+        let (rolls, n) = out;
+        rolls
+            .into_iter()
+            .map(|r| {
+                let rows = r.len() / n;
+                numpy::PyArray1::from_vec(py, r).reshape([rows, n])
+            })
+            .collect()
+    }
+
     fn __repr__(&self) -> String {
         let b = self.lock();
         format!(
             "TrainingBatch(kind={:?}, demos={}, total_steps={}, parameters={}, threads={})",
-            b.policy().kind().as_str(),
+            b.kind(),
             b.len(),
             b.total_steps(),
             b.parameter_count(),
@@ -189,7 +235,73 @@ impl TrainingBatch {
 }
 
 impl TrainingBatch {
-    fn lock(&self) -> std::sync::MutexGuard<'_, fc::TrainingBatch> {
+    fn lock(&self) -> std::sync::MutexGuard<'_, Engine> {
         self.batch.lock().unwrap_or_else(|e| e.into_inner())
+    }
+}
+
+/// A policy file of either reader.
+#[allow(clippy::large_enum_variant)] // made once per batch
+enum Loaded {
+    Policy(fc::Policy),
+    Eef(EefGf),
+}
+
+/// The engine of the file's kind: ngf / rmp / nn ([`fc::TrainingBatch`]) or eef_gf
+/// ([`EefGfBatch`]); the same interface.
+#[allow(clippy::large_enum_variant)] // made once per batch
+enum Engine {
+    Policy(fc::TrainingBatch),
+    Eef(EefGfBatch),
+}
+
+impl Engine {
+    fn kind(&self) -> &'static str {
+        match self {
+            Engine::Policy(b) => b.policy().kind().as_str(),
+            Engine::Eef(_) => fabric_core::eef_gf::KIND,
+        }
+    }
+
+    fn parameter_names(&self) -> Vec<(String, Vec<usize>)> {
+        match self {
+            Engine::Policy(b) => b.parameter_names(),
+            Engine::Eef(b) => b.parameter_names(),
+        }
+    }
+
+    fn parameter_count(&self) -> usize {
+        match self {
+            Engine::Policy(b) => b.parameter_count(),
+            Engine::Eef(b) => b.parameter_count(),
+        }
+    }
+
+    fn total_steps(&self) -> usize {
+        match self {
+            Engine::Policy(b) => b.total_steps(),
+            Engine::Eef(b) => b.total_steps(),
+        }
+    }
+
+    fn len(&self) -> usize {
+        match self {
+            Engine::Policy(b) => b.len(),
+            Engine::Eef(b) => b.len(),
+        }
+    }
+
+    fn parameters(&self, out: &mut [f64]) {
+        match self {
+            Engine::Policy(b) => b.parameters(out),
+            Engine::Eef(b) => b.parameters(out),
+        }
+    }
+
+    fn evaluate(&mut self, params: &[f64], grad: &mut [f64]) -> Result<LossValue, TrainError> {
+        match self {
+            Engine::Policy(b) => b.evaluate(params, grad),
+            Engine::Eef(b) => b.evaluate(params, grad),
+        }
     }
 }

@@ -275,7 +275,7 @@ def run_episode(
     features: npt.ArrayLike,
     q0: npt.ArrayLike,
     seconds: float,
-    policy: ngf_rt.Policy | None = None,
+    policy: ngf_rt.Policy | ngf_rt.EefGfPolicy | None = None,
     reference: tuple[np.ndarray, float] | None = None,
     integration: str = "control_period",
     period: float = 1e-3,
@@ -304,6 +304,8 @@ def run_episode(
     p = np.asarray(features, dtype=np.float64)
     q0 = np.asarray(q0, dtype=np.float64)
     robot = scene.robot
+    if isinstance(policy, ngf_rt.EefGfPolicy) and integration == "control_period":
+        integration = "policy_dt"  # EEF-GF's offsets are per policy step: it steps at its dt
     # a replay needs no policy: a tracking-only controller, the same safety layer and PD
     ctrl = ngf_rt.Controller(policy, robot, period=period, kp=kp, kd=kd, integration=integration)
     if reset_object is not None:

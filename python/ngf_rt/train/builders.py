@@ -179,6 +179,23 @@ def _build_ndp(
     return policy
 
 
+def _build_eef_gf(
+    config: TrainConfig, robot: ngf_rt.Robot, demos: Sequence[Any], dt: float, n_p: int
+) -> nn.Module:
+    from ngf_rt.train.eef_gf import EEFGFPolicy
+
+    fabric = ngf_rt.Fabric(robot, config.fabric)
+    policy = EEFGFPolicy(
+        robot,
+        n_p,
+        fabric_config=fabric.config(),
+        hidden=tuple(config.hidden),
+        seed=config.seed,
+    )
+    policy.fit(robot, demos)
+    return policy
+
+
 POLICY_BUILDERS: dict[
     str, Callable[[TrainConfig, ngf_rt.Robot, Sequence[Any], float, int], nn.Module]
 ] = {
@@ -187,4 +204,5 @@ POLICY_BUILDERS: dict[
     "nn": _build_nn,
     "lstm": _build_lstm,
     "ndp": _build_ndp,
+    "eef_gf": _build_eef_gf,
 }

@@ -38,6 +38,9 @@ __all__ = [
 ]
 
 POLICY_KINDS = KINDS
+#: `ngf study`'s default: every kind but eef_gf, which is asked for by name (`--policies ...
+#: eef_gf`): a study resumed with its old command line gets no new, long runs.
+STUDY_DEFAULT_KINDS = tuple(k for k in KINDS if k != "eef_gf")
 
 
 def _load(data: Path, task: str | None, robot_profile: str | None) -> tuple[Any, Any, Any]:
@@ -167,7 +170,7 @@ def train_command(
 ) -> None:
     """Train a policy on demonstrations by multi-step prediction (full BPTT).
 
-    Writes OUT/policy.safetensors (ngf, rmp, nn: runs in `ngf_rt.Policy`) or OUT/policy.pt
+    Writes OUT/policy.safetensors (ngf, rmp, nn, eef_gf: runs in `ngf_rt.Policy`) or OUT/policy.pt
     (lstm, ndp: torch only), OUT/train.log, OUT/history.csv, OUT/metrics.json and
     OUT/checkpoints/epoch_NNNNN.pt.
     """
@@ -366,7 +369,7 @@ def eval_command(
 ) -> None:
     """Imitation error Delta (equation 12) of POLICY on a split of FILE, and a plot.
 
-    Policy files (ngf, rmp, nn) are rolled out by the Rust runtime; torch files (lstm, ndp)
+    Policy files (ngf, rmp, nn, eef_gf) are rolled out by the Rust runtime; torch files (lstm, ndp)
     by torch.
     """
     from ngf_rt.train.metrics import evaluate
@@ -431,8 +434,9 @@ def eval_command(
     "--policies",
     type=click.Choice(POLICY_KINDS),
     multiple=True,
-    default=POLICY_KINDS,
+    default=STUDY_DEFAULT_KINDS,
     show_default=True,
+    help="Policy kinds (several values after one flag); eef_gf only when named.",
 )
 @config_option("epochs", type=int)
 @config_option("lr", type=float)

@@ -21,17 +21,21 @@ __all__ = [
     "KINDS",
     "LAMBDA",
     "NET_SIZES",
+    "RUST_ONLY",
     "TrainConfig",
     "default_hidden",
     "network_size",
 ]
 
-#: Every policy kind the trainer builds (EEF-GF comes with the hand-designed fabric).
-KINDS = ("ngf", "rmp", "nn", "lstm", "ndp")
+#: Every policy kind the trainer builds.
+KINDS = ("ngf", "rmp", "nn", "lstm", "ndp", "eef_gf")
 #: How a rollout's qd_0 is chosen (see `ngf_rt.train.data.initial_velocity`).
 INITIAL_VELOCITIES = ("difference", "zero")
 LAMBDA = 0.1
-EXPORTABLE = ("ngf", "rmp", "nn")
+#: Kinds exported to a policy file (run by the Rust runtime, trained by the rust engine).
+EXPORTABLE = ("ngf", "rmp", "nn", "eef_gf")
+#: Kinds with no torch engine: EEF-GF's fabric is Rust's only (no second fabric in torch).
+RUST_ONLY = ("eef_gf",)
 FK_FRAMES = tuple(ngf_rt.KUKA_ALLEGRO_FRAMES)
 
 # Table 2 (pick and push = tasks 1 and 2; tray = task 3). NDP: Appendix K's median size for the
@@ -42,6 +46,7 @@ _TABLE2: dict[str, dict[str, Any]] = {
     "nn": {"large": (512, 256), "small": (256, 128)},
     "lstm": {"large": {"hidden": 256, "head": (128, 64)}, "small": {"hidden": 128, "head": ()}},
     "ndp": {"large": (256, 128), "small": (128, 64)},
+    "eef_gf": {"large": (512, 256), "small": (256, 128)},
 }
 
 
@@ -70,6 +75,7 @@ _TABLE4: dict[str, dict[str, Any]] = {
         "median": {"hidden": (256, 128), "n_basis": 10},
         "large": {"hidden": (512, 256), "n_basis": 20},
     },
+    "eef_gf": {"small": (128, 64), "median": (256, 128), "large": (512, 256)},
 }
 
 
@@ -132,13 +138,12 @@ class TrainConfig:
     hand_joints: list[str] | None = None  # None: the joints after the arm (bundled robot: 16)
     palm_frame: str = "palm"
     fk_frames: list[str] = field(default_factory=lambda: list(FK_FRAMES))
+    # eef_gf: the fabric's parameters, a dict laid over the bundled robot's (None: those)
+    fabric: Any = None
 
     def __post_init__(self) -> None:
         if self.policy not in KINDS:
-            raise ValueError(
-                f"unknown policy kind {self.policy!r}; known: {list(KINDS)} "
-                "(EEF-GF comes with the hand-designed fabric: see ngf_rt.train.baselines)"
-            )
+            raise ValueError(f"unknown policy kind {self.policy!r}; known: {list(KINDS)}")
         if self.initial_velocity not in INITIAL_VELOCITIES:
             raise ValueError(f"initial_velocity must be one of {INITIAL_VELOCITIES}")
         if self.dtype not in ("float64", "float32"):
@@ -158,6 +163,11 @@ class TrainConfig:
             self.engine = "rust" if self.policy in EXPORTABLE else "torch"
         if self.engine not in ENGINES:
             raise ValueError(f"engine must be one of {ENGINES}, got {self.engine!r}")
+        if self.engine == "torch" and self.policy in RUST_ONLY:
+            raise ValueError(
+                f"{self.policy} trains with the rust engine only: its fabric has no torch "
+                "implementation (the engine back-propagates through the Rust fabric)"
+            )
         if self.engine == "rust":
             if self.policy not in EXPORTABLE:
                 raise ValueError(

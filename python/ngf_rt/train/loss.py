@@ -16,7 +16,6 @@ import ngf_rt
 from ngf_rt.train.config import LAMBDA
 from ngf_rt.train.data import Batch
 from ngf_rt.train.export import save_policy
-from ngf_rt.train.policies import Policy
 
 if TYPE_CHECKING:  # the trainer imports this module
     from ngf_rt.train.trainer import Trainer
@@ -102,17 +101,20 @@ class FK:
 # -- the rust engine --------------------------------------------------------------------------
 
 
-def _rust_batch(trainer: Trainer, policy: Policy) -> ngf_rt.TrainingBatch:
-    """The engine's batch: the policy's structure (written to a policy file, float64), the
-    training demonstrations and the loss settings of `trainer.config`."""
+def _rust_batch(trainer: Trainer, policy: Any) -> ngf_rt.TrainingBatch:
+    """The engine's batch: the policy's structure (written to a policy file, float64; an
+    EEF-GF policy to a version-2 file), the training demonstrations and the loss settings of
+    `trainer.config`."""
     import tempfile
 
     from ngf_rt.engine import make_batch
+    from ngf_rt.train.eef_gf import EEFGFPolicy, save_eef_gf
 
     cfg = trainer.config
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "structure.safetensors"
-        save_policy(
+        save = save_eef_gf if isinstance(policy, EEFGFPolicy) else save_policy
+        save(
             policy,
             path,
             dt=trainer.dt,

@@ -79,7 +79,11 @@ def delta_from_rollouts(
 
 
 def runtime_rollouts(
-    policy: ngf_rt.Policy, demos: Sequence[Any], dt: float, *, initial: str = "difference"
+    policy: ngf_rt.Policy | ngf_rt.EefGfPolicy,
+    demos: Sequence[Any],
+    dt: float,
+    *,
+    initial: str = "difference",
 ) -> list[np.ndarray]:
     """Rollouts of an exported policy by the Rust runtime, one per demonstration."""
     out = []
@@ -155,15 +159,16 @@ def evaluate(
             module, _ = load_trained(path, robot)
             return evaluate(module, demos, dt=dt, robot=robot, initial=initial, frames=frames)
         policy = ngf_rt.Policy.load(str(path), urdf=robot)
-    if isinstance(policy, ngf_rt.Policy):
+    if isinstance(policy, (ngf_rt.Policy, ngf_rt.EefGfPolicy)):
         rollouts = runtime_rollouts(policy, demos, dt, initial=initial)
         delta, per = delta_from_rollouts(robot, rollouts, qs, frames)
         return Evaluation(delta, per, names, rollouts, "rust runtime", str(policy.kind))
     # a torch module
+    from ngf_rt.train.eef_gf import EEFGFPolicy
     from ngf_rt.train.policies import Policy as TorchPolicy
     from ngf_rt.train.rollouts import rollout_demos
 
-    if isinstance(policy, TorchPolicy):
+    if isinstance(policy, (TorchPolicy, EEFGFPolicy)):
         from ngf_rt.train.trainer import save_trained
 
         with tempfile.TemporaryDirectory() as tmp:

@@ -116,6 +116,7 @@ def run_one(spec: RunSpec) -> StudyRow:
 
     from ngf_rt.demos import load_demos
     from ngf_rt.profile import resolve_profile
+    from ngf_rt.train.config import RUST_ONLY
     from ngf_rt.train.trainer import EXPORTABLE, TrainConfig, Trainer, network_size
 
     torch.set_num_threads(max(1, int(spec.threads)))
@@ -131,7 +132,7 @@ def run_one(spec: RunSpec) -> StudyRow:
         demos=spec.demos,
         hidden=network_size(spec.policy, spec.task, spec.net_size),
         dtype="float64" if spec.policy in EXPORTABLE else spec.dtype,
-        engine=spec.engine if spec.policy in EXPORTABLE else None,
+        engine=spec.engine if spec.policy in EXPORTABLE and spec.policy not in RUST_ONLY else None,
         **profile.train_settings(),
     )
     from ngf_rt.train.run import train_export_evaluate

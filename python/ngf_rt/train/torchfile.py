@@ -52,13 +52,27 @@ def save_trained(
     task: str | None,
     training: dict[str, Any],
 ) -> Path:
-    """ngf / rmp / nn: the spec's safetensors policy file (float64). lstm / ndp: a torch file.
+    """ngf / rmp / nn: the spec's safetensors policy file (float64); eef_gf: the same format's
+    version 2 (its network and the fabric's parameters). lstm / ndp: a torch file.
 
     The torch file (`torch.save` of a dict) holds `kind`, the constructor `config`, the
     `state_dict`, `dt`, `feature_names` and `training`; `load_trained` reads both kinds.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    from ngf_rt.train.eef_gf import EEFGFPolicy, save_eef_gf
+
+    if isinstance(policy, EEFGFPolicy):
+        save_eef_gf(
+            policy,
+            path,
+            dt=dt,
+            feature_names=feature_names,
+            urdf_sha256=urdf_sha256,
+            task=task,
+            training=training,
+        )
+        return path
     if isinstance(policy, Policy):
         save_policy(
             policy,
@@ -89,6 +103,20 @@ def save_trained(
     return path
 
 
+def _policy_kind(path: Path) -> str | None:
+    """The `policy` of a policy file's metadata (None when unreadable: the readers say why)."""
+    import json
+
+    from safetensors import safe_open
+
+    try:
+        with safe_open(str(path), framework="numpy") as f:
+            kind = json.loads((f.metadata() or {}).get("ngf_rt", "{}")).get("policy")
+    except Exception:  # noqa: BLE001 - any unreadable file: left to the validating readers
+        return None
+    return kind if isinstance(kind, str) else None
+
+
 def load_trained(path: str | Path, robot: ngf_rt.Robot) -> tuple[nn.Module, dict[str, Any]]:
     """Read what `save_trained` wrote: `(policy module, info)`; info has `kind`, `dt`, ..."""
     from ngf_rt.train.export import load_policy
@@ -97,6 +125,14 @@ def load_trained(path: str | Path, robot: ngf_rt.Robot) -> tuple[nn.Module, dict
     with path.open("rb") as fh:
         is_zip = fh.read(2) == b"PK"  # torch.save writes a zip archive; safetensors does not
     if not is_zip:
+        if _policy_kind(path) == "eef_gf":
+            from ngf_rt.train.eef_gf import load_eef_gf
+
+            eef = load_eef_gf(path, robot)
+            meta_e: dict[str, Any] = dict(getattr(eef, "metadata", {}))
+            info_e = {k: meta_e.get(k) for k in ("dt", "feature_names", "task", "training")}
+            info_e["kind"] = "eef_gf"
+            return eef, info_e
         policy = load_policy(path, robot)
         meta: dict[str, Any] = dict(getattr(policy, "metadata", {}))
         info = {k: meta.get(k) for k in ("dt", "feature_names", "task", "training")}
