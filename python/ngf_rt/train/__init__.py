@@ -5,7 +5,8 @@
 * `MLP`, `softplus`, `metric_from_raw`, `smooth_norm`: the spec's building blocks.
 * `fit_hand_pca`: the hand eigenspace from demonstrations.
 * `NGFPolicy`, `RMPPolicy`, `NNPolicy`, `rollout`: the accelerations of the policy spec;
-  `LSTMPolicy`, `NDPPolicy`: the torch-only baselines (`baselines.py`).
+  `LSTMPolicy`, `NDPPolicy`: the torch-only baselines (`baselines.py`); `EEFGFPolicy`: the
+  network over the hand-designed fabric, trained by the Rust engine only (`eef_gf.py`).
 * `save_policy`, `load_policy`: the safetensors policy file (spec version 1).
 * `Trainer`, `TrainConfig`: multi-step-prediction training (`trainer.py`; ngf / rmp / nn
   through the Rust training engine, `ngf_rt.TrainingBatch`, by default); `evaluate`: the
@@ -23,6 +24,7 @@ from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from ngf_rt.train.baselines import LSTMPolicy, NDPPolicy
+    from ngf_rt.train.eef_gf import EEFGFPolicy
     from ngf_rt.train.export import load_policy, save_policy
     from ngf_rt.train.kinematics import TorchKinematics
     from ngf_rt.train.metrics import evaluate
@@ -59,12 +61,14 @@ _WHERE = {
     "rollout": "policies",
     "LSTMPolicy": "baselines",
     "NDPPolicy": "baselines",
+    "EEFGFPolicy": "eef_gf",
     "TrainConfig": "trainer",
     "Trainer": "trainer",
     "evaluate": "metrics",
 }
 
 __all__ = [
+    "EEFGFPolicy",
     "HandPCA",
     "LSTMPolicy",
     "MLP",

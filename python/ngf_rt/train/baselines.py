@@ -35,13 +35,9 @@ finished demonstrations from the end of the batch by slicing.
   spread of `q_T - q_0` over the training demonstrations, and `weight_scale = alpha beta
   goal_scale` (a unit weight pushes like the spring does at one goal spread).
 
-EEF-GF (Appendix E.4) is not here: it needs a hand-designed geometric fabric (joint-limit,
-speed-limit and self-collision terms that track palm-pose targets), which comes with a later
-issue. Its place: a class with this rollout protocol whose `start` sets the fabric's state and
-whose `advance` integrates the palm-pose and hand-joint offsets predicted by a (512, 256) MLP
-through that fabric; registering it in `ngf_rt.train.trainer.POLICY_BUILDERS` makes it
-trainable and part of the study. Until then it is not registered, and asking for it is refused
-with the list of known kinds.
+EEF-GF (Appendix E.4) is not here: it is a network over the hand-designed geometric fabric,
+trained by the Rust engine through the fabric's reverse mode and exported to the policy file
+(`ngf_rt.train.eef_gf`).
 """
 
 from __future__ import annotations
