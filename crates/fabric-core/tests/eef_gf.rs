@@ -554,3 +554,59 @@ fn the_controller_steps_it_at_its_dt() {
         assert_eq!(ca.q, cb.q, "tick {tick}");
     }
 }
+
+/// Mutated files (bit flips, truncations, inserted and repeated runs) load or are refused
+/// with a message; a file that loads steps without panicking. 600 cases
+/// (`NGF_RT_FUZZ_CASES` for more).
+#[test]
+fn mutated_files_load_or_error() {
+    use std::panic::{catch_unwind, AssertUnwindSafe};
+    let model = common::kuka_allegro();
+    let bytes = eef_file(&model, &[8, 4], 15, |_, _| {});
+    let cases: usize = std::env::var("NGF_RT_FUZZ_CASES")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(600);
+    let mut rng = common::Rng(16);
+    let mut below = |n: usize| (rng.uniform(0.0, n.max(1) as f64) as usize).min(n.max(1) - 1);
+    let q = FabricConfig::kuka_allegro().default_config;
+    let mut loaded = 0;
+    for i in 0..cases {
+        let mut b = bytes.clone();
+        for _ in 0..1 + below(4) {
+            let pos = below(b.len() + 1);
+            match below(4) {
+                0 if !b.is_empty() => {
+                    let k = pos.min(b.len() - 1);
+                    b[k] ^= 1 << below(8);
+                }
+                1 => b.truncate(pos),
+                2 => {
+                    let ins: Vec<u8> = (0..1 + below(16)).map(|_| below(256) as u8).collect();
+                    b.splice(pos..pos, ins);
+                }
+                _ if !b.is_empty() => {
+                    let n = 1 + below(64.min(b.len()));
+                    let start = below(b.len() - n + 1);
+                    let run = b[start..start + n].to_vec();
+                    b.splice(pos..pos, run);
+                }
+                _ => {}
+            }
+        }
+        match catch_unwind(AssertUnwindSafe(|| EefGf::from_bytes(&b, &model, None))) {
+            Ok(Ok(p)) => {
+                loaded += 1;
+                let mut d = p.data();
+                let r = catch_unwind(AssertUnwindSafe(|| {
+                    p.reset(&mut d, &q, &[0.0; 23])
+                        .and_then(|_| p.step(&mut d, &q, &[0.0; 23], &[0.0; NP]))
+                }));
+                assert!(r.is_ok(), "case {i}: a step panicked");
+            }
+            Ok(Err(e)) => assert!(!e.to_string().is_empty()),
+            Err(_) => panic!("case {i}: the eef_gf reader panicked"),
+        }
+    }
+    eprintln!("{loaded} of {cases} mutated files loaded");
+}
