@@ -52,7 +52,7 @@ pub use kinematics::{
 pub use model::{AxisKind, Collision, FrameId, JointKind, Link, Model, Shape, GRAVITY};
 pub use plant::{Plant, SimulatedPlant};
 pub use policy::{Part, Policy, PolicyData, Precision};
-pub use policy_file::{PolicyFile, PolicyKind};
+pub use policy_file::{Input, Network, PolicyFile, PolicyKind};
 pub use rnea::{gravity_torques, rnea};
 pub use rollout::{euler_step, rollout};
 pub use training::{InitialVelocity, LossValue, TrainError, TrainingBatch};

@@ -26,7 +26,7 @@ use crate::lanes::Real;
 use crate::metric::{metric_from_raw, softplus};
 use crate::mlp::{Mlp, MlpRecord};
 use crate::model::{FrameId, Model};
-use crate::policy_file::{read_policy, PolicyFile, PolicyKind};
+use crate::policy_file::{read_policy, Input, Network, PolicyFile, PolicyKind};
 
 /// A loaded, validated policy bound to a robot model.
 #[derive(Debug, Clone)]
@@ -45,8 +45,9 @@ pub struct Policy {
     /// Per row of J1, the columns `[c0, c1)` (whole 8-wide chunks) that hold its non-zero
     /// entries: the palm rows' joints, the hand's for the eigenspace rows.
     pub(crate) j1_chunks: Vec<(usize, usize)>,
-    /// The networks the runtime evaluates, in slot order (copies of the file's, with the
-    /// features as each one's cached tail, and float32 copies where asked for).
+    /// The networks the runtime evaluates, in [`PolicyKind::networks`] order (network `x` at
+    /// `x.slot()`; copies of the file's, with the features as each one's cached tail, and
+    /// float32 copies where asked for).
     pub(crate) nets: Vec<Mlp>,
     pub(crate) precision: Precision,
     /// Changes with the networks' parameters: a workspace's feature cache is valid only for
@@ -152,6 +153,14 @@ pub struct PolicyTape {
     pub(crate) damping: f64,
 }
 
+impl PolicyTape {
+    /// The record of network `which`.
+    #[inline]
+    pub(crate) fn net(&self, which: Network) -> &MlpRecord {
+        &self.nets[which.slot()]
+    }
+}
+
 /// Every buffer one evaluation needs (the runtime's workspace).
 pub struct PolicyData {
     pub(crate) work: PolicyWork,
@@ -167,7 +176,7 @@ pub struct PolicyData {
 pub enum Part {
     /// The task map: the palm's kinematics and point Jacobian; x1, J1, Jd1 qd, xd1.
     Kinematics,
-    /// Network `slot` ([`Policy::network_names`] order): its input and forward pass.
+    /// Network `slot` ([`Policy::networks`] order): its input and forward pass.
     Network(usize),
     /// NGF: the potential `g = d |h_task|_e / d x1` (a backward pass through h_task).
     Potential,
@@ -182,17 +191,6 @@ pub enum Part {
     /// The acceleration from the solutions (NGF: energisation, potential, damping).
     Energise,
 }
-
-/// Network slots in [`PolicyTape::nets`], in this order per kind.
-const NGF_NETS: [&str; 5] = [
-    "h_task",
-    "h_config",
-    "metric_task",
-    "metric_config",
-    "damping",
-];
-const RMP_NETS: [&str; 4] = ["a_task", "a_config", "metric_task", "metric_config"];
-const NN_NETS: [&str; 1] = ["accel"];
 
 impl Policy {
     /// Validates a policy file's bytes against `model`. `urdf_sha256`: the digest to compare
@@ -229,15 +227,11 @@ impl Policy {
         } else {
             [vec![palm_cols; 3], vec![hand_cols; k]].concat()
         };
-        let names: &[&str] = match file.kind {
-            PolicyKind::Ngf => &NGF_NETS,
-            PolicyKind::Rmp => &RMP_NETS,
-            PolicyKind::Nn => &NN_NETS,
-        };
-        let nets = names
+        let nets = file
+            .networks
             .iter()
-            .map(|name| {
-                let mut m = file.networks[*name].clone();
+            .map(|net| {
+                let mut m = net.clone();
                 m.set_cached_tail(np);
                 m
             })
@@ -295,8 +289,13 @@ impl Policy {
     }
 
     /// The kind's networks, in slot order (the tape's and [`Part::Network`]'s).
-    pub fn network_names(&self) -> &'static [&'static str] {
-        self.net_names()
+    pub fn networks(&self) -> &'static [Network] {
+        self.file.kind.networks()
+    }
+
+    /// Their names.
+    pub fn network_names(&self) -> Vec<&'static str> {
+        self.networks().iter().map(|n| n.name()).collect()
     }
 
     /// The floor of a step's memory traffic, for benchmarks: one pass that reads every
@@ -345,15 +344,15 @@ impl Policy {
         if self.file.kind == PolicyKind::Nn {
             match part {
                 Part::Network(0) => self.nn(w, t, &mut d.qdd, q, qd, p),
-                Part::Energise => d.qdd.copy_from_slice(t.nets[0].output()),
+                Part::Energise => d.qdd.copy_from_slice(t.net(Network::Accel).output()),
                 _ => {}
             }
             return Ok(());
         }
         match part {
             Part::Kinematics => self.task_space(w, t, q, qd)?,
-            Part::Network(slot) if slot < self.net_names().len() => {
-                self.network(slot, w, t, q, qd, p)
+            Part::Network(slot) if slot < self.networks().len() => {
+                self.network(self.networks()[slot], w, t, q, qd, p)
             }
             Part::Network(_) => {}
             Part::Potential => self.potential(w, t),
@@ -366,16 +365,10 @@ impl Policy {
         Ok(())
     }
 
-    pub(crate) fn net_names(&self) -> &'static [&'static str] {
-        match self.file.kind {
-            PolicyKind::Ngf => &NGF_NETS,
-            PolicyKind::Rmp => &RMP_NETS,
-            PolicyKind::Nn => &NN_NETS,
-        }
-    }
-
-    pub(crate) fn net(&self, slot: usize) -> &Mlp {
-        &self.nets[slot]
+    /// Network `which` (of this policy's kind).
+    #[inline]
+    pub(crate) fn net(&self, which: Network) -> &Mlp {
+        &self.nets[which.slot()]
     }
 
     /// This policy evaluating its networks in `precision` (float32: float32 copies of the
@@ -402,7 +395,8 @@ impl Policy {
     }
 
     /// Replaces every network's parameters from one flat vector (the training engine's
-    /// layout: per network in slot order, per layer the torch-layout weight then the bias).
+    /// layout: per network in [`Policy::networks`] order, per layer the torch-layout weight
+    /// then the bias).
     pub(crate) fn set_parameters(&mut self, params: &[f64]) {
         let mut off = 0;
         for net in &mut self.nets {
@@ -450,9 +444,10 @@ impl Policy {
         }
     }
 
-    /// Evaluates network `slot` on `u` into the tape's record (its output in float64 either
+    /// Evaluates network `which` on `u` into the tape's record (its output in float64 either
     /// way), with its feature cache.
-    fn run_net(&self, slot: usize, u: &[f64], w: &mut NetScratch, t: &mut PolicyTape) {
+    fn run_net(&self, which: Network, u: &[f64], w: &mut NetScratch, t: &mut PolicyTape) {
+        let slot = which.slot();
         let net = &self.nets[slot];
         let ok = std::mem::replace(&mut w.cache_ok[slot], true);
         match self.precision {
@@ -486,12 +481,8 @@ impl Policy {
     /// The scratch part of a workspace.
     pub fn work(&self) -> PolicyWork {
         let (n, np, d1) = (self.n, self.np, self.d1);
-        let ngf = self.file.kind == PolicyKind::Ngf;
         let s = padded(n);
-        let widest = (0..self.net_names().len())
-            .map(|s| self.net(s).widest())
-            .max()
-            .unwrap_or(0);
+        let widest = self.nets.iter().map(Mlp::widest).max().unwrap_or(0);
         PolicyWork {
             kin: Data::new(&self.model),
             jpalm: DMatrix::zeros(3, n),
@@ -511,10 +502,9 @@ impl Policy {
             nn: NetScratch {
                 active: vec![0; widest],
                 nets32: if self.precision == Precision::F32 {
-                    self.nets
+                    self.networks()
                         .iter()
-                        .enumerate()
-                        .map(|(slot, m)| m.record_t(ngf && slot == 0))
+                        .map(|&x| self.net(x).record_t(x == Network::HTask))
                         .collect()
                 } else {
                     Vec::new()
@@ -542,11 +532,13 @@ impl Policy {
     /// The kept part of a workspace (one per rollout step in the training engine).
     pub fn tape(&self) -> PolicyTape {
         let (n, d1) = (self.n, self.d1);
-        let ngf = self.file.kind == PolicyKind::Ngf;
         let fabric = self.file.kind != PolicyKind::Nn;
         PolicyTape {
-            nets: (0..self.net_names().len())
-                .map(|s| self.net(s).record(ngf && s == 0))
+            // h_task's record holds the potential's (norm gradient's) vectors too
+            nets: self
+                .networks()
+                .iter()
+                .map(|&x| self.net(x).record(x == Network::HTask))
                 .collect(),
             chain: vec![
                 nalgebra::Vector3::zeros();
@@ -627,8 +619,8 @@ impl Policy {
         p: &[f64],
     ) {
         concat3(&mut w.u_config_vel, q, qd, p);
-        self.run_net(0, &w.u_config_vel, &mut w.nn, t);
-        qdd.copy_from_slice(t.nets[0].output());
+        self.run_net(Network::Accel, &w.u_config_vel, &mut w.nn, t);
+        qdd.copy_from_slice(t.net(Network::Accel).output());
     }
 
     /// The task map: x1, J1 (row-major d1 x n), Jd1 qd, xd1, and the palm chain's record.
@@ -683,8 +675,8 @@ impl Policy {
         p: &[f64],
     ) -> Result<(), EvalError> {
         self.task_space(w, t, q, qd)?;
-        for slot in 0..self.net_names().len() {
-            self.network(slot, w, t, q, qd, p);
+        for &which in self.networks() {
+            self.network(which, w, t, q, qd, p);
         }
         self.potential(w, t);
         self.metrics(w, t, qd);
@@ -695,36 +687,35 @@ impl Policy {
         Ok(())
     }
 
-    /// Part: network `slot`'s input and forward pass.
+    /// Part: network `which`'s input and forward pass.
     fn network(
         &self,
-        slot: usize,
+        which: Network,
         w: &mut PolicyWork,
         t: &mut PolicyTape,
         q: &[f64],
         qd: &[f64],
         p: &[f64],
     ) {
-        let ngf = self.file.kind == PolicyKind::Ngf;
-        let u: &[f64] = match (slot, ngf) {
-            (0, true) => {
+        let u: &[f64] = match which.input() {
+            Input::Task => {
                 concat2(&mut w.u_task, &w.x1, p);
                 &w.u_task
             }
-            (1, true) => {
+            Input::Config => {
                 concat2(&mut w.u_config, q, p);
                 &w.u_config
             }
-            (0, false) | (2, _) => {
+            Input::TaskState => {
                 concat3(&mut w.u_task_vel, &w.x1, &t.xd1, p);
                 &w.u_task_vel
             }
-            _ => {
+            Input::ConfigState => {
                 concat3(&mut w.u_config_vel, q, qd, p);
                 &w.u_config_vel
             }
         };
-        self.run_net(slot, u, &mut w.nn, t);
+        self.run_net(which, u, &mut w.nn, t);
     }
 
     /// Part (NGF): the potential's task acceleration `g + Jd1 qd`, `g = d |h_task|_e / d x1`,
@@ -733,11 +724,14 @@ impl Policy {
         if self.file.kind != PolicyKind::Ngf {
             return;
         }
-        let net = &self.nets[0];
+        let slot = Network::HTask.slot();
+        let net = &self.nets[slot];
         match self.precision {
-            Precision::F64 => net.norm_gradient_t(&mut t.nets[0], &mut w.nn.active, 0, &mut t.grad),
+            Precision::F64 => {
+                net.norm_gradient_t(&mut t.nets[slot], &mut w.nn.active, 0, &mut t.grad)
+            }
             Precision::F32 => {
-                net.norm_gradient_t(&mut w.nn.nets32[0], &mut w.nn.active, 0, &mut t.grad)
+                net.norm_gradient_t(&mut w.nn.nets32[slot], &mut w.nn.active, 0, &mut t.grad)
             }
         };
         for r in 0..self.d1 {
@@ -751,24 +745,25 @@ impl Policy {
         let (n, d1) = (self.n, self.d1);
         let ngf = self.file.kind == PolicyKind::Ngf;
         let s1 = padded(d1);
-        metric_from_raw(t.nets[2].output(), d1, &mut t.l1, &mut t.m1);
-        metric_from_raw(t.nets[3].output(), n, &mut t.l2, &mut w.m2);
+        let (task, config) = (Network::MetricTask.slot(), Network::MetricConfig.slot());
+        metric_from_raw(t.nets[task].output(), d1, &mut t.l1, &mut t.m1);
+        metric_from_raw(t.nets[config].output(), n, &mut t.l2, &mut w.m2);
         if ngf {
             let speed2 = dot(&t.xd1, &t.xd1);
             for r in 0..d1 {
-                w.v[r] = t.nets[0].output()[r] * speed2 + t.jd1[r];
+                w.v[r] = t.net(Network::HTask).output()[r] * speed2 + t.jd1[r];
             }
             let qq = dot(qd, qd);
             w.a2.iter_mut()
-                .zip(t.nets[1].output())
+                .zip(t.net(Network::HConfig).output())
                 .for_each(|(a, h)| *a = h * qq);
             matvec(&t.m1, s1, &w.v, &mut t.w);
             matvec(&t.m1, s1, &t.grad, &mut t.wf);
         } else {
             for r in 0..d1 {
-                t.grad[r] = t.nets[0].output()[r] + t.jd1[r];
+                t.grad[r] = t.net(Network::ATask).output()[r] + t.jd1[r];
             }
-            w.a2[..n].copy_from_slice(t.nets[1].output());
+            w.a2[..n].copy_from_slice(t.net(Network::AConfig).output());
             matvec(&t.m1, s1, &t.grad, &mut t.w);
         }
     }
@@ -823,7 +818,7 @@ impl Policy {
             return;
         }
         // Energize (Euclidean energy qd^T qd / 2), then potential and damping.
-        let b = softplus(t.nets[4].output()[0]);
+        let b = softplus(t.net(Network::Damping).output()[0]);
         t.damping = b;
         let qq = dot(qd, qd);
         let proj = if qq > 1e-12 {

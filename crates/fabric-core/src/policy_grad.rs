@@ -22,7 +22,7 @@ use crate::kinematics_grad::PointChainScratch;
 use crate::metric::tril_len;
 use crate::mlp_grad::MlpGradScratch;
 use crate::policy::{dot, matvec, Policy, PolicyTape};
-use crate::policy_file::PolicyKind;
+use crate::policy_file::{Network, PolicyKind};
 
 /// Where each network's parameters sit in a flat parameter (or gradient) vector: the kind's
 /// networks in file order, per layer `weight` (outputs x inputs) then `bias`.
@@ -39,15 +39,16 @@ impl ParameterLayout {
     pub fn of(policy: &Policy) -> Self {
         let mut offsets = Vec::new();
         let mut len = 0;
-        for slot in 0..policy.net_names().len() {
+        for &which in policy.networks() {
             offsets.push(len);
-            len += policy.net(slot).parameter_count();
+            len += policy.net(which).parameter_count();
         }
         ParameterLayout { offsets, len }
     }
 
-    /// The slice range of network `slot`.
-    pub fn range(&self, slot: usize) -> std::ops::Range<usize> {
+    /// The slice range of network `which`.
+    pub fn range(&self, which: Network) -> std::ops::Range<usize> {
+        let slot = which.slot();
         let end = self.offsets.get(slot + 1).copied().unwrap_or(self.len);
         self.offsets[slot]..end
     }
@@ -103,21 +104,23 @@ impl Policy {
             self.palm_chain.check_revolute(&self.model)?;
         }
         let chain = self.palm_chain.scratch();
-        let nets = (0..self.net_names().len())
-            .map(|s| self.net(s))
-            .collect::<Vec<_>>();
         Ok(PolicyGradScratch {
             // h_task records two rows per step (its potential is a second derivative)
-            nets: nets
+            nets: self
+                .networks()
                 .iter()
-                .enumerate()
-                .map(|(slot, m)| {
-                    let twice = slot == 0 && self.file.kind == PolicyKind::Ngf;
-                    m.grad_scratch_batched(if twice { 2 * steps } else { steps })
+                .map(|&x| {
+                    let twice = x == Network::HTask;
+                    self.net(x)
+                        .grad_scratch_batched(if twice { 2 * steps } else { steps })
                 })
                 .collect(),
             chain,
-            u_bar: nets.iter().map(|m| vec![0.0; m.inputs()]).collect(),
+            u_bar: self
+                .networks()
+                .iter()
+                .map(|&x| vec![0.0; self.net(x).inputs()])
+                .collect(),
             x1_bar: vec![0.0; d1],
             xd1_bar: vec![0.0; d1],
             jd1_bar: vec![0.0; d1],
@@ -152,9 +155,9 @@ impl Policy {
         grad: &mut [f64],
         s: &mut PolicyGradScratch,
     ) {
-        for slot in 0..self.net_names().len() {
-            self.net(slot)
-                .flush_gradient(&mut grad[layout.range(slot)], &mut s.nets[slot]);
+        for &which in self.networks() {
+            self.net(which)
+                .flush_gradient(&mut grad[layout.range(which)], &mut s.nets[which.slot()]);
         }
     }
 
@@ -178,13 +181,14 @@ impl Policy {
         q_bar.fill(0.0);
         qd_bar.fill(0.0);
         if self.file.kind == PolicyKind::Nn {
-            let u = &mut s.u_bar[0][..2 * n];
-            self.net(0).backward(
-                &d.nets[0],
+            let x = Network::Accel;
+            let u = &mut s.u_bar[x.slot()][..2 * n];
+            self.net(x).backward(
+                d.net(x),
                 a_bar,
-                &mut grad[layout.range(0)],
+                &mut grad[layout.range(x)],
                 u,
-                &mut s.nets[0],
+                &mut s.nets[x.slot()],
             );
             q_bar.copy_from_slice(&u[..n]);
             qd_bar.copy_from_slice(&u[n..2 * n]);
@@ -229,15 +233,16 @@ impl Policy {
                 }
             }
             // b = softplus(raw): d b / d raw = logistic(raw)
-            let raw = d.nets[4].output()[0];
+            let x = Network::Damping;
+            let raw = d.net(x).output()[0];
             let raw_bar = -c / (1.0 + (-raw).exp());
-            let u = &mut s.u_bar[4][..2 * n];
-            self.net(4).backward(
-                &d.nets[4],
+            let u = &mut s.u_bar[x.slot()][..2 * n];
+            self.net(x).backward(
+                d.net(x),
                 &[raw_bar],
-                &mut grad[layout.range(4)],
+                &mut grad[layout.range(x)],
                 u,
-                &mut s.nets[4],
+                &mut s.nets[x.slot()],
             );
             for i in 0..n {
                 q_bar[i] += u[i];
@@ -280,7 +285,10 @@ impl Policy {
             s.y1[r] = if ngf { dot(row, x1) } else { 0.0 };
         }
         let speed1 = dot(&d.xd1, &d.xd1);
-        let h1 = d.nets[0].output();
+        // NGF: the geometry h1 (pi1 = h1 |xd1|^2); RMP: the task acceleration a1
+        let h1 = d
+            .net(if ngf { Network::HTask } else { Network::ATask })
+            .output();
         let vf = &d.grad; // NGF: g + Jd1 qd (unused for RMP)
         for r in 0..d1 {
             let v = if ngf { h1[r] * speed1 } else { h1[r] } + d.jd1[r];
@@ -309,7 +317,13 @@ impl Policy {
         for r in 0..d1 {
             s.jd1_bar[r] = s.v_bar[r] + s.vf_bar[r];
         }
-        let a2_net = d.nets[1].output();
+        let a2_net = d
+            .net(if ngf {
+                Network::HConfig
+            } else {
+                Network::AConfig
+            })
+            .output();
         for i in 0..n {
             s.a2[i] = if ngf { a2_net[i] * qq } else { a2_net[i] };
             s.a2_x0[i] = s.a2[i] - x0[i];
@@ -324,19 +338,20 @@ impl Policy {
         raw_adjoint_rank2(
             [(&s.w_bar, &s.v1), (&s.wf_bar, &s.vf1)],
             &d.l1,
-            d.nets[2].output(),
+            d.net(Network::MetricTask).output(),
             d1,
             &mut s.raw1_bar,
             &mut s.lt_u,
         );
         {
-            let u = &mut s.u_bar[2][..2 * d1];
-            self.net(2).backward(
-                &d.nets[2],
+            let x = Network::MetricTask;
+            let u = &mut s.u_bar[x.slot()][..2 * d1];
+            self.net(x).backward(
+                d.net(x),
                 &s.raw1_bar,
-                &mut grad[layout.range(2)],
+                &mut grad[layout.range(x)],
                 u,
-                &mut s.nets[2],
+                &mut s.nets[x.slot()],
             );
             for r in 0..d1 {
                 s.x1_bar[r] += u[r];
@@ -346,19 +361,20 @@ impl Policy {
         raw_adjoint_rank2(
             [(ft_bar, &s.a2_x0), (ftf_bar, &s.neg_x1)],
             &d.l2,
-            d.nets[3].output(),
+            d.net(Network::MetricConfig).output(),
             n,
             &mut s.raw2_bar,
             &mut s.lt_u,
         );
         {
-            let u = &mut s.u_bar[3][..2 * n];
-            self.net(3).backward(
-                &d.nets[3],
+            let x = Network::MetricConfig;
+            let u = &mut s.u_bar[x.slot()][..2 * n];
+            self.net(x).backward(
+                d.net(x),
                 &s.raw2_bar,
-                &mut grad[layout.range(3)],
+                &mut grad[layout.range(x)],
                 u,
-                &mut s.nets[3],
+                &mut s.nets[x.slot()],
             );
             for i in 0..n {
                 q_bar[i] += u[i];
@@ -377,18 +393,19 @@ impl Policy {
             for r in 0..d1 {
                 s.xd1_bar[r] += c1 * d.xd1[r];
             }
-            let range = layout.range(0);
-            self.net(0).norm_gradient_backward(
-                &d.nets[0],
+            let x = Network::HTask;
+            let range = layout.range(x);
+            self.net(x).norm_gradient_backward(
+                d.net(x),
                 0,
                 &s.vf_bar,
                 &mut grad[range.clone()],
                 hb,
-                &mut s.nets[0],
+                &mut s.nets[x.slot()],
             );
-            let u = &mut s.u_bar[0][..d1];
-            self.net(0)
-                .backward(&d.nets[0], hb, &mut grad[range], u, &mut s.nets[0]);
+            let u = &mut s.u_bar[x.slot()][..d1];
+            self.net(x)
+                .backward(d.net(x), hb, &mut grad[range], u, &mut s.nets[x.slot()]);
             for r in 0..d1 {
                 s.x1_bar[r] += u[r];
             }
@@ -401,37 +418,40 @@ impl Policy {
             for i in 0..n {
                 qd_bar[i] += c2 * qd[i];
             }
-            let u = &mut s.u_bar[1][..n];
-            self.net(1).backward(
-                &d.nets[1],
+            let x = Network::HConfig;
+            let u = &mut s.u_bar[x.slot()][..n];
+            self.net(x).backward(
+                d.net(x),
                 hb,
-                &mut grad[layout.range(1)],
+                &mut grad[layout.range(x)],
                 u,
-                &mut s.nets[1],
+                &mut s.nets[x.slot()],
             );
             for i in 0..n {
                 q_bar[i] += u[i];
             }
         } else {
-            let u = &mut s.u_bar[0][..2 * d1];
-            self.net(0).backward(
-                &d.nets[0],
+            let x = Network::ATask;
+            let u = &mut s.u_bar[x.slot()][..2 * d1];
+            self.net(x).backward(
+                d.net(x),
                 &s.v_bar,
-                &mut grad[layout.range(0)],
+                &mut grad[layout.range(x)],
                 u,
-                &mut s.nets[0],
+                &mut s.nets[x.slot()],
             );
             for r in 0..d1 {
                 s.x1_bar[r] += u[r];
                 s.xd1_bar[r] += u[d1 + r];
             }
-            let u = &mut s.u_bar[1][..2 * n];
-            self.net(1).backward(
-                &d.nets[1],
+            let x = Network::AConfig;
+            let u = &mut s.u_bar[x.slot()][..2 * n];
+            self.net(x).backward(
+                d.net(x),
                 &s.a2_bar,
-                &mut grad[layout.range(1)],
+                &mut grad[layout.range(x)],
                 u,
-                &mut s.nets[1],
+                &mut s.nets[x.slot()],
             );
             for i in 0..n {
                 q_bar[i] += u[i];

@@ -299,8 +299,9 @@ impl TrainingBatch {
     /// names (`h_task.layers.0.weight`, ...), torch shapes.
     pub fn parameter_names(&self) -> Vec<(String, Vec<usize>)> {
         let mut out = Vec::new();
-        for (slot, name) in self.policy.net_names().iter().enumerate() {
-            for (i, l) in self.policy.net(slot).layers.iter().enumerate() {
+        for &which in self.policy.networks() {
+            let name = which.name();
+            for (i, l) in self.policy.net(which).layers.iter().enumerate() {
                 out.push((
                     format!("{name}.layers.{i}.weight"),
                     vec![l.outputs, l.inputs],
@@ -314,8 +315,8 @@ impl TrainingBatch {
     /// The policy's current parameters as one flat vector (torch layout, flat-vector order).
     pub fn parameters(&self, out: &mut [f64]) {
         let mut off = 0;
-        for slot in 0..self.policy.net_names().len() {
-            for l in &self.policy.net(slot).layers {
+        for &which in self.policy.networks() {
+            for l in &self.policy.net(which).layers {
                 let wl = l.inputs * l.outputs;
                 l.weight_torch(&mut out[off..off + wl]);
                 off += wl;
@@ -402,10 +403,10 @@ impl TrainingBatch {
                 *t += g;
             }
         }
-        for slot in 0..self.policy.net_names().len() {
-            let range = self.layout.range(slot);
+        for &which in self.policy.networks() {
+            let range = self.layout.range(which);
             gradient_to_torch_layout(
-                self.policy.net(slot),
+                self.policy.net(which),
                 &self.total[range.clone()],
                 &mut grad[range],
             );
