@@ -54,5 +54,5 @@ pub use plant::{Plant, SimulatedPlant};
 pub use policy::{Part, Policy, PolicyData, Precision};
 pub use policy_file::{Input, Network, PolicyFile, PolicyKind};
 pub use rnea::{gravity_torques, rnea};
-pub use rollout::{euler_step, rollout};
+pub use rollout::rollout;
 pub use training::{InitialVelocity, LossValue, TrainError, TrainingBatch};

@@ -3,24 +3,6 @@
 use crate::error::EvalError;
 use crate::policy::{Policy, PolicyData};
 
-/// One Euler step in place: `q += qd dt`, then `qd += qdd(q_old, qd_old) dt` (the new position
-/// uses the old velocity).
-pub fn euler_step(
-    policy: &Policy,
-    data: &mut PolicyData,
-    q: &mut [f64],
-    qd: &mut [f64],
-    p: &[f64],
-    dt: f64,
-) -> Result<(), EvalError> {
-    policy.acceleration(data, q, qd, p)?;
-    for i in 0..q.len() {
-        q[i] += qd[i] * dt;
-        qd[i] += data.qdd[i] * dt;
-    }
-    Ok(())
-}
-
 /// A `steps`-step rollout from `(q0, qd0)`: rows of `q_out` / `qd_out` (row-major,
 /// `(steps + 1) x n`) are the states, the first the initial one. Allocation-free.
 #[allow(clippy::too_many_arguments)]
