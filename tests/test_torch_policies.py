@@ -542,6 +542,29 @@ def save(pol, path, **kw):
     )
 
 
+def test_one_network_table(robot):
+    """The trainer's networks per kind are the policy file's table (the Rust reader's): the
+    same kinds, names and order, and input parts whose widths add up to the inputs."""
+    from ngf_rt._core import policy_kinds, policy_networks
+    from ngf_rt.train.config import EXPORTABLE
+    from ngf_rt.train.policies import POLICY_KINDS, network_inputs
+
+    assert list(POLICY_KINDS) == policy_kinds() == list(EXPORTABLE)
+    n, k, n_p = robot.dof, 5, N_FEATURES
+    width = {"x1": 3 + k, "xd1": 3 + k, "q": n, "qd": n, "p": n_p}
+    for kind in policy_kinds():
+        pol = make_policy(robot, kind)
+        table = policy_networks(kind, n, k if kind != "nn" else 0, n_p)
+        assert [row[0] for row in table] == list(pol.network_names) == list(pol.networks())
+        for name, parts, inputs, outputs in table:
+            assert network_inputs(kind)[name] == tuple(parts)
+            assert sum(width[part] for part in parts) == inputs
+            net = pol.networks()[name]
+            assert (net.inputs, net.outputs) == (inputs, outputs)
+    with pytest.raises(ValueError, match="unknown policy kind 'lqr'"):
+        network_inputs("lqr")
+
+
 @pytest.mark.parametrize("kind", ["ngf", "rmp", "nn"])
 def test_save_load_round_trip(robot, tmp_path, kind):
     pol = make_policy(robot, kind)

@@ -20,6 +20,8 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<fabric::Fabric>()?;
     m.add_class::<training::TrainingBatch>()?;
     m.add_function(wrap_pyfunction!(controller::run_loop, m)?)?;
+    m.add_function(wrap_pyfunction!(policy::policy_networks, m)?)?;
+    m.add_function(wrap_pyfunction!(policy::policy_kinds, m)?)?;
     m.add("UrdfError", m.py().get_type::<convert::UrdfError>())?;
     m.add(
         "PolicyFileError",

@@ -200,3 +200,44 @@ impl Policy {
         )
     }
 }
+
+/// One row of [`policy_networks`]: name, input parts, inputs, outputs.
+type NetworkRow = (&'static str, Vec<&'static str>, usize, usize);
+
+/// The networks of policy kind `kind` in the file's order (format version 1, the reader's
+/// one table, `docs/policy-file.md` "Networks per kind"): per network `(name, input parts,
+/// inputs, outputs)`, the widths for `dof` joints, eigenspace dimension `k` and `n_features`
+/// features (d1 = 3 + k; leave the sizes at 0 for the names and parts alone). Raises
+/// ValueError for a kind the format does not have.
+#[pyfunction]
+#[pyo3(signature = (kind, dof=0, k=0, n_features=0))]
+pub fn policy_networks(
+    kind: &str,
+    dof: usize,
+    k: usize,
+    n_features: usize,
+) -> PyResult<Vec<NetworkRow>> {
+    let kind = fc::PolicyKind::from_name(kind).ok_or_else(|| {
+        let known: Vec<&str> = fc::PolicyKind::ALL.iter().map(|k| k.as_str()).collect();
+        PyValueError::new_err(format!("unknown policy kind {kind:?}; known: {known:?}"))
+    })?;
+    let d1 = 3 + k;
+    Ok(kind
+        .networks()
+        .iter()
+        .map(|net| {
+            (
+                net.name(),
+                net.input().parts().to_vec(),
+                net.input().width(dof, d1, n_features),
+                net.outputs(dof, d1),
+            )
+        })
+        .collect())
+}
+
+/// The policy kinds of format version 1 ("ngf", "rmp", "nn").
+#[pyfunction]
+pub fn policy_kinds() -> Vec<&'static str> {
+    fc::PolicyKind::ALL.iter().map(|k| k.as_str()).collect()
+}

@@ -35,6 +35,7 @@ if TYPE_CHECKING:
         Policy,
         RMPPolicy,
         TaskSpacePolicy,
+        network_inputs,
         network_shapes,
         rollout,
     )
@@ -55,6 +56,7 @@ _WHERE = {
     "Policy": "policies",
     "RMPPolicy": "policies",
     "TaskSpacePolicy": "policies",
+    "network_inputs": "policies",
     "network_shapes": "policies",
     "rollout": "policies",
     "LSTMPolicy": "baselines",
@@ -81,6 +83,7 @@ __all__ = [
     "fit_hand_pca",
     "load_policy",
     "metric_from_raw",
+    "network_inputs",
     "network_shapes",
     "rollout",
     "save_policy",

@@ -16,7 +16,14 @@ from ngf_rt.train.config import TrainConfig
 from ngf_rt.train.data import statistics
 from ngf_rt.train.nets import MLP
 from ngf_rt.train.pca import fit_hand_pca
-from ngf_rt.train.policies import NGFPolicy, NNPolicy, Policy, RMPPolicy, TaskSpacePolicy
+from ngf_rt.train.policies import (
+    NGFPolicy,
+    NNPolicy,
+    Policy,
+    RMPPolicy,
+    TaskSpacePolicy,
+    network_inputs,
+)
 
 
 def _hand_joints(robot: ngf_rt.Robot, config: TrainConfig) -> list[str]:
@@ -26,18 +33,6 @@ def _hand_joints(robot: ngf_rt.Robot, config: TrainConfig) -> list[str]:
     if len(names) <= 7:
         raise ValueError("cannot guess the hand joints of this robot: give hand_joints")
     return names[7:]
-
-
-_INPUTS: dict[str, tuple[str, ...]] = {
-    "h_task": ("x1", "p"),
-    "h_config": ("q", "p"),
-    "metric_task": ("x1", "xd1", "p"),
-    "metric_config": ("q", "qd", "p"),
-    "damping": ("q", "qd", "p"),
-    "a_task": ("x1", "xd1", "p"),
-    "a_config": ("q", "qd", "p"),
-    "accel": ("q", "qd", "p"),
-}
 
 
 def _task_space_stats(
@@ -95,8 +90,9 @@ def _scale_last_layers(model: nn.Module, scale: float) -> None:
 
 
 def _fit_normalisation(policy: Policy, stats: dict[str, tuple[np.ndarray, np.ndarray]]) -> None:
+    inputs = network_inputs(policy.kind)
     for name, net in policy.networks().items():
-        parts = _INPUTS[name]
+        parts = inputs[name]
         mean = np.concatenate([stats[k][0] for k in parts])
         std = np.concatenate([stats[k][1] for k in parts])
         net.set_normalization(torch.as_tensor(mean), torch.as_tensor(std))

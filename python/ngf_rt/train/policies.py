@@ -11,7 +11,9 @@ result, and a 1-D `p` with batched states is shared by the whole batch.
 NGF and RMP work in two spaces: the stacked task space `x1 = [x_palm; E^T (q_h - mu_h)]`
 (`d1 = 3 + k`) and the configuration space `x2 = q`. The attribute names of the networks and
 of the `hand_pca` submodule are the tensor prefixes of the policy file, so `state_dict()` keys
-are exactly the file's tensor names.
+are exactly the file's tensor names. Which networks each kind has, their order, inputs and
+sizes come from the policy file's one table, the Rust reader's (`network_shapes`,
+`network_inputs`; docs/policy-file.md "Networks per kind").
 
 Initialisation: every network is an `MLP` with torch's default `nn.Linear` initialisation. With
 `seed` (an int, or a `torch.Generator`), the networks draw their parameters from that one
@@ -31,8 +33,9 @@ import torch
 from torch import Tensor, nn
 
 import ngf_rt
+from ngf_rt._core import policy_networks
 from ngf_rt.train.kinematics import TorchKinematics
-from ngf_rt.train.nets import MLP, metric_from_raw, softplus, tril_size
+from ngf_rt.train.nets import MLP, metric_from_raw, softplus
 
 __all__ = [
     "NGFPolicy",
@@ -41,6 +44,7 @@ __all__ = [
     "NNPolicy",
     "RMPPolicy",
     "HandPCA",
+    "network_inputs",
     "network_shapes",
     "rollout",
     "POLICY_KINDS",
@@ -54,27 +58,27 @@ ArrayLike = Union[Tensor, np.ndarray, Sequence[float]]
 ENERGY_EPS = 1e-12
 
 
+def _table(
+    kind: str, dof: int = 0, k: int = 0, n_features: int = 0
+) -> list[tuple[str, list[str], int, int]]:
+    """The kind's rows of the policy file's network table (the Rust reader's)."""
+    try:
+        return policy_networks(kind, dof, k, n_features)
+    except ValueError:
+        raise ValueError(f"unknown policy kind {kind!r}; known: {list(POLICY_KINDS)}") from None
+
+
 def network_shapes(kind: str, dof: int, k: int, n_features: int) -> dict[str, tuple[int, int]]:
-    """`{network: (inputs, outputs)}` for a policy kind, from the spec's tables."""
-    n, n_p, d1 = dof, n_features, 3 + k
-    if kind == "ngf":
-        return {
-            "h_task": (d1 + n_p, d1),
-            "h_config": (n + n_p, n),
-            "metric_task": (2 * d1 + n_p, tril_size(d1)),
-            "metric_config": (2 * n + n_p, tril_size(n)),
-            "damping": (2 * n + n_p, 1),
-        }
-    if kind == "rmp":
-        return {
-            "a_task": (2 * d1 + n_p, d1),
-            "a_config": (2 * n + n_p, n),
-            "metric_task": (2 * d1 + n_p, tril_size(d1)),
-            "metric_config": (2 * n + n_p, tril_size(n)),
-        }
-    if kind == "nn":
-        return {"accel": (2 * n + n_p, n)}
-    raise ValueError(f"unknown policy kind {kind!r}; known: {list(POLICY_KINDS)}")
+    """`{network: (inputs, outputs)}` of a policy kind in the file's order, for `dof` joints,
+    eigenspace dimension `k` and `n_features` features."""
+    table = _table(kind, dof, k, n_features)
+    return {name: (inputs, outputs) for name, _, inputs, outputs in table}
+
+
+def network_inputs(kind: str) -> dict[str, tuple[str, ...]]:
+    """`{network: the parts of its input}` of a policy kind in the file's order (`x1`, `xd1`,
+    `q`, `qd`, `p`: e.g. `metric_task` reads `[x1, xd1, p]`)."""
+    return {name: tuple(parts) for name, parts, _, _ in _table(kind)}
 
 
 def _generator(seed: Seed) -> torch.Generator | None:
@@ -304,7 +308,7 @@ class NGFPolicy(TaskSpacePolicy):
     damping: MLP
 
     kind = "ngf"
-    network_names = ("h_task", "h_config", "metric_task", "metric_config", "damping")
+    network_names = tuple(network_inputs(kind))
 
     def _terms(self, q: Tensor, qd: Tensor, p: Tensor) -> dict[str, Tensor]:
         x1, j1, jd1 = self.task_map(q, qd)
@@ -372,7 +376,7 @@ class RMPPolicy(TaskSpacePolicy):
     a_config: MLP
 
     kind = "rmp"
-    network_names = ("a_task", "a_config", "metric_task", "metric_config")
+    network_names = tuple(network_inputs(kind))
 
     def _terms(self, q: Tensor, qd: Tensor, p: Tensor) -> dict[str, Tensor]:
         x1, j1, jd1 = self.task_map(q, qd)
@@ -406,7 +410,7 @@ class NNPolicy(Policy):
     accel: MLP
 
     kind = "nn"
-    network_names = ("accel",)
+    network_names = tuple(network_inputs(kind))
 
     def __init__(
         self,
