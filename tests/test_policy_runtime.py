@@ -169,10 +169,83 @@ def _tensor(name: str, value):  # noqa: ANN001, ANN202
     return change
 
 
+def _pop(key: str):  # noqa: ANN202
+    return lambda t, m: [m.pop(key)] and None
+
+
+def _net(name: str, key: str, value: object):  # noqa: ANN202
+    return lambda t, m: m["networks"][name].__setitem__(key, value)
+
+
+# Every rule of the validator (docs/policy-file.md "What a reader refuses"): case ->
+# (change to a good file, a pattern of the message[, the good file's kind, default ngf]).
+# The same rules from Rust: crates/fabric-core/tests/policy_file.rs.
 BAD_FILES = {
+    # the format's identity
+    "metadata not json": (lambda t, m: "{not json", "not JSON"),
+    "metadata not an object": (lambda t, m: "[1, 2]", "not a JSON object"),
     "wrong format": (_set("format", "other.policy"), "format"),
     "wrong version": (_set("version", 2), "version"),
     "unknown kind": (_set("policy", "lqr"), "unknown policy kind"),
+    # the metadata's shape, naming the field
+    "missing field": (_pop("dt"), "missing field `dt`"),
+    "mistyped field": (_set("dof", "23"), 'metadata "dof": invalid type'),
+    "mistyped entry": (lambda t, m: m["joint_names"].__setitem__(3, 7), r'"joint_names\[3\]"'),
+    "mistyped network field": (
+        _net("h_task", "hidden", ["a"]),
+        r'"networks\.h_task\.hidden\[0\]"',
+    ),
+    "mistyped urdf_sha256": (_set("urdf_sha256", 5), '"urdf_sha256"'),
+    # the robot's joints
+    "dof mismatch": (_set("dof", 22), "dof mismatch"),
+    "joint count": (lambda t, m: [m["joint_names"].pop()] and None, "joint_names has 22 names"),
+    "unknown joint": (lambda t, m: m["joint_names"].__setitem__(4, "elbow"), r'joint "elbow"'),
+    "joint order": (
+        lambda t, m: m.__setitem__("joint_names", m["joint_names"][1::-1] + m["joint_names"][2:]),
+        "joint order",
+    ),
+    "bad dt": (_set("dt", -1.0), "dt"),
+    # the task space
+    "nn with hand joints": (
+        _set("hand_joints", ["index_joint_0"]),
+        "nn policy has no task space",
+        "nn",
+    ),
+    "missing palm frame": (_pop("palm_frame"), '"palm_frame" is missing'),
+    "unknown frame": (_set("palm_frame", "wrist"), r'palm_frame "wrist"'),
+    "missing hand joints": (_pop("hand_joints"), 'no "hand_joints"'),
+    "repeated hand joint": (
+        lambda t, m: m["hand_joints"].__setitem__(1, m["hand_joints"][0]),
+        "appears twice",
+    ),
+    "unknown hand joint": (
+        lambda t, m: m["hand_joints"].__setitem__(0, "pinky_joint_0"),
+        r'"pinky_joint_0"',
+    ),
+    "missing basis": (_drop_tensor("hand_pca.basis"), r'"hand_pca\.basis" is missing'),
+    "basis shape": (
+        _tensor("hand_pca.basis", lambda a: a[:, :0]),
+        r"expected \[16, k\] with 1 <= k <= 16",
+    ),
+    "basis not orthonormal": (
+        _tensor("hand_pca.basis", lambda a: a + 1e-6 * (np.arange(a.size) == 0).reshape(a.shape)),
+        "not orthonormal",
+    ),
+    "mean shape": (_tensor("hand_pca.mean", lambda a: a[:-1]), r'"hand_pca\.mean" has shape'),
+    # the networks
+    "unknown network": (
+        lambda t, m: m["networks"].__setitem__("damping", m["networks"]["a_task"]),
+        'network "damping" is not part of a "rmp" policy',
+        "rmp",
+    ),
+    "missing network": (
+        lambda t, m: m["networks"].pop("damping"),
+        'network "damping" is missing from "networks"',
+    ),
+    "zero hidden width": (_net("h_task", "hidden", [0, 64]), "must be positive integers"),
+    "activation": (_net("damping", "activation", "tanh"), 'activation "tanh" is not supported'),
+    "network sizes": (lambda t, m: m["networks"]["h_task"].__setitem__("inputs", 3), "h_task"),
+    # the tensors
     "missing tensor": (
         _drop_tensor("h_task.layers.1.weight"),
         r'"h_task\.layers\.1\.weight" is missing',
@@ -193,17 +266,8 @@ BAD_FILES = {
         _tensor("metric_task.in_std", lambda a: np.where(np.arange(a.size) == 3, 0.0, a)),
         "non-positive",
     ),
-    "unknown joint": (lambda t, m: m["joint_names"].__setitem__(4, "elbow"), r'joint "elbow"'),
-    "unknown hand joint": (
-        lambda t, m: m["hand_joints"].__setitem__(0, "pinky_joint_0"),
-        r'"pinky_joint_0"',
-    ),
-    "unknown frame": (_set("palm_frame", "wrist"), r'palm_frame "wrist"'),
-    "dof mismatch": (_set("dof", 22), "dof mismatch"),
-    "network sizes": (lambda t, m: m["networks"]["h_task"].__setitem__("inputs", 3), "h_task"),
     "extra tensor": (lambda t, m: t.__setitem__("extra.bias", np.zeros(2)), '"extra.bias"'),
-    "metadata not json": (lambda t, m: "{not json", "not JSON"),
-    "bad dt": (_set("dt", -1.0), "dt"),
+    "urdf sha256": (_set("urdf_sha256", "0" * 64), "sha256"),
 }
 
 
@@ -211,10 +275,18 @@ BAD_FILES = {
 def test_bad_files_are_refused(
     robot: ngf_rt.Robot, files: dict[str, Path], tmp_path: Path, case: str
 ) -> None:
-    change, pattern = BAD_FILES[case]
-    bad = mutate(files["ngf"], tmp_path / "bad.safetensors", change)
+    """Each rule, from both Python entry points: the runtime's `Policy.load` and the
+    trainer's `load_policy` (which validates through the same Rust reader)."""
+    from ngf_rt.train import load_policy
+
+    change, pattern, *kind = BAD_FILES[case]
+    good = files[kind[0] if kind else "ngf"]
+    ngf_rt.Policy.load(good, robot)  # the good file loads: the change is what is refused
+    bad = mutate(good, tmp_path / "bad.safetensors", change)
     with pytest.raises(ngf_rt.PolicyFileError, match=pattern):
         ngf_rt.Policy.load(bad, robot)
+    with pytest.raises(ngf_rt.PolicyFileError, match=pattern):
+        load_policy(bad, robot)
 
 
 def test_broken_containers_are_refused(
@@ -279,35 +351,3 @@ def test_runtime_works_with_torch_blocked(files: dict[str, Path]) -> None:
         [sys.executable, "-c", script], capture_output=True, text=True, check=False
     )
     assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr
-
-
-@pytest.mark.parametrize(
-    ("kind", "change", "rust", "python"),
-    [
-        (
-            "nn",
-            lambda t, m: m.__setitem__("hand_joints", ["index_joint_0"]),
-            "nn policy has no task space",
-            "nn policy has no task space",
-        ),
-        (
-            "ngf",
-            lambda t, m: m["hand_joints"].__setitem__(1, m["hand_joints"][0]),
-            "appears twice",
-            "appears twice",
-        ),
-    ],
-)
-def test_validator_rules_hold_in_rust_and_python(
-    robot: ngf_rt.Robot, files: dict[str, Path], tmp_path: Path, kind, change, rust, python
-) -> None:
-    """The rules the two readers once disagreed on (issue 16): refused from both entry points,
-    the Rust runtime's `Policy.load` and the trainer's `load_policy`, by the one validator
-    (the Rust reader; the trainer calls it)."""
-    from ngf_rt.train import load_policy
-
-    bad = mutate(files[kind], tmp_path / "bad.safetensors", change)
-    with pytest.raises(ngf_rt.PolicyFileError, match=rust):
-        ngf_rt.Policy.load(bad, robot)
-    with pytest.raises(ValueError, match=python):
-        load_policy(bad, robot)
