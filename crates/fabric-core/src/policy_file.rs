@@ -26,6 +26,8 @@ use crate::model::Model;
 pub const FORMAT: &str = "ngf_rt.policy";
 /// The format version this reader knows.
 pub const VERSION: u64 = 1;
+/// `E^T E = I` within this, per entry: the hand PCA basis's columns are orthonormal.
+pub const ORTHONORMAL_TOLERANCE: f64 = 1e-8;
 
 /// The three policy kinds of format version 1.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
@@ -412,9 +414,6 @@ fn check_tensor(
     used.insert(name.to_owned());
     Ok(v)
 }
-
-/// `E^T E = I` within this, per entry (the hand PCA basis's columns are orthonormal).
-pub const ORTHONORMAL_TOLERANCE: f64 = 1e-8;
 
 /// Step 2: every rule of the format and of the robot `model`. `urdf_sha256`: the digest of
 /// the URDF the model was built from, compared with the file's when both are present; `None`
