@@ -589,6 +589,24 @@ impl Policy {
         qd: &[f64],
         p: &[f64],
     ) -> Result<(), EvalError> {
+        self.begin(w, t, qdd, q, qd, p)?;
+        match self.file.kind {
+            PolicyKind::Nn => self.nn(w, t, qdd, q, qd, p),
+            PolicyKind::Ngf | PolicyKind::Rmp => self.fabric(w, t, qdd, q, qd, p)?,
+        }
+        finite(qdd)
+    }
+
+    /// An evaluation's checks and set-up: lengths, the workspace, the features' cache.
+    pub(crate) fn begin(
+        &self,
+        w: &mut PolicyWork,
+        t: &mut PolicyTape,
+        qdd: &[f64],
+        q: &[f64],
+        qd: &[f64],
+        p: &[f64],
+    ) -> Result<(), EvalError> {
         check_len("q", q, self.n)?;
         check_len("qd", qd, self.n)?;
         check_len("p", p, self.np)?;
@@ -596,17 +614,7 @@ impl Policy {
         self.check_work(w)?;
         self.check_features(&mut w.nn, p);
         t.damping = 0.0;
-        match self.file.kind {
-            PolicyKind::Nn => self.nn(w, t, qdd, q, qd, p),
-            PolicyKind::Ngf | PolicyKind::Rmp => self.fabric(w, t, qdd, q, qd, p)?,
-        }
-        if qdd.iter().all(|v| v.is_finite()) {
-            Ok(())
-        } else {
-            Err(EvalError::NonFinite {
-                what: "the policy's acceleration",
-            })
-        }
+        Ok(())
     }
 
     fn nn(
@@ -618,13 +626,12 @@ impl Policy {
         qd: &[f64],
         p: &[f64],
     ) {
-        concat3(&mut w.u_config_vel, q, qd, p);
-        self.run_net(Network::Accel, &w.u_config_vel, &mut w.nn, t);
+        self.network(Network::Accel, w, t, q, qd, p);
         qdd.copy_from_slice(t.net(Network::Accel).output());
     }
 
     /// The task map: x1, J1 (row-major d1 x n), Jd1 qd, xd1, and the palm chain's record.
-    fn task_space(
+    pub(crate) fn task_space(
         &self,
         w: &mut PolicyWork,
         t: &mut PolicyTape,
@@ -678,6 +685,18 @@ impl Policy {
         for &which in self.networks() {
             self.network(which, w, t, q, qd, p);
         }
+        self.after_networks(w, t, qdd, qd)
+    }
+
+    /// The fabric's parts after its networks: potential, metrics, pullback, factorisation,
+    /// solves, energisation.
+    pub(crate) fn after_networks(
+        &self,
+        w: &mut PolicyWork,
+        t: &mut PolicyTape,
+        qdd: &mut [f64],
+        qd: &[f64],
+    ) -> Result<(), EvalError> {
         self.potential(w, t);
         self.metrics(w, t, qd);
         self.pullback(w, t);
@@ -697,25 +716,29 @@ impl Policy {
         qd: &[f64],
         p: &[f64],
     ) {
-        let u: &[f64] = match which.input() {
-            Input::Task => {
-                concat2(&mut w.u_task, &w.x1, p);
-                &w.u_task
-            }
-            Input::Config => {
-                concat2(&mut w.u_config, q, p);
-                &w.u_config
-            }
-            Input::TaskState => {
-                concat3(&mut w.u_task_vel, &w.x1, &t.xd1, p);
-                &w.u_task_vel
-            }
-            Input::ConfigState => {
-                concat3(&mut w.u_config_vel, q, qd, p);
-                &w.u_config_vel
-            }
-        };
-        self.run_net(which, u, &mut w.nn, t);
+        let input = self.fill_input(which, w, t, q, qd, p);
+        let (u, nn) = w.input_and_nets(input);
+        self.run_net(which, u, nn, t);
+    }
+
+    /// Writes network `which`'s input into the work and says which buffer holds it.
+    pub(crate) fn fill_input(
+        &self,
+        which: Network,
+        w: &mut PolicyWork,
+        t: &PolicyTape,
+        q: &[f64],
+        qd: &[f64],
+        p: &[f64],
+    ) -> Input {
+        let input = which.input();
+        match input {
+            Input::Task => concat2(&mut w.u_task, &w.x1, p),
+            Input::Config => concat2(&mut w.u_config, q, p),
+            Input::TaskState => concat3(&mut w.u_task_vel, &w.x1, &t.xd1, p),
+            Input::ConfigState => concat3(&mut w.u_config_vel, q, qd, p),
+        }
+        input
     }
 
     /// Part (NGF): the potential's task acceleration `g + Jd1 qd`, `g = d |h_task|_e / d x1`,
@@ -830,6 +853,30 @@ impl Policy {
             let a_geo = t.rhs[i] - qd[i] * proj;
             qdd[i] = -a_geo - t.rhs[n + i] - b * qd[i];
         }
+    }
+}
+
+impl PolicyWork {
+    /// The buffer that holds input `input` and the networks' scratch, borrowed together.
+    pub(crate) fn input_and_nets(&mut self, input: Input) -> (&[f64], &mut NetScratch) {
+        let u = match input {
+            Input::Task => &self.u_task,
+            Input::Config => &self.u_config,
+            Input::TaskState => &self.u_task_vel,
+            Input::ConfigState => &self.u_config_vel,
+        };
+        (u, &mut self.nn)
+    }
+}
+
+/// `Ok` where every entry of the acceleration is finite.
+pub(crate) fn finite(qdd: &[f64]) -> Result<(), EvalError> {
+    if qdd.iter().all(|v| v.is_finite()) {
+        Ok(())
+    } else {
+        Err(EvalError::NonFinite {
+            what: "the policy's acceleration",
+        })
     }
 }
 
