@@ -17,8 +17,8 @@
 use crate::error::EvalError;
 pub use crate::lanes::ROWS;
 use crate::mlp::MlpRecord;
-use crate::policy::{finite, Input, Policy, PolicyData, Precision};
-use crate::policy_file::PolicyKind;
+use crate::policy::{finite, Policy, PolicyData, Precision};
+use crate::policy_file::{Input, Network, PolicyKind};
 use crate::rollout::{euler, rollout};
 
 /// One worker's buffers: a workspace per row of a group, and the kernels' index lists.
@@ -357,12 +357,12 @@ impl Policy {
                 self.task_space(&mut d.work, &mut d.tape, q[r], qd[r])?;
             }
         }
-        for slot in 0..self.nets.len() {
-            let mut input = Input::Task;
+        for &which in self.networks() {
+            let mut input = which.input();
             for (r, d) in wk.rows.iter_mut().enumerate() {
-                input = self.fill_input(slot, &mut d.work, &d.tape, q[r], qd[r], p[r]);
+                input = self.fill_input(which, &mut d.work, &d.tape, q[r], qd[r], p[r]);
             }
-            self.group_network(slot, input, wk);
+            self.group_network(which.slot(), input, wk);
         }
         for (r, d) in wk.rows.iter_mut().enumerate() {
             let PolicyData {
@@ -374,7 +374,7 @@ impl Policy {
             if fabric {
                 self.after_networks(work, tape, qdd, qd[r])?;
             } else {
-                qdd.copy_from_slice(tape.nets[0].output());
+                qdd.copy_from_slice(tape.net(Network::Accel).output());
             }
             finite(qdd)?;
             *damping = tape.damping;

@@ -37,6 +37,7 @@ if TYPE_CHECKING:
         Policy,
         RMPPolicy,
         TaskSpacePolicy,
+        network_inputs,
         network_shapes,
         rollout,
     )
@@ -57,6 +58,7 @@ _WHERE = {
     "Policy": "policies",
     "RMPPolicy": "policies",
     "TaskSpacePolicy": "policies",
+    "network_inputs": "policies",
     "network_shapes": "policies",
     "rollout": "policies",
     "LSTMPolicy": "baselines",
@@ -85,6 +87,7 @@ __all__ = [
     "fit_hand_pca",
     "load_policy",
     "metric_from_raw",
+    "network_inputs",
     "network_shapes",
     "rollout",
     "save_policy",
