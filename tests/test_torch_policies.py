@@ -549,7 +549,8 @@ def test_one_network_table(robot):
     from ngf_rt.train.config import EXPORTABLE
     from ngf_rt.train.policies import POLICY_KINDS, network_inputs
 
-    assert list(POLICY_KINDS) == policy_kinds() == list(EXPORTABLE)
+    # eef_gf is exportable too, as file version 2 with its own reader and network
+    assert list(POLICY_KINDS) == policy_kinds() == [k for k in EXPORTABLE if k != "eef_gf"]
     n, k, n_p = robot.dof, 5, N_FEATURES
     width = {"x1": 3 + k, "xd1": 3 + k, "q": n, "qd": n, "p": n_p}
     for kind in policy_kinds():
