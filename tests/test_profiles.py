@@ -18,11 +18,30 @@ from ngf_rt.cli import main
 from ngf_rt.demos.scenes import pose7
 from ngf_rt.profile import ProfileError, default_profile, load_profile
 
-PANDA_HOME = [0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.8, 0.02]
+#: The Panda's "ready" posture (no two arm axes aligned), the gripper 6 cm open.
+PANDA_HOME = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785, 0.03]
+
+
+def panda_expert_table(**change: str) -> str:
+    """The profile's [expert] table for the Panda: its sphere/capsule collision URDF, the
+    gripper's postures, and the TCP in the plan's palm frame (fingers closing across the
+    box's thin side, at the height of the plan's finger bases)."""
+    keys = {
+        "collision_urdf": json.dumps(
+            str(REFERENCE_ROBOTS["panda"]().parent / "panda_collision.urdf")
+        ),
+        "preshape": "[0.034]",
+        "closed": "[0.016]",
+        "palm_offset": "[0.037, 0.0, 0.0]",
+        "palm_rpy": f"[0.0, 0.0, {math.pi / 2!r}]",
+    }
+    keys.update(change)
+    return "[expert]\n" + "\n".join(f"{k} = {v}" for k, v in keys.items() if v) + "\n"
 
 
 def panda_profile(tmp: Path, **change: str) -> Path:
-    """A Panda profile file in `tmp` (keys replaced by `change`, TOML text per key)."""
+    """A Panda profile file in `tmp` (keys replaced by `change`, TOML text per key;
+    `expert_KEY` replaces a key of the [expert] table, an empty text drops it)."""
     keys = {
         "name": '"panda"',
         "urdf": json.dumps(str(REFERENCE_ROBOTS["panda"]())),
@@ -32,12 +51,13 @@ def panda_profile(tmp: Path, **change: str) -> Path:
         "k": "1",
         "home": json.dumps(PANDA_HOME),
     }
-    keys.update(change)
+    keys.update({k: v for k, v in change.items() if not k.startswith("expert_")})
     text = "\n".join(f"{k} = {v}" for k, v in keys.items() if v)
     text += (
         "\n[drive]\narmature = 0.1\ndamping = 0.5\n[gains]\n"
         "kp = [200.0, 200.0, 200.0, 200.0, 100.0, 100.0, 50.0, 20.0]\nkd = 10.0\n"
     )
+    text += panda_expert_table(**{k[7:]: v for k, v in change.items() if k.startswith("expert_")})
     path = tmp / "panda.toml"
     path.write_text(text)
     return path
@@ -182,21 +202,6 @@ def test_panda_end_to_end(tmp_path: Path) -> None:
         res = run.invoke(main, cmd)
         assert res.exit_code != 0, cmd
         assert "robot 'panda'" in res.output and "--robot" in res.output, (cmd, res.output)
-    # generation for another robot is refused with the reason
-    res = run.invoke(
-        main,
-        [
-            "demos",
-            "generate",
-            "--task",
-            "pick",
-            "-o",
-            str(tmp_path / "g.h5"),
-            "--robot",
-            str(prof_path),
-        ],
-    )
-    assert res.exit_code != 0 and "bundled kuka_allegro only" in res.output
     # a short training on the Panda, export, runtime, Delta
     out = tmp_path / "run"
     res = run.invoke(
@@ -262,6 +267,94 @@ def test_panda_end_to_end(tmp_path: Path) -> None:
         ],
     )
     assert res.exit_code == 0 and "on panda" in res.output, res.output
+
+
+def test_panda_generated_demonstrations(tmp_path: Path) -> None:
+    """`ngf demos generate --robot`: the expert's arm part on the Panda's 7 joints, the
+    gripper along the profile's postures; every demonstration starts at home, stays within
+    the limits less the margin, ends at its palm target, and trains."""
+    from ngf_rt.demos import load_demos
+
+    prof_path = panda_profile(tmp_path)
+    prof = load_profile(prof_path)
+    robot = prof.robot
+    run = CliRunner()
+    for task in ("pick", "push"):
+        data = tmp_path / f"{task}.h5"
+        args = ["demos", "generate", "--task", task, "--n", "3", "--test", "1", "-o", str(data)]
+        res = run.invoke(main, [*args, "--robot", str(prof_path)])
+        assert res.exit_code == 0, res.output
+        ds = load_demos(data, robot)
+        assert ds.urdf_sha256 == prof.urdf_sha256 and ds.source["robot"] == "panda"
+        assert len(ds.train) == 3 and len(ds.test) == 1
+        lim = np.asarray(robot.position_limits)
+        margin = np.minimum(0.05, 0.1 * (lim[:, 1] - lim[:, 0]))
+        for d in ds.demos:
+            assert np.abs(d.q[0, :7] - prof.home[:7]).max() <= 0.06 + 1e-12
+            assert np.all(d.q >= lim[:, 0] + margin - 1e-9)
+            assert np.all(d.q <= lim[:, 1] - margin + 1e-9)
+            tcp = robot.frame_pose(d.q[-1], "panda_hand_tcp")
+            np.testing.assert_allclose(tcp[:3, 3], d.features[7:10], atol=1e-3)
+            # the gripper follows the profile's postures: home (0.03) -> preshape (0.034)
+            # -> closed (0.016; the push's plan never closes the hand)
+            f = d.q[:, 7]
+            assert f.max() > 0.032 and (f.min() < 0.02) == (task == "pick"), (task, f.min())
+        # without --robot, info says whose data it is; plot (which needs the robot) refuses
+        res = run.invoke(main, ["demos", "info", str(data)])
+        assert res.exit_code == 0 and "panda (urdf_sha256" in res.output, res.output
+        assert "not kuka_allegro" in res.output
+        res = run.invoke(main, ["demos", "plot", str(data), "-o", str(tmp_path / "p.png")])
+        assert res.exit_code != 0 and "robot 'panda'" in res.output
+    res = run.invoke(
+        main,
+        [
+            "train", "--data", str(tmp_path / "pick.h5"), "--robot", str(prof_path),
+            "--epochs", "2", "--eval-every", "0", "--threads", "1", "-o", str(tmp_path / "run"),
+        ],
+    )  # fmt: skip
+    assert res.exit_code == 0, res.output
+    assert (tmp_path / "run" / "policy.safetensors").is_file()
+
+
+def test_generation_refusals_say_why(tmp_path: Path) -> None:
+    """A robot the expert cannot plan for is refused at once, with the reason."""
+    run = CliRunner()
+
+    def generate(profile: Path) -> str:
+        out = tmp_path / "g.h5"
+        res = run.invoke(
+            main, ["demos", "generate", "--task", "pick", "--n", "2", "--test", "0",
+                   "-o", str(out), "--robot", str(profile)],
+        )  # fmt: skip
+        assert res.exit_code != 0 and not out.exists(), res.output
+        return res.output
+
+    # out of reach: the palm target 0.8 m below the plan's palm (under the table)
+    d = tmp_path / "far"
+    d.mkdir()
+    msg = generate(panda_profile(d, expert_palm_offset="[0.037, 0.0, 0.8]"))
+    assert "panda cannot reach the pick task's object range" in msg, msg
+    # a gripper without postures
+    d = tmp_path / "bare"
+    d.mkdir()
+    msg = generate(panda_profile(d, expert_preshape="", expert_closed=""))
+    assert "gives no hand postures for 'pick'" in msg and "preshape" in msg, msg
+    # mesh collision geometry (the Panda's own URDF) and no collision_urdf
+    d = tmp_path / "mesh"
+    d.mkdir()
+    msg = generate(panda_profile(d, expert_collision_urdf=""))
+    assert "collision_urdf" in msg and "mesh" in msg, msg
+    # the profile's [expert] table is validated like the rest, naming the key
+    with pytest.raises(ProfileError, match=r"expert\.closed: must be a list of 1"):
+        load_profile(panda_profile(tmp_path, expert_closed="[0.01, 0.02]"))
+    with pytest.raises(ProfileError, match=r"expert\.preshape: hand joint 0 = 0.5 is outside"):
+        load_profile(panda_profile(tmp_path, expert_preshape="[0.5]"))
+    with pytest.raises(ProfileError, match=r"expert\.fingers: must be positive joint counts"):
+        load_profile(panda_profile(tmp_path, expert_fingers="[2]"))
+    with pytest.raises(ProfileError, match=r"expert\.hand_root: 'nope' is not a link"):
+        load_profile(panda_profile(tmp_path, expert_hand_root='"nope"'))
+    with pytest.raises(ProfileError, match=r"expert\.palm_rpy: must be a list of 3 numbers"):
+        load_profile(panda_profile(tmp_path, expert_palm_rpy="[0.0]"))
 
 
 def test_an_arm_without_a_hand(tmp_path: Path) -> None:

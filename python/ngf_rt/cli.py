@@ -239,13 +239,6 @@ def demos_generate(
     from ngf_rt.demos import generate, save_demos
 
     profile = profile_option_value(robot_profile)
-    if profile.urdf_sha256 != ngf_rt.Robot(ngf_rt.default_urdf()).urdf_sha256:
-        raise click.ClickException(
-            f"the synthetic expert plans for the bundled kuka_allegro only (its grasps are "
-            f"poses of the Allegro's palm and finger postures), not {profile.name!r}: record "
-            f"demonstrations of {profile.name} and import them with `ngf demos import --robot`"
-        )
-
     d_train, d_test = _DEMO_SIZES[task]
     n_train = d_train if n_train is None else n_train
     n_test = d_test if n_test is None else n_test
@@ -253,9 +246,11 @@ def demos_generate(
         raise click.BadParameter("need at least one demonstration", param_hint="--n/--test")
     t0 = time.perf_counter()
     with progress(n_train + n_test, f"{task} demonstrations", "demo") as bar:
-        s = generate(task, n_train, n_test, seed, progress=bar.update)
+        try:
+            s = generate(task, n_train, n_test, seed, progress=bar.update, profile=profile)
+        except (ValueError, RuntimeError) as e:
+            raise click.ClickException(str(e)) from None
     elapsed = time.perf_counter() - t0
-    s.source["robot"] = profile.name
     save_demos(output, s)
     rejected = s.source.get("rejected", {})
     extra = ", ".join(f"{k} {v}" for k, v in rejected.items())

@@ -32,7 +32,8 @@ from __future__ import annotations
 
 import functools
 import sys
-from collections.abc import Mapping
+import xml.etree.ElementTree as ET
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -46,15 +47,71 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover - Python 3.9 / 3.10
     import tomli as tomllib
 
-__all__ = ["ProfileError", "RobotProfile", "default_profile", "load_profile", "resolve_profile"]
+__all__ = [
+    "ExpertSettings",
+    "ProfileError",
+    "RobotProfile",
+    "default_profile",
+    "load_profile",
+    "resolve_profile",
+]
 
-_KEYS = {"name", "urdf", "palm_frame", "hand_joints", "fk_frames", "k", "home", "drive", "gains"}
+_KEYS = {
+    "name",
+    "urdf",
+    "palm_frame",
+    "hand_joints",
+    "fk_frames",
+    "k",
+    "home",
+    "drive",
+    "gains",
+    "expert",
+}
+_TASKS = ("pick", "push", "tray")
+_POSTURE_KEYS = ("open", "preshape", "closed")
+_EXPERT_TASK_KEYS = (*_POSTURE_KEYS, "palm_offset", "palm_rpy")
+_EXPERT_KEYS = ("collision_urdf", "hand_root", "fingers", *_EXPERT_TASK_KEYS)
 _DRIVE_KEYS = ("armature", "damping", "friction")
 _GAIN_KEYS = ("kp", "kd")
 
 
 class ProfileError(ValueError):
     """A profile that cannot be used; the message names the file and the key."""
+
+
+@dataclass(frozen=True)
+class ExpertSettings:
+    """What the synthetic expert (`ngf demos generate`) needs beyond the URDF: the profile's
+    optional `[expert]` table, with per-task overrides in `[expert.pick]` etc.
+
+    `collision_urdf`: the URDF whose `<collision>` primitives the expert checks (default the
+    profile's; a URDF of the same kinematics with sphere / capsule / box / cylinder geometry
+    where the profile's has meshes). `hand_root`: the link whose subtree is the hand, the only
+    part of the robot that may touch the object. `fingers`: how many consecutive hand joints
+    each finger has (each finger's closing amplitude varies on its own). `postures[task]`:
+    the hand's open / preshape / closed postures (hand joints, in `hand_joints` order; the
+    hand starts at `home`, and moves by preshape - open, then by closed - preshape; open
+    defaults to home's hand joints), key "" for every task; none where the profile gives
+    none. `palm_offset[task]`: the robot's
+    palm frame in the plan's palm frame (4, 4), key "" for every task: the task plans are
+    poses of a palm whose +z points along the fingers and whose +x is the palm normal (see
+    `ngf_rt.demos.scenes`), and this maps them onto another hand's frame.
+    """
+
+    collision_urdf: Path
+    hand_root: str
+    fingers: tuple[int, ...]
+    postures: dict[str, dict[str, np.ndarray]]
+    palm_offset: dict[str, np.ndarray]
+
+    def hand_postures(self, task: str) -> dict[str, np.ndarray] | None:
+        """The task's open / preshape / closed postures, or None if the profile gives none."""
+        return self.postures.get(task, self.postures.get(""))
+
+    def palm_offset_for(self, task: str) -> np.ndarray:
+        """The robot's palm frame in the plan's palm frame for `task` (4, 4)."""
+        return self.palm_offset.get(task, self.palm_offset.get("", np.eye(4)))
 
 
 @dataclass(frozen=True)
@@ -72,6 +129,7 @@ class RobotProfile:
     drive: dict[str, np.ndarray]
     kp: np.ndarray | None = None
     kd: np.ndarray | None = None
+    expert: ExpertSettings | None = None
     robot_cache: list[ngf_rt.Robot] = field(default_factory=list, repr=False, compare=False)
 
     @property
@@ -235,6 +293,7 @@ def profile_from_dict(doc: Mapping[str, Any], *, base: Path | None, where: str) 
         if key not in _GAIN_KEYS:
             raise _fail(where, f"gains.{key}", f"unknown; known: {list(_GAIN_KEYS)}")
         gains[key] = _per_joint(v, n, where, f"gains.{key}", positive=key == "kp")
+    expert = _expert_settings(doc.get("expert", {}), where, base, urdf, robot, palm, hand, home)
     return RobotProfile(
         name=name,
         path=None,
@@ -247,7 +306,171 @@ def profile_from_dict(doc: Mapping[str, Any], *, base: Path | None, where: str) 
         drive=drive,
         kp=gains["kp"],
         kd=gains["kd"],
+        expert=expert,
         robot_cache=[robot],
+    )
+
+
+def _urdf_tree(path: Path) -> dict[str, str]:
+    """child link -> parent link, from the URDF's joints."""
+    root = ET.fromstring(path.read_text(encoding="utf-8"))
+    parent: dict[str, str] = {}
+    for j in root.iter("joint"):
+        p, c = j.find("parent"), j.find("child")
+        if p is not None and c is not None:
+            parent[c.attrib.get("link", "")] = p.attrib.get("link", "")
+    return parent
+
+
+def _chain(parent: Mapping[str, str], link: str) -> list[str]:
+    """`link` and its ancestors up to the root, in that order."""
+    out = [link]
+    while out[-1] in parent and len(out) <= len(parent):
+        out.append(parent[out[-1]])
+    return out
+
+
+def _default_hand_root(urdf: Path, palm: str, hand: Sequence[str]) -> str:
+    """The deepest link above the palm frame and every hand joint (the palm frame itself
+    for an arm alone)."""
+    root = ET.fromstring(urdf.read_text(encoding="utf-8"))
+    child_of = {
+        j.attrib.get("name", ""): c.attrib.get("link", "")
+        for j in root.iter("joint")
+        if (c := j.find("child")) is not None
+    }
+    parent = _urdf_tree(urdf)
+    chains = [_chain(parent, palm)] + [_chain(parent, child_of[h]) for h in hand]
+    common = set(chains[0]).intersection(*map(set, chains[1:]))
+    return next(link for link in chains[0] if link in common)
+
+
+def _transform(where: str, key: str, doc: Mapping[str, Any]) -> np.ndarray:
+    """palm_offset (xyz, m) and palm_rpy (rad, URDF convention) -> (4, 4)."""
+    t = np.eye(4)
+    xyz = doc.get("palm_offset", [0.0, 0.0, 0.0])
+    rpy = doc.get("palm_rpy", [0.0, 0.0, 0.0])
+    for name, v in (("palm_offset", xyz), ("palm_rpy", rpy)):
+        ok = isinstance(v, list) and len(v) == 3
+        if not ok or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v):
+            raise _fail(where, f"{key}{name}", "must be a list of 3 numbers")
+        if not np.all(np.isfinite(np.asarray(v, dtype=np.float64))):
+            raise _fail(where, f"{key}{name}", "must be finite")
+    r, p, y = (float(x) for x in rpy)
+    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
+    t[:3, :3] = np.array(
+        [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ]
+    )
+    t[:3, 3] = np.asarray(xyz, dtype=np.float64)
+    return t
+
+
+def _postures(
+    where: str, key: str, doc: Mapping[str, Any], home_hand: np.ndarray, lim: np.ndarray
+) -> dict[str, np.ndarray] | None:
+    """preshape and closed (both or neither) and open (default: home's hand joints), each
+    one value per hand joint within the limits."""
+    if "preshape" not in doc and "closed" not in doc:
+        if "open" in doc:
+            raise _fail(where, f"{key}open", "given without preshape and closed")
+        return None
+    for k in ("preshape", "closed"):
+        if k not in doc:
+            raise _fail(where, f"{key}{k}", "missing (preshape and closed go together)")
+    n_hand = len(home_hand)
+    out = {"open": home_hand}
+    for k in _POSTURE_KEYS:
+        if k not in doc:
+            continue
+        v = doc[k]
+        if not isinstance(v, list) or len(v) != n_hand:
+            raise _fail(where, f"{key}{k}", f"must be a list of {n_hand} hand joint positions")
+        if not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v):
+            raise _fail(where, f"{key}{k}", "must be numbers")
+        a = np.asarray(v, dtype=np.float64)
+        bad = ~np.isfinite(a) | (a < lim[:, 0]) | (a > lim[:, 1])
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise _fail(
+                where,
+                f"{key}{k}",
+                f"hand joint {i} = {a[i]:g} is outside its limits [{lim[i, 0]:g}, {lim[i, 1]:g}]",
+            )
+        out[k] = a
+    return out
+
+
+def _expert_settings(
+    doc: Any,
+    where: str,
+    base: Path | None,
+    urdf: Path,
+    robot: ngf_rt.Robot,
+    palm: str,
+    hand: Sequence[str],
+    home: np.ndarray,
+) -> ExpertSettings:
+    """Validate the optional `[expert]` table (see `ExpertSettings`)."""
+    if not isinstance(doc, dict):
+        raise _fail(where, "expert", "must be a table")
+    for key in doc:
+        if key not in _EXPERT_KEYS and key not in _TASKS:
+            raise _fail(where, f"expert.{key}", f"unknown; known: {[*_EXPERT_KEYS, *_TASKS]}")
+    joints = list(robot.joint_names)
+    hand_idx = [joints.index(h) for h in hand]
+    hand_lim = np.asarray(robot.position_limits)[hand_idx].reshape(len(hand), 2)
+    col = doc.get("collision_urdf")
+    if col is None:
+        col_path = urdf
+    else:
+        if not isinstance(col, str) or not col:
+            raise _fail(where, "expert.collision_urdf", "must be a path")
+        col_path = Path(col)
+        if not col_path.is_absolute() and base is not None:
+            col_path = base / col_path
+        if not col_path.is_file():
+            raise _fail(where, "expert.collision_urdf", f"no such file {col_path}")
+    links = set(_urdf_tree(urdf)) | set(_urdf_tree(urdf).values())
+    hand_root = doc.get("hand_root", _default_hand_root(urdf, palm, hand))
+    if not isinstance(hand_root, str) or hand_root not in links:
+        raise _fail(where, "expert.hand_root", f"{hand_root!r} is not a link of the URDF")
+    fingers = doc.get("fingers", [len(hand)] if hand else [])
+    if (
+        not isinstance(fingers, list)
+        or not all(isinstance(x, int) and not isinstance(x, bool) and x > 0 for x in fingers)
+        or sum(fingers) != len(hand)
+    ):
+        raise _fail(
+            where,
+            "expert.fingers",
+            f"must be positive joint counts that add up to the {len(hand)} hand joints",
+        )
+    postures: dict[str, dict[str, np.ndarray]] = {}
+    offsets: dict[str, np.ndarray] = {}
+    for task, sub, key in [("", doc, "expert.")] + [
+        (t, doc[t], f"expert.{t}.") for t in _TASKS if t in doc
+    ]:
+        if task:
+            if not isinstance(sub, dict):
+                raise _fail(where, f"expert.{task}", "must be a table")
+            for k in sub:
+                if k not in _EXPERT_TASK_KEYS:
+                    raise _fail(where, f"{key}{k}", f"unknown; known: {list(_EXPERT_TASK_KEYS)}")
+        got = _postures(where, key, sub, home[hand_idx], hand_lim)
+        if got is not None:
+            postures[task] = got
+        if "palm_offset" in sub or "palm_rpy" in sub:
+            offsets[task] = _transform(where, key, sub)
+    return ExpertSettings(
+        collision_urdf=col_path.resolve(),
+        hand_root=hand_root,
+        fingers=tuple(fingers),
+        postures=postures,
+        palm_offset=offsets,
     )
 
 

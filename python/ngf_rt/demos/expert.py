@@ -29,6 +29,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import Union
 
 import numpy as np
 
@@ -38,11 +39,13 @@ from ngf_rt.demos.dataset import Demo, DemoSet
 from ngf_rt.demos.scenes import (
     FEATURE_NAMES,
     HAND_JOINTS,
-    HAND_OPEN,
+    HandSynergies,
     Scene,
+    features,
     make_scene,
     pose7,
 )
+from ngf_rt.profile import RobotProfile, default_profile
 
 __all__ = [
     "DT",
@@ -68,8 +71,6 @@ DT = 1.0 / 60.0
 #: turns the wrist by more than about 105 deg; no joint is near a limit or a singularity
 #: (joints 2, 4 and 6 are far from 0).
 HOME_ARM = np.array([0.0, 0.40, 0.0, -1.33, 0.0, 1.41, 0.785])
-
-ARM_DOF = 7
 
 
 @dataclass(frozen=True)
@@ -130,11 +131,17 @@ class Outcome:
     segment: np.ndarray
     reason: str | None = None
     metrics: dict[str, float] = field(default_factory=dict)
+    target_palm: np.ndarray | None = None  # the robot's palm target (default the scene's)
 
     @property
     def ok(self) -> bool:
         """True when the demonstration passed every check."""
         return self.reason is None
+
+    def features(self) -> np.ndarray:
+        """p = [pose7(object), pose7(the robot's palm target)] (14,)."""
+        target = self.scene.target_palm if self.target_palm is None else self.target_palm
+        return features(self.scene.object_pose, target)
 
 
 # --------------------------------------------------------------------------------------
@@ -187,24 +194,30 @@ def _so3_exp(w: np.ndarray) -> np.ndarray:
 class _Reference:
     pos: np.ndarray  # (T, 3) palm position targets for rows 1..T
     rot: np.ndarray  # (T, 3, 3)
-    hand: np.ndarray  # (T + 1, 16) hand joints, rows 0..T
+    hand: np.ndarray  # (T + 1, n_hand) hand joints, rows 0..T
     null_weight: np.ndarray  # (T,)
     segment: np.ndarray  # (T + 1,) segment index of each row
 
 
 def _reference(
-    scene: Scene, start: np.ndarray, hand0: np.ndarray, rng: np.random.Generator, cfg: ExpertConfig
+    scene: Scene,
+    start: np.ndarray,
+    hand0: np.ndarray,
+    hand: _Hand,
+    rng: np.random.Generator,
+    cfg: ExpertConfig,
 ) -> _Reference:
     """Timed palm targets and hand joints for one demonstration (see the module doc)."""
-    syn = scene.synergies
+    syn = hand.synergies(scene)
     d_pre = (syn.pre - syn.open) * (1 + cfg.pre_amplitude_noise * rng.standard_normal())
-    finger_amp = 1 + cfg.close_amplitude_noise * rng.standard_normal(4)
-    d_close = (syn.close - syn.pre) * np.repeat(finger_amp, 4)
+    finger_amp = 1 + cfg.close_amplitude_noise * rng.standard_normal(len(hand.fingers))
+    d_close = (syn.close - syn.pre) * np.repeat(finger_amp, hand.fingers)
     pos, rot, pre_a, close_a, w, seg_idx = [], [], [], [], [], []
     pa, ra = start[:3, 3], start[:3, :3]
     a_pre, a_close = 0.0, 0.0
     for k, seg in enumerate(scene.segments):
-        pb, rb = seg.palm[:3, 3].copy(), seg.palm[:3, :3]
+        palm = hand.palm(seg.palm)
+        pb, rb = palm[:3, 3].copy(), palm[:3, :3]
         if seg.waypoint_noise > 0:
             pb = pb + seg.waypoint_noise * rng.standard_normal(3)
             rb = _so3_exp(cfg.orientation_noise * rng.standard_normal(3)) @ rb
@@ -233,11 +246,10 @@ def _reference(
     seg_idx.append(np.full(n_hold, len(scene.segments) - 1))
     a1 = np.concatenate([[0.0], *pre_a])
     a2 = np.concatenate([[0.0], *close_a])
-    hand = hand0 + a1[:, None] * d_pre + a2[:, None] * d_close
     return _Reference(
         pos=np.concatenate(pos),
         rot=np.concatenate(rot),
-        hand=hand,
+        hand=hand0 + a1[:, None] * d_pre + a2[:, None] * d_close,
         null_weight=np.concatenate(w),
         segment=np.concatenate([[0], *seg_idx]),
     )
@@ -247,16 +259,18 @@ def _reference(
 # Inverse kinematics, batched over demonstrations
 
 
-def _palm_batch(robot: ngf_rt.Robot, q: np.ndarray, frame: str) -> tuple[np.ndarray, np.ndarray]:
-    """Palm poses (B, 4, 4) and arm Jacobians (B, 6, 7) for arm postures q (B, n)."""
+def _palm_batch(
+    robot: ngf_rt.Robot, q: np.ndarray, frame: str, arm: _Index
+) -> tuple[np.ndarray, np.ndarray]:
+    """Palm poses (B, 4, 4) and arm Jacobians (B, 6, n_arm) for postures q (B, n)."""
     b = len(q)
     pose = np.empty((b, 4, 4))
-    jac = np.empty((b, 6, ARM_DOF))
+    jac = np.empty((b, 6, q[0, arm].size))
     names = [frame]
     for i in range(b):
         out = robot.frames(q[i], names)
         pose[i] = out["pose"][0]
-        jac[i] = out["jacobian"][0, :, :ARM_DOF]
+        jac[i] = out["jacobian"][0][:, arm]
     return pose, jac
 
 
@@ -267,11 +281,13 @@ def _track(
     cfg: ExpertConfig,
     lower: np.ndarray,
     upper: np.ndarray,
-    frame: str = "palm",
+    frame: str,
+    arm: _Index,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Damped least squares on the palm pose for every demonstration at once.
+    """Damped least squares on the palm pose for every demonstration at once (`arm`: the
+    indices of the joints it moves).
 
-    Returns the arm joints (B, Tmax + 1, 7) and the palm position / rotation errors
+    Returns the arm joints (B, Tmax + 1, n_arm) and the palm position / rotation errors
     (B, Tmax + 1) of each row against its target (row 0: against the start pose, i.e. 0).
     """
     bsz = len(refs)
@@ -284,16 +300,16 @@ def _track(
         pos[i, :n], rot[i, :n], wn[i, :n] = r.pos, r.rot, r.null_weight
         pos[i, n:], rot[i, n:] = r.pos[-1], r.rot[-1]
     q_full = q0.copy()
-    attractor = q0[:, :ARM_DOF].copy()
-    out = np.empty((bsz, tmax + 1, ARM_DOF))
-    out[:, 0] = q0[:, :ARM_DOF]
+    attractor = q0[:, arm]
+    out = np.empty((bsz, tmax + 1, attractor.shape[1]))
+    out[:, 0] = q0[:, arm]
     err_p = np.zeros((bsz, tmax + 1))
     err_r = np.zeros((bsz, tmax + 1))
     wvec = np.array([1.0, 1.0, 1.0, cfg.rotation_weight, cfg.rotation_weight, cfg.rotation_weight])
     damp = cfg.ik_damping**2 * np.eye(6)
     for t in range(tmax):
         for it in range(cfg.ik_iterations):
-            pose, jac = _palm_batch(robot, q_full, frame)
+            pose, jac = _palm_batch(robot, q_full, frame, arm)
             if it == 0 and t > 0:
                 err_p[:, t] = np.linalg.norm(pos[:, t - 1] - pose[:, :3, 3], axis=-1)
                 err_r[:, t] = np.linalg.norm(
@@ -311,13 +327,13 @@ def _track(
             a = jw @ np.swapaxes(jw, 1, 2) + damp
             dq = np.einsum("bji,bj->bi", jw, np.linalg.solve(a, ew[..., None])[..., 0])
             if it == 0:
-                z = cfg.null_gain * wn[:, t, None] * (attractor - q_full[:, :ARM_DOF])
+                z = cfg.null_gain * wn[:, t, None] * (attractor - q_full[:, arm])
                 jz = np.einsum("bij,bj->bi", jw, z)
                 proj = np.einsum("bji,bj->bi", jw, np.linalg.solve(a, jz[..., None])[..., 0])
                 dq += z - proj
-            q_full[:, :ARM_DOF] = np.clip(q_full[:, :ARM_DOF] + dq, lower, upper)
-        out[:, t + 1] = q_full[:, :ARM_DOF]
-    pose, _ = _palm_batch(robot, q_full, frame)
+            q_full[:, arm] = np.clip(q_full[:, arm] + dq, lower, upper)
+        out[:, t + 1] = q_full[:, arm]
+    pose, _ = _palm_batch(robot, q_full, frame, arm)
     err_p[:, tmax] = np.linalg.norm(pos[:, -1] - pose[:, :3, 3], axis=-1)
     err_r[:, tmax] = np.linalg.norm(
         _so3_log(rot[:, -1] @ np.swapaxes(pose[:, :3, :3], 1, 2)), axis=-1
@@ -353,6 +369,7 @@ def _collision_metrics(
     q: np.ndarray,
     segment: np.ndarray,
     palm_frame: str,
+    table_exempt: np.ndarray,
 ) -> dict[str, float]:
     """Worst clearances (m) of the trajectory: table, obstacles, object (free / contact).
 
@@ -368,7 +385,7 @@ def _collision_metrics(
     links, palm = poses[:, :-1], poses[:, -1]
     table = Table()
     m: dict[str, float] = {}
-    m["table"] = float(spheres.clearance(links, [table], only=~spheres.base).min())
+    m["table"] = float(spheres.clearance(links, [table], only=~table_exempt).min())
     if scene.obstacles:
         m["obstacles"] = float(spheres.clearance(links, scene.obstacles).min())
     obj = _object_poses(scene, palm, segment)
@@ -412,9 +429,8 @@ def _check(
 ) -> str | None:
     """The first failed check, by name, or None."""
     tol = 1e-9
-    if (q < lim[:, 0] + cfg.limit_margin - tol).any() or (
-        q > lim[:, 1] - cfg.limit_margin + tol
-    ).any():
+    margin = _limit_margin(lim, cfg)
+    if (q < lim[:, 0] + margin - tol).any() or (q > lim[:, 1] - margin + tol).any():
         return "position limits"
     qd = np.abs(np.diff(q, axis=0)) / cfg.dt
     if (qd > cfg.velocity_fraction * vel).any():
@@ -455,24 +471,150 @@ def demo_seed(seed: int, split: str, index: int, attempt: int) -> int:
     return int(state[0] >> np.uint64(1))
 
 
-class _Context:
-    """Robot facts the expert needs, computed once."""
+#: Joint indices: a slice where they are consecutive (the arm of most robots).
+_Index = Union[slice, np.ndarray]
 
-    def __init__(self, robot: ngf_rt.Robot, palm_frame: str = "palm") -> None:
-        self.robot = robot
-        self.palm_frame = palm_frame
+
+def _index(idx: Sequence[int]) -> _Index:
+    """A slice for consecutive indices, else an index array. Why: numpy's batched kernels
+    round differently on a strided view than on a gathered copy (by 1e-15), and the
+    bundled robot's demonstrations are to stay bit-identical to earlier releases."""
+    if idx and list(idx) == list(range(idx[0], idx[-1] + 1)):
+        return slice(idx[0], idx[-1] + 1)
+    return np.asarray(idx, dtype=np.intp)
+
+
+@dataclass(frozen=True)
+class _Hand:
+    """The hand side of one task for one robot: postures, fingers, the palm frame's offset."""
+
+    synergies_of: Callable[[Scene], HandSynergies]
+    fingers: tuple[int, ...]
+    palm_offset: np.ndarray  # the robot's palm frame in the plan's palm frame (4, 4)
+
+    def synergies(self, scene: Scene) -> HandSynergies:
+        return self.synergies_of(scene)
+
+    def palm(self, plan_palm: np.ndarray) -> np.ndarray:
+        """A plan's palm pose as a pose of the robot's palm frame."""
+        if np.array_equal(self.palm_offset, np.eye(4)):
+            return plan_palm
+        return plan_palm @ self.palm_offset
+
+
+class _Context:
+    """Robot facts the expert needs (from its profile), computed once."""
+
+    def __init__(self, profile: RobotProfile) -> None:
+        self.profile = profile
+        self.robot = robot = profile.robot
+        self.palm_frame = profile.palm_frame
         names = list(robot.joint_names)
-        if names[ARM_DOF:] != list(HAND_JOINTS) or robot.dof != ARM_DOF + len(HAND_JOINTS):
+        self.hand_idx = np.array([names.index(j) for j in profile.hand_joints], dtype=np.intp)
+        arm = [i for i, j in enumerate(names) if j not in profile.hand_joints]
+        if len(arm) < 6:
             raise ValueError(
-                "the expert needs the bundled kuka_allegro joint layout (7 arm + 16 hand joints)"
+                f"the expert tracks a palm pose (6 DOF) with the arm's joints: {profile.name!r} "
+                f"has {len(arm)} joints outside its hand joints"
             )
+        self.n_arm = len(arm)
+        self.arm = _index(arm)
+        self.home = profile.home
         self.lim = np.asarray(robot.position_limits)
         self.vel = np.asarray(robot.velocity_limits)
-        self.spheres = RobotSpheres.from_urdf(ngf_rt.default_urdf())
-        if self.spheres.urdf_sha256 != robot.urdf_sha256:
+        expert = profile.expert
+        if expert is None:
+            raise ValueError(f"profile {profile.name!r} has no expert settings")
+        self.settings = expert
+        try:
+            self.spheres = RobotSpheres.from_urdf(expert.collision_urdf, hand_root=expert.hand_root)
+        except ValueError as e:
             raise ValueError(
-                "the expert's collision model is the bundled URDF; the robot is a different one"
+                f"{profile.name}: the expert checks collisions with sphere / capsule / box / "
+                f"cylinder primitives and {e}; give the profile's [expert] collision_urdf: a URDF "
+                "of the same robot with such primitives"
+            ) from None
+        if self.spheres.urdf_sha256 != robot.urdf_sha256:
+            _check_same_kinematics(robot, ngf_rt.Robot(expert.collision_urdf), self.spheres.links)
+        self.table_exempt = self.spheres.base | _fixed_height(robot, self.spheres.links)
+
+    def hand(self, task: str) -> _Hand:
+        """The task's hand postures: the profile's, else (the bundled Allegro, whose
+        postures are tuned per scene) the scene's own; an arm alone has none."""
+        st = self.settings
+        given = st.hand_postures(task)
+        n_hand = len(self.hand_idx)
+        if given is not None:
+            syn = HandSynergies(given["open"], given["preshape"], given["closed"])
+            of: Callable[[Scene], HandSynergies] = lambda _scene: syn  # noqa: E731
+        elif tuple(self.profile.hand_joints) == HAND_JOINTS:
+            of = _scene_synergies
+        elif n_hand == 0:
+            empty = HandSynergies(np.zeros(0), np.zeros(0), np.zeros(0))
+            of = lambda _scene: empty  # noqa: E731
+        else:
+            raise ValueError(
+                f"profile {self.profile.name!r} gives no hand postures for {task!r}: add "
+                "open, preshape and closed (one value per hand joint) to its [expert] table "
+                f"(or to [expert.{task}])"
             )
+        return _Hand(of, st.fingers, st.palm_offset_for(task))
+
+
+def _scene_synergies(scene: Scene) -> HandSynergies:
+    return scene.synergies
+
+
+def _fixed_height(robot: ngf_rt.Robot, links: Sequence[str]) -> np.ndarray:
+    """Links whose every point keeps its height whatever the joints do (the base, and a
+    first link that turns about the vertical): they stand on the mounting, so the table
+    check leaves them out, as it does the base."""
+    lim = np.asarray(robot.position_limits)
+    rng = np.random.default_rng(0)
+    rows = np.stack(
+        [
+            robot.frames(rng.uniform(lim[:, 0], lim[:, 1]), list(links))["pose"][:, 2, :]
+            for _ in range(6)
+        ]
+    )
+    return np.all(np.abs(rows - rows[0]).max(axis=0) < 1e-12, axis=1)
+
+
+def _check_same_kinematics(robot: ngf_rt.Robot, other: ngf_rt.Robot, links: Sequence[str]) -> None:
+    """The collision URDF must move its links exactly as the robot's URDF does."""
+    if list(other.joint_names) != list(robot.joint_names):
+        raise ValueError(
+            "the expert's collision_urdf has other joints than the robot's URDF: "
+            f"{list(other.joint_names)} vs {list(robot.joint_names)}"
+        )
+    missing = [n for n in links if n not in robot.frame_names]
+    if missing:
+        raise ValueError(f"the expert's collision_urdf has links the robot lacks: {missing}")
+    rng = np.random.default_rng(0)
+    lim = np.asarray(robot.position_limits)
+    for _ in range(4):
+        q = rng.uniform(lim[:, 0], lim[:, 1])
+        a, b = robot.frames(q, list(links))["pose"], other.frames(q, list(links))["pose"]
+        if np.abs(a - b).max() > 1e-9:
+            raise ValueError(
+                "the expert's collision_urdf does not have the robot's kinematics (its links "
+                f"are up to {np.abs(a - b).max():.3g} m away at the same joint positions)"
+            )
+
+
+def _context(robot: ngf_rt.Robot | None, profile: RobotProfile | None) -> _Context:
+    """The expert's context for a profile (default: the bundled one); a bare `robot` must be
+    the bundled robot (its profile is what says the rest)."""
+    if profile is None:
+        profile = default_profile()
+        if robot is not None and robot.urdf_sha256 != profile.urdf_sha256:
+            raise ValueError(
+                "the expert needs the robot's profile for any robot but the bundled "
+                "kuka_allegro: pass profile=load_profile(...)"
+            )
+    elif robot is not None and robot.urdf_sha256 != profile.urdf_sha256:
+        raise ValueError(f"robot and profile {profile.name!r} disagree (another URDF)")
+    return _Context(profile)
 
 
 def _demonstrate_batch(
@@ -488,35 +630,137 @@ def _demonstrate_batch(
     start state are drawn: the same scene from the same start, the expert's timing and noise
     drawn anew (`redemonstrate`).
     """
+    hand = ctx.hand(task)
+    arm, hand_idx = ctx.arm, ctx.hand_idx
     scenes, refs, q0s = [], [], []
     for i, (split, index, count, seed) in enumerate(slots):
         rng = np.random.default_rng(seed)
         scene = make_scene(task, rng, split, index, count)
-        arm0 = HOME_ARM + np.clip(cfg.start_noise_arm * rng.standard_normal(ARM_DOF), -0.06, 0.06)
-        hand0 = HAND_OPEN + np.clip(
-            cfg.start_noise_hand * rng.standard_normal(16),
+        arm0 = ctx.home[arm] + np.clip(
+            cfg.start_noise_arm * rng.standard_normal(ctx.n_arm), -0.06, 0.06
+        )
+        hand0 = ctx.home[hand_idx] + np.clip(
+            cfg.start_noise_hand * rng.standard_normal(len(hand_idx)),
             -2 * cfg.start_noise_hand,
             2 * cfg.start_noise_hand,
         )
         if noise is not None and noise[i] is not None:
             rng = np.random.default_rng(noise[i])
-        q0 = np.concatenate([arm0, hand0])
+        q0 = np.empty(ctx.robot.dof)
+        q0[arm], q0[hand_idx] = arm0, hand0
         start = ctx.robot.frame_pose(q0, ctx.palm_frame)
-        refs.append(_reference(scene, start, hand0, rng, cfg))
+        refs.append(_reference(scene, start, hand0, hand, rng, cfg))
         scenes.append(scene)
         q0s.append(q0)
-    lower = ctx.lim[:ARM_DOF, 0] + cfg.limit_margin
-    upper = ctx.lim[:ARM_DOF, 1] - cfg.limit_margin
-    arm, err_p, err_r = _track(ctx.robot, refs, np.array(q0s), cfg, lower, upper, ctx.palm_frame)
+    margin = _limit_margin(ctx.lim, cfg)
+    lower = ctx.lim[arm, 0] + margin[arm]
+    upper = ctx.lim[arm, 1] - margin[arm]
+    traj, err_p, err_r = _track(
+        ctx.robot, refs, np.array(q0s), cfg, lower, upper, ctx.palm_frame, arm
+    )
     outcomes = []
     for i, (scene, ref) in enumerate(zip(scenes, refs)):
         n = len(ref.pos) + 1
-        q = np.concatenate([arm[i, :n], ref.hand], axis=1)
-        coll = _collision_metrics(ctx.robot, ctx.spheres, scene, q, ref.segment, ctx.palm_frame)
+        q = np.empty((n, ctx.robot.dof))
+        q[:, arm], q[:, hand_idx] = traj[i, :n], ref.hand
+        coll = _collision_metrics(
+            ctx.robot, ctx.spheres, scene, q, ref.segment, ctx.palm_frame, ctx.table_exempt
+        )
         reason = _check(q, err_p[i, :n], err_r[i, :n], ctx.lim, ctx.vel, coll, cfg)
         metrics = dict(coll, track_pos=float(err_p[i, :n].max()), final_pos=float(err_p[i, n - 1]))
-        outcomes.append(Outcome(scene, q, slots[i][3], ref.segment, reason, metrics))
+        target = hand.palm(scene.target_palm)
+        outcomes.append(Outcome(scene, q, slots[i][3], ref.segment, reason, metrics, target))
     return outcomes
+
+
+#: The reach check: how many scenes it samples, and how far (m, rad) the palm may miss a
+#: waypoint by static inverse kinematics before the robot counts as not reaching it.
+_REACH_SCENES = 8
+_REACH_POS, _REACH_ROT = 0.01, 0.1
+
+
+def _check_reach(ctx: _Context, task: str, cfg: ExpertConfig) -> None:
+    """Refuse a task whose object range the robot's palm cannot reach, before generating.
+
+    Static damped-least-squares IK (from home, waypoint after waypoint, within the joint
+    limits) on `_REACH_SCENES` scenes drawn from their own stream; if more than half miss a
+    waypoint, the expert would only resample without end, so this says so instead.
+    """
+    hand = ctx.hand(task)
+    arm = ctx.arm
+    margin = _limit_margin(ctx.lim, cfg)
+    lower, upper = ctx.lim[arm, 0] + margin[arm], ctx.lim[arm, 1] - margin[arm]
+    scenes = [
+        make_scene(task, np.random.default_rng([7, k]), "train", k, _REACH_SCENES)
+        for k in range(_REACH_SCENES)
+    ]
+    q = np.repeat(ctx.home[None], len(scenes), 0)
+    wvec = np.array([1.0, 1.0, 1.0, cfg.rotation_weight, cfg.rotation_weight, cfg.rotation_weight])
+    worst = np.zeros((len(scenes), 2))
+    worst_seg = [""] * len(scenes)
+    for k in range(len(scenes[0].segments)):
+        goal = np.stack([hand.palm(sc.segments[k].palm) for sc in scenes])
+        for _ in range(60):
+            pose, jac = _palm_batch(ctx.robot, q, ctx.palm_frame, arm)
+            e = np.concatenate(
+                [
+                    goal[:, :3, 3] - pose[:, :3, 3],
+                    _so3_log(goal[:, :3, :3] @ np.swapaxes(pose[:, :3, :3], 1, 2)),
+                ],
+                axis=1,
+            )
+            jw = jac * wvec[None, :, None]
+            a = jw @ np.swapaxes(jw, 1, 2) + 1e-4 * np.eye(6)
+            dq = np.einsum("bji,bj->bi", jw, np.linalg.solve(a, (e * wvec)[..., None])[..., 0])
+            q[:, arm] = np.clip(q[:, arm] + dq, lower, upper)
+        pose, _ = _palm_batch(ctx.robot, q, ctx.palm_frame, arm)
+        err_p = np.linalg.norm(goal[:, :3, 3] - pose[:, :3, 3], axis=1)
+        err_r = np.linalg.norm(
+            _so3_log(goal[:, :3, :3] @ np.swapaxes(pose[:, :3, :3], 1, 2)), axis=1
+        )
+        for i in range(len(scenes)):
+            if err_p[i] > worst[i, 0] or err_r[i] > worst[i, 1]:
+                if err_p[i] > _REACH_POS or err_r[i] > _REACH_ROT:
+                    worst_seg[i] = worst_seg[i] or scenes[i].segments[k].name
+            worst[i] = np.maximum(worst[i], [err_p[i], err_r[i]])
+    missed = (worst[:, 0] > _REACH_POS) | (worst[:, 1] > _REACH_ROT)
+    if 2 * missed.sum() > len(scenes):
+        i = int(np.argmax(worst[:, 0]))
+        obj = scenes[i].object_pose[:3, 3]
+        raise ValueError(
+            f"{ctx.profile.name} cannot reach the {task} task's object range: in "
+            f"{int(missed.sum())} of {len(scenes)} sampled scenes its palm ({ctx.palm_frame}) "
+            f"misses a waypoint (worst: {1000 * worst[i, 0]:.0f} mm, {worst[i, 1]:.2f} rad off "
+            f"the {worst_seg[i] or scenes[i].segments[-1].name} pose for an object at "
+            f"({obj[0]:.2f}, {obj[1]:.2f}, {obj[2]:.2f}) m); the {task} scenes are laid out for "
+            "the bundled iiwa7 (ngf_rt.demos.scenes): record demonstrations of this robot and "
+            "import them (`ngf demos import --robot`)"
+        )
+
+
+def _detail(ctx: _Context, out: Outcome, cfg: ExpertConfig) -> str:
+    """Which joints a rejection for limits is about (for the error message)."""
+    names = list(ctx.robot.joint_names)
+    if out.reason == "position limits":
+        margin = _limit_margin(ctx.lim, cfg)
+        lo, hi = ctx.lim[:, 0] + margin, ctx.lim[:, 1] - margin
+        bad = ((out.q < lo - 1e-9) | (out.q > hi + 1e-9)).any(axis=0)
+        return ": " + ", ".join(
+            f"{names[i]} reaches {out.q[:, i].min():.4g}..{out.q[:, i].max():.4g}, allowed "
+            f"{lo[i]:.4g}..{hi[i]:.4g}"
+            for i in np.nonzero(bad)[0]
+        )
+    if out.reason == "velocity limits":
+        qd = np.abs(np.diff(out.q, axis=0)).max(axis=0) / cfg.dt
+        bad = qd > cfg.velocity_fraction * ctx.vel
+        return ": " + ", ".join(f"{names[i]} at {qd[i]:.3g}" for i in np.nonzero(bad)[0])
+    return ""
+
+
+def _limit_margin(lim: np.ndarray, cfg: ExpertConfig) -> np.ndarray:
+    """Per joint: `cfg.limit_margin`, at most a tenth of the joint's range (a gripper's
+    finger travels a few cm)."""
+    return np.minimum(cfg.limit_margin, 0.1 * (lim[:, 1] - lim[:, 0]))
 
 
 def demonstrate(
@@ -528,13 +772,14 @@ def demonstrate(
     count: int = 1,
     robot: ngf_rt.Robot | None = None,
     config: ExpertConfig | None = None,
+    profile: RobotProfile | None = None,
 ) -> Outcome:
     """One demonstration attempt of `task` from `seed` (accepted or not: see `Outcome.ok`).
 
     A stored demonstration is reproduced by passing its `seed` attribute, its split, and
     (for the tray only) its index in the split and the split's size.
     """
-    ctx = _Context(robot or ngf_rt.Robot(ngf_rt.default_urdf()))
+    ctx = _context(robot, profile)
     return _demonstrate_batch(
         ctx, task, [(split, index, count, int(seed))], config or ExpertConfig()
     )[0]
@@ -548,6 +793,7 @@ def redemonstrate(
     robot: ngf_rt.Robot | None = None,
     config: ExpertConfig | None = None,
     batch_size: int = 32,
+    profile: RobotProfile | None = None,
 ) -> list[Outcome]:
     """The expert again on stored demonstrations' scenes, with other noise: why the noise floor.
 
@@ -560,7 +806,7 @@ def redemonstrate(
     """
     if len(slots) != len(noise_seeds):
         raise ValueError("need one noise seed (or None) per slot")
-    ctx = _Context(robot or ngf_rt.Robot(ngf_rt.default_urdf()))
+    ctx = _context(robot, profile)
     cfg = config or ExpertConfig()
     out: list[Outcome] = []
     for k in range(0, len(slots), batch_size):
@@ -580,6 +826,7 @@ def generate(
     config: ExpertConfig | None = None,
     batch_size: int = 32,
     progress: Callable[[int], None] | None = None,
+    profile: RobotProfile | None = None,
 ) -> DemoSet:
     """Generate a demonstration set: `n_train` + `n_test` accepted demonstrations.
 
@@ -592,8 +839,9 @@ def generate(
     if seed < 0:
         raise ValueError("seed must be >= 0")
     cfg = config or ExpertConfig()
-    robot = robot or ngf_rt.Robot(ngf_rt.default_urdf())
-    ctx = _Context(robot)
+    ctx = _context(robot, profile)
+    robot = ctx.robot
+    _check_reach(ctx, task, cfg)
     slots = [("train", i, n_train) for i in range(n_train)] + [
         ("test", i, n_test) for i in range(n_test)
     ]
@@ -616,8 +864,8 @@ def generate(
                 if attempts[j] >= cfg.max_attempts:
                     raise RuntimeError(
                         f"{task}: {slots[j][0]} demonstration {slots[j][1]} rejected "
-                        f"{attempts[j]} times (last: {out.reason}); the task's plan does not fit "
-                        "this robot"
+                        f"{attempts[j]} times (last: {out.reason}{_detail(ctx, out, cfg)}); "
+                        f"the task's plan does not fit {ctx.profile.name}"
                     )
                 retry.append(j)
         pending = retry + pending
@@ -630,7 +878,7 @@ def generate(
             Demo(
                 name=f"{split}_{index:03d}",
                 q=out.q,
-                features=out.scene.features(),
+                features=out.features(),
                 object_pose=pose7(out.scene.object_pose),
                 split=split,
                 seed=out.seed,
@@ -638,6 +886,7 @@ def generate(
         )
     source = {
         "generator": "ngf_rt.demos.expert",
+        "robot": ctx.profile.name,
         "seed": int(seed),
         "n_train": int(n_train),
         "n_test": int(n_test),
