@@ -234,7 +234,9 @@ def demos_generate(
 ) -> None:
     """Generate a demonstration set with the synthetic expert and write it (HDF5).
 
-    The same options give a byte-identical file.
+    The same options give a byte-identical file. For another robot than the bundled one,
+    the --robot profile's [expert] table says what the expert needs (docs/robots.md); a
+    robot that cannot reach the task's objects is refused with the reason.
     """
     from ngf_rt.demos import generate, save_demos
 
