@@ -78,6 +78,15 @@ def test_bundled_profile_is_the_defaults() -> None:
     from ngf_rt.demos.scenes import HAND_OPEN
 
     np.testing.assert_array_equal(prof.home, np.concatenate([HOME_ARM, HAND_OPEN]))
+    # the expert: four fingers of four joints, the palm link's subtree is the hand, the
+    # scenes' own postures (none in the profile), the plan's palm is the robot's
+    from ngf_rt.profile import _default_hand_root
+
+    assert prof.expert is not None and prof.expert.fingers == (4, 4, 4, 4)
+    assert prof.expert.hand_root == "palm_link"
+    assert _default_hand_root(prof.urdf, prof.palm_frame, prof.hand_joints) == "palm_link"
+    assert prof.expert.hand_postures("pick") is None
+    np.testing.assert_array_equal(prof.expert.palm_offset_for("tray"), np.eye(4))
 
 
 @pytest.mark.parametrize(
