@@ -323,6 +323,14 @@ def test_panda_generated_demonstrations(tmp_path: Path) -> None:
     )  # fmt: skip
     assert res.exit_code == 0, res.output
     assert (tmp_path / "run" / "policy.safetensors").is_file()
+    # the main job end to end on the Panda
+    res = run.invoke(
+        main,
+        ["quickstart", "--robot", str(prof_path), "--demos", "2", "--test", "1",
+         "--epochs", "2", "--threads", "1", "-o", str(tmp_path / "qs")],
+    )  # fmt: skip
+    assert res.exit_code == 0, res.output
+    assert "test panda pick demos" in res.output and "controller tick median" in res.output
 
 
 def test_generation_refusals_say_why(tmp_path: Path) -> None:

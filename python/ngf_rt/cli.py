@@ -69,10 +69,18 @@ def robot_info(urdf: Path | None, robot_profile: str | None) -> None:
     default=Path("runs/quickstart"),
     show_default=True,
 )
+@ROBOT_OPTION
 def quickstart(
-    demos: int, n_test: int, epochs: int, seed: int, threads: int | None, out: Path
+    demos: int,
+    n_test: int,
+    epochs: int,
+    seed: int,
+    threads: int | None,
+    out: Path,
+    robot_profile: str | None,
 ) -> None:
-    """The main job, end to end, on the built-in default (the pick task, kuka_allegro).
+    """The main job, end to end, on the built-in default (the pick task, kuka_allegro), or
+    on the --robot profile's robot (its [expert] table: docs/robots.md).
 
     Generates demonstrations, trains a small NGF (hidden (64, 32); the loss and its exact
     gradient from the Rust training engine, torch's Adam), exports it, runs it in the Rust
@@ -87,17 +95,22 @@ def quickstart(
 
     torch.set_num_threads(1)  # torch only runs Adam here: small tensors, one thread
     out.mkdir(parents=True, exist_ok=True)
-    robot = ngf_rt.Robot(ngf_rt.default_urdf())
+    profile = profile_option_value(robot_profile)
+    robot = profile.robot
     t0 = time.perf_counter()
-    data = generate("pick", demos, n_test, seed, robot=robot)
+    try:
+        data = generate("pick", demos, n_test, seed, profile=profile)
+    except (ValueError, RuntimeError) as e:
+        raise click.ClickException(str(e)) from None
     save_demos(out / "pick.h5", data, robot)
     click.echo(
-        f"1. demonstrations: {len(data.train)} train + {len(data.test)} test pick demos "
+        f"1. demonstrations: {len(data.train)} train + {len(data.test)} test {profile.name} "
+        "pick demos "
         f"({time.perf_counter() - t0:.1f} s) -> {out / 'pick.h5'}"
     )
 
     config = TrainConfig(policy="ngf", task="pick", epochs=epochs, seed=seed, hidden=(64, 32))
-    trainer = Trainer(config, robot, data, threads=threads)
+    trainer = Trainer(config, profile, data, threads=threads)
     before = out / "untrained.safetensors"
     trainer.export(before)
     t0 = time.perf_counter()
@@ -112,8 +125,9 @@ def quickstart(
     policy = ngf_rt.Policy.load(path, robot)
     click.echo("4. imitation error Delta (Rust runtime rollouts), mm:")
     for name, f in (("untrained", before), ("trained", path)):
-        tr = evaluate(f, data.train, dt=data.dt, robot=robot).delta
-        te = evaluate(f, data.test, dt=data.dt, robot=robot).delta
+        frames = profile.fk_frames
+        tr = evaluate(f, data.train, dt=data.dt, robot=robot, frames=frames).delta
+        te = evaluate(f, data.test, dt=data.dt, robot=robot, frames=frames).delta
         click.echo(f"   {name:<9}  train {1e3 * tr:8.2f}   test {1e3 * te:8.2f}")
 
     demo = data.test[0]
@@ -125,7 +139,7 @@ def quickstart(
         t = time.perf_counter_ns()
         policy.acceleration(q0, qd0, demo.features)
         times[i] = time.perf_counter_ns() - t
-    ctl = ngf_rt.Controller(policy, robot)
+    ctl = profile.controller(policy)
     ctl.reset(q0, qd0, demo.features)
     ticks = np.empty(5000)
     for i in range(ticks.size):
