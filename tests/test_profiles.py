@@ -276,6 +276,15 @@ def test_panda_end_to_end(tmp_path: Path) -> None:
         ],
     )
     assert res.exit_code == 0 and "on panda" in res.output, res.output
+    # the study on the Panda's data (one tiny run of each fast kind)
+    res = run.invoke(
+        main,
+        ["study", "--data", str(data), "--robot", str(prof_path), "--demos", "3", "--seeds", "1",
+         "--epochs", "1", "--policies", "ngf", "nn", "--threads", "1", "-o", str(tmp_path / "st")],
+    )  # fmt: skip
+    assert res.exit_code == 0, res.output
+    rows = (tmp_path / "st" / "results.csv").read_text().splitlines()
+    assert len(rows) == 3, rows  # header + ngf + nn
 
 
 def test_panda_generated_demonstrations(tmp_path: Path) -> None:
