@@ -256,6 +256,15 @@ def test_panda_end_to_end(tmp_path: Path) -> None:
     # the controller with the profile's gains on the Panda's URDF
     ctl = prof.controller(policy)
     np.testing.assert_array_equal(ctl.config()["kp"], prof.kp)
+    # the Controller takes the profile itself: its robot and its gains (kp given wins)
+    direct = ngf_rt.Controller(policy, prof)
+    np.testing.assert_array_equal(direct.config()["kp"], prof.kp)
+    np.testing.assert_array_equal(direct.config()["kd"], prof.kd)
+    own = ngf_rt.Controller(policy, prof, kp=np.full(8, 7.0))
+    np.testing.assert_array_equal(own.config()["kp"], np.full(8, 7.0))
+    np.testing.assert_array_equal(own.config()["kd"], prof.kd)
+    with pytest.raises(TypeError, match="robot profile"):
+        ngf_rt.Controller(policy, "panda.toml")  # type: ignore[arg-type]
     from ngf_rt.demos import load_demos
 
     d = load_demos(data, robot).test[0]

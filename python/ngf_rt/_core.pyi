@@ -7,6 +7,8 @@ from typing import Any, Literal
 import numpy as np
 import numpy.typing as npt
 
+from ngf_rt.profile import RobotProfile
+
 _Vec = npt.ArrayLike
 _F64 = npt.NDArray[np.float64]
 _Path = str | PathLike[str]
@@ -201,7 +203,7 @@ class Controller:
     def __init__(
         self,
         policy: Policy | EefGfPolicy | Fabric | None,
-        robot: Robot | None = None,
+        robot: Robot | RobotProfile | None = None,  # a profile: its robot and its gains
         *,
         period: float | None = None,  # None: the core's defaults (docs/controller.md)
         kp: _Vec | None = None,

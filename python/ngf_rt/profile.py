@@ -145,12 +145,9 @@ class RobotProfile:
         return self.robot.urdf_sha256
 
     def controller(self, policy: ngf_rt.Policy | None, **settings: Any) -> ngf_rt.Controller:
-        """`ngf_rt.Controller(policy, robot)` with the profile's gains (settings override)."""
-        if self.kp is not None:
-            settings.setdefault("kp", self.kp)
-        if self.kd is not None:
-            settings.setdefault("kd", self.kd)
-        return ngf_rt.Controller(policy, self.robot, **settings)
+        """`ngf_rt.Controller(policy, profile)`: the profile's robot and gains (settings
+        override)."""
+        return ngf_rt.Controller(policy, self, **settings)
 
     def train_settings(self) -> dict[str, Any]:
         """The `TrainConfig` fields that come from the robot: hand joints, palm frame, loss

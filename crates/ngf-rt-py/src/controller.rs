@@ -82,6 +82,34 @@ pub struct Controller {
     last_tick_ns: std::sync::atomic::AtomicU64,
 }
 
+/// The robot (and the profile's gains, None where it gives none) of a `robot` argument.
+type RobotArg<'py> = (
+    Option<Bound<'py, Robot>>,
+    Option<Bound<'py, PyAny>>,
+    Option<Bound<'py, PyAny>>,
+);
+
+fn robot_or_profile<'py>(robot: Option<&Bound<'py, PyAny>>) -> PyResult<RobotArg<'py>> {
+    let Some(r) = robot else {
+        return Ok((None, None, None));
+    };
+    if let Ok(r) = r.cast::<Robot>() {
+        return Ok((Some(r.clone()), None, None));
+    }
+    let not_a_robot = || {
+        pyo3::exceptions::PyTypeError::new_err(
+            "robot must be an ngf_rt.Robot, a robot profile (ngf_rt.profile.RobotProfile) or None",
+        )
+    };
+    let inner = r.getattr("robot").map_err(|_| not_a_robot())?;
+    let inner = inner.cast::<Robot>().map_err(|_| not_a_robot())?.clone();
+    let gain = |name: &str| -> PyResult<Option<Bound<'py, PyAny>>> {
+        let v = r.getattr(name)?;
+        Ok(if v.is_none() { None } else { Some(v) })
+    };
+    Ok((Some(inner), gain("kp")?, gain("kd")?))
+}
+
 #[pymethods]
 impl Controller {
     #[new]
@@ -89,7 +117,7 @@ impl Controller {
     #[allow(clippy::too_many_arguments)]
     fn new(
         policy: Option<&Bound<'_, PyAny>>,
-        robot: Option<&Bound<'_, Robot>>,
+        robot: Option<&Bound<'_, PyAny>>,
         period: Option<f64>,
         kp: Option<&Bound<'_, PyAny>>,
         kd: Option<&Bound<'_, PyAny>>,
@@ -97,6 +125,12 @@ impl Controller {
         max_acceleration: Option<f64>,
         integration: Option<&str>,
     ) -> PyResult<Self> {
+        // `robot`: an ngf_rt.Robot, or a robot profile (ngf_rt.profile.RobotProfile: its
+        // robot, and its gains where kp / kd are not given)
+        let (robot, profile_kp, profile_kd) = robot_or_profile(robot)?;
+        let kp = kp.or(profile_kp.as_ref());
+        let kd = kd.or(profile_kd.as_ref());
+        let robot = robot.as_ref();
         // a Policy, or the hand-designed Fabric (its features: the palm and hand targets)
         let fabric = match policy.map(|p| p.cast::<Fabric>()) {
             Some(Ok(f)) => Some(f.get().fabric.clone()),
