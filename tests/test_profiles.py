@@ -204,6 +204,7 @@ def test_panda_end_to_end(tmp_path: Path) -> None:
         ["eval", str(tmp_path / "none.safetensors"), "--data", str(data)],
         ["study", "--data", str(data), "--demos", "2", "--epochs", "1", "-o", str(tmp_path / "s")],
         ["demos", "plot", str(data), "-o", str(tmp_path / "p.png")],
+        ["demos", "info", str(data)],
         ["sim", "replay", "--data", str(data)],
     ):
         if cmd[0] == "eval":
@@ -326,12 +327,10 @@ def test_panda_generated_demonstrations(tmp_path: Path) -> None:
             # -> closed (0.016; the push's plan never closes the hand)
             f = d.q[:, 7]
             assert f.max() > 0.032 and (f.min() < 0.02) == (task == "pick"), (task, f.min())
-        # without --robot, info says whose data it is; plot (which needs the robot) refuses
-        res = run.invoke(main, ["demos", "info", str(data)])
-        assert res.exit_code == 0 and "panda (urdf_sha256" in res.output, res.output
-        assert "not kuka_allegro" in res.output
-        res = run.invoke(main, ["demos", "plot", str(data), "-o", str(tmp_path / "p.png")])
-        assert res.exit_code != 0 and "robot 'panda'" in res.output
+        # without --robot: refused, saying which robot the data needs
+        for cmd in (["demos", "info", str(data)], ["demos", "plot", str(data), "-o", "p.png"]):
+            res = run.invoke(main, cmd)
+            assert res.exit_code != 0 and "robot 'panda'" in res.output, res.output
     res = run.invoke(
         main,
         [

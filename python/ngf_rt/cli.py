@@ -281,38 +281,20 @@ def demos_generate(
 @click.argument("file", type=click.Path(exists=True, dir_okay=False, path_type=Path))
 @ROBOT_OPTION
 def demos_info(file: Path, robot_profile: str | None) -> None:
-    """Summarise a demonstration file (it is validated first, against the --robot profile's
-    robot when given)."""
+    """Summarise a demonstration file (validated first against the --robot profile's robot:
+    data of another robot is refused, saying which robot it needs)."""
     import json
 
-    from ngf_rt.demos import load_demos
-
     profile = profile_option_value(robot_profile)
-    if robot_profile is not None:
-        s = load_data_for(file, profile)
-    else:
-        try:
-            s = load_demos(file)
-        except ValueError as e:
-            raise click.ClickException(f"{file}: {e}") from None
-    robot = profile.robot
+    s = load_data_for(file, profile)
     steps = np.array([d.steps for d in s.demos])
-    same = s.urdf_sha256 == robot.urdf_sha256 and s.joint_names == list(robot.joint_names)
     click.echo(f"{file}: ngf_rt.demos v1, task {s.task!r}, dt {s.dt:.6g} s")
     click.echo(f"demonstrations: {len(s)} ({len(s.train)} train, {len(s.test)} test)")
     click.echo(
         f"steps T: min {steps.min()}, median {int(np.median(steps))}, max {steps.max()} "
         f"({steps.min() * s.dt:.2f}-{steps.max() * s.dt:.2f} s)"
     )
-    click.echo(
-        f"joints: {len(s.joint_names)}; robot: "
-        + (
-            f"{profile.name}"
-            if same
-            else f"{s.source.get('robot', 'another robot')} (urdf_sha256 "
-            f"{s.urdf_sha256[:12]}...), not {profile.name}"
-        )
-    )
+    click.echo(f"joints: {len(s.joint_names)}; robot: {profile.name}")
     feats = np.stack([d.features for d in s.demos])
     click.echo(f"features ({len(s.feature_names)}): min .. max over the set")
     for i, name in enumerate(s.feature_names):
