@@ -258,11 +258,11 @@ pub struct PolicyFile {
     pub dt: f64,
     /// The kind's networks, in [`PolicyKind::networks`] order (see [`PolicyFile::network`]).
     pub networks: Vec<Mlp>,
-    /// Hand PCA basis, row-major n_h x k (empty for nn).
+    /// Hand PCA basis, row-major n_h x k (empty for nn, and for no hand joints: k = 0).
     pub pca_basis: Vec<f64>,
     /// Hand PCA mean (n_h).
     pub pca_mean: Vec<f64>,
-    /// Eigenspace dimension k (0 for nn).
+    /// Eigenspace dimension k (0 for nn, and for ngf / rmp with no hand joints).
     pub k: usize,
     /// The whole metadata JSON object, as text.
     pub metadata_json: String,
@@ -503,11 +503,18 @@ pub fn validate<'a>(
         let info = st
             .tensor("hand_pca.basis")
             .map_err(|_| bad("tensor \"hand_pca.basis\" is missing"))?;
+        // no hand joints (an arm alone): the task space is the palm, k = 0, basis [0, 0]
         let k = match info.shape() {
+            [0, 0] if nh == 0 => 0,
             [r, k] if *r == nh && *k >= 1 && *k <= nh => *k,
+            s if nh == 0 => {
+                return Err(bad(format!(
+                "tensor \"hand_pca.basis\" has shape {s:?}, expected [0, 0]: with no hand joints k = 0"
+            )))
+            }
             s => {
                 return Err(bad(format!(
-                "tensor \"hand_pca.basis\" has shape {s:?}, expected [{nh}, k] with 1 <= k <= {nh}"
+                "tensor \"hand_pca.basis\" has shape {s:?}, expected [{nh}, k] with 1 <= k <= {nh} (the hand joints)"
             )))
             }
         };

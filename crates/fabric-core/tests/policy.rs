@@ -283,3 +283,267 @@ fn batches_equal_single_calls() {
             .is_err());
     }
 }
+
+/// This test's own evaluation of a file's network `net` at input `u`, from its tensors:
+/// `z0 = (u - in_mean) / in_std`, `z_{i+1} = W_i z_i + b_i`, ReLU between layers.
+fn network(st: &safetensors::SafeTensors<'_>, net: &str, u: &[f64]) -> Vec<f64> {
+    let get = |name: String| -> Vec<f64> {
+        let t = st.tensor(&name).unwrap();
+        t.data()
+            .chunks_exact(8)
+            .map(|c| f64::from_le_bytes(c.try_into().unwrap()))
+            .collect()
+    };
+    let (mean, std) = (get(format!("{net}.in_mean")), get(format!("{net}.in_std")));
+    let mut z: Vec<f64> = (0..u.len()).map(|i| (u[i] - mean[i]) / std[i]).collect();
+    for i in 0.. {
+        let Ok(t) = st.tensor(&format!("{net}.layers.{i}.weight")) else {
+            break;
+        };
+        if i > 0 {
+            z.iter_mut().for_each(|v| *v = v.max(0.0));
+        }
+        let (outputs, w, b) = (
+            t.shape()[0],
+            get(format!("{net}.layers.{i}.weight")),
+            get(format!("{net}.layers.{i}.bias")),
+        );
+        z = (0..outputs)
+            .map(|o| b[o] + (0..z.len()).map(|c| w[o * z.len() + c] * z[c]).sum::<f64>())
+            .collect();
+    }
+    z
+}
+
+/// `M = L L^T` (d x d, row-major) from raw entries in `torch.tril_indices` order, the diagonal
+/// of L `softplus(.) + 1e-5`.
+fn metric(raw: &[f64], d: usize) -> Vec<f64> {
+    let mut l = vec![0.0; d * d];
+    let mut it = raw.iter();
+    for r in 0..d {
+        for c in 0..=r {
+            let v = *it.next().unwrap();
+            l[r * d + c] = if r == c {
+                v.max(0.0) + (-v.abs()).exp().ln_1p() + 1e-5
+            } else {
+                v
+            };
+        }
+    }
+    assert!(it.next().is_none());
+    let mut m = vec![0.0; d * d];
+    for r in 0..d {
+        for c in 0..d {
+            m[r * d + c] = (0..d).map(|j| l[r * d + j] * l[c * d + j]).sum();
+        }
+    }
+    m
+}
+
+/// Solves `a x = b` (n x n, row-major) by Gaussian elimination with partial pivoting.
+fn solve(mut a: Vec<f64>, mut b: Vec<f64>) -> Vec<f64> {
+    let n = b.len();
+    for c in 0..n {
+        let p = (c..n)
+            .max_by(|&i, &j| a[i * n + c].abs().total_cmp(&a[j * n + c].abs()))
+            .unwrap();
+        for j in 0..n {
+            a.swap(c * n + j, p * n + j);
+        }
+        b.swap(c, p);
+        for r in c + 1..n {
+            let f = a[r * n + c] / a[c * n + c];
+            for j in c..n {
+                a[r * n + j] -= f * a[c * n + j];
+            }
+            b[r] -= f * b[c];
+        }
+    }
+    for c in (0..n).rev() {
+        b[c] = (b[c] - (c + 1..n).map(|j| a[c * n + j] * b[j]).sum::<f64>()) / a[c * n + c];
+    }
+    b
+}
+
+/// The rmp acceleration of a policy whose task space is the palm alone (no hand joints,
+/// k = 0), computed here from the file's tensors and the palm's positions only: J1 by central
+/// differences of the palm position, Jd1 qd by its second difference along qd, then
+/// `qdd = -(J1^T M1 J1 + M2)^-1 (J1^T M1 (a1 + Jd1 qd) + M2 a2)`.
+fn palm_only_rmp(
+    bytes: &[u8],
+    model: &fabric_core::Model,
+    q: &[f64],
+    qd: &[f64],
+    p: &[f64],
+) -> Vec<f64> {
+    let st = safetensors::SafeTensors::deserialize(bytes).unwrap();
+    let n = q.len();
+    let palm = model.frame_id("palm").unwrap();
+    let mut data = fabric_core::Data::new(model);
+    let mut x = |q: &[f64]| -> [f64; 3] {
+        fabric_core::forward_kinematics(model, &mut data, q).unwrap();
+        let v = data.pos[palm.0];
+        [v[0], v[1], v[2]]
+    };
+    let along =
+        |v: &[f64], t: f64| -> Vec<f64> { q.iter().zip(v).map(|(a, b)| a + t * b).collect() };
+    let x0 = x(q);
+    let (h, h2) = (1e-6, 1e-4);
+    let mut j = vec![0.0; 3 * n];
+    for c in 0..n {
+        let e: Vec<f64> = (0..n).map(|i| if i == c { 1.0 } else { 0.0 }).collect();
+        let (xp, xm) = (x(&along(&e, h)), x(&along(&e, -h)));
+        for r in 0..3 {
+            j[r * n + c] = (xp[r] - xm[r]) / (2.0 * h);
+        }
+    }
+    let (xp, xm) = (x(&along(qd, h2)), x(&along(qd, -h2)));
+    let jd: Vec<f64> = (0..3)
+        .map(|r| (xp[r] - 2.0 * x0[r] + xm[r]) / (h2 * h2))
+        .collect();
+    let xd: Vec<f64> = (0..3)
+        .map(|r| (0..n).map(|c| j[r * n + c] * qd[c]).sum())
+        .collect();
+    let task: Vec<f64> = x0.iter().chain(&xd).chain(p).copied().collect();
+    let config: Vec<f64> = q.iter().chain(qd).chain(p).copied().collect();
+    let (a1, a2) = (
+        network(&st, "a_task", &task),
+        network(&st, "a_config", &config),
+    );
+    let m1 = metric(&network(&st, "metric_task", &task), 3);
+    let m2 = metric(&network(&st, "metric_config", &config), n);
+    let w: Vec<f64> = (0..3).map(|r| a1[r] + jd[r]).collect();
+    let (mut mt, mut ft) = (m2.clone(), vec![0.0; n]);
+    for a in 0..n {
+        ft[a] = (0..n).map(|b| m2[a * n + b] * a2[b]).sum();
+        for r in 0..3 {
+            for s in 0..3 {
+                ft[a] += j[r * n + a] * m1[r * 3 + s] * w[s];
+                for b in 0..n {
+                    mt[a * n + b] += j[r * n + a] * m1[r * 3 + s] * j[s * n + b];
+                }
+            }
+        }
+    }
+    solve(mt, ft).iter().map(|v| -v).collect()
+}
+
+/// An arm without a hand (no hand joints, k = 0: the task space is the palm alone, a
+/// `hand_pca.basis` of shape [0, 0]): the file loads; its rmp acceleration equals this test's
+/// own computation; ngf and rmp are finite and deterministic, float32 tracks float64, and
+/// batches equal single calls.
+#[test]
+fn an_arm_without_a_hand_has_the_palm_as_its_task_space() {
+    use fabric_core::Precision;
+    let model = common::arm_alone();
+    let mut rng = common::Rng(41);
+    let file =
+        |kind: &str| common::random_policy_on(&model, kind, &[32, 16], 17, 1.0, &[], 0, "palm");
+    let rmp = file("rmp");
+    let policy = Policy::from_bytes(&rmp, &model, None).unwrap();
+    let mut worst = 0.0f64;
+    for _ in 0..8 {
+        let q = common::inside_limits(&model, rng.vec(7, -1.0, 1.0));
+        let (qd, p) = (rng.vec(7, -1.0, 1.0), rng.vec(14, -1.0, 1.0));
+        let mut d = policy.data();
+        policy.acceleration(&mut d, &q, &qd, &p).unwrap();
+        let want = palm_only_rmp(&rmp, &model, &q, &qd, &p);
+        let scale = want.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        assert!(
+            scale > 1e-3,
+            "the comparison is not between two near-zero vectors"
+        );
+        worst = (0..7).fold(worst, |m, i| m.max((d.qdd[i] - want[i]).abs() / scale));
+    }
+    assert!(
+        worst < 1e-6,
+        "rmp, k = 0: {worst:e} of the largest entry from this test's computation"
+    );
+    println!("rmp, k = 0: {worst:.2e} of the largest entry from this test's computation");
+    for kind in ["ngf", "rmp"] {
+        let policy = Policy::from_bytes(&file(kind), &model, None).unwrap();
+        let (q, qd, p) = (
+            rng.vec(7, -1.0, 1.0),
+            rng.vec(7, -1.0, 1.0),
+            rng.vec(14, -1.0, 1.0),
+        );
+        let (mut a, mut b) = (policy.data(), policy.data());
+        policy.acceleration(&mut a, &q, &qd, &p).unwrap();
+        policy.acceleration(&mut b, &qd, &q, &p).unwrap();
+        policy.acceleration(&mut b, &q, &qd, &p).unwrap();
+        assert!(
+            a.qdd.iter().all(|v| v.is_finite()) && a.qdd.iter().any(|v| *v != 0.0),
+            "{kind}"
+        );
+        assert_eq!(a.qdd, b.qdd, "{kind}: a dirty workspace");
+        let f32p = policy.clone().with_precision(Precision::F32);
+        let mut c = f32p.data();
+        f32p.acceleration(&mut c, &q, &qd, &p).unwrap();
+        let scale = a.qdd.iter().fold(1.0f64, |m, v| m.max(v.abs()));
+        let err = a
+            .qdd
+            .iter()
+            .zip(&c.qdd)
+            .fold(0.0f64, |m, (x, y)| m.max((x - y).abs()));
+        assert!(err / scale < 1e-5, "{kind}: float32 {err:e}");
+        let rows = fabric_core::batch::ROWS + 3;
+        let (qs, qds) = (rng.vec(rows * 7, -1.0, 1.0), rng.vec(rows * 7, -1.0, 1.0));
+        let mut out = vec![0.0; rows * 7];
+        let mut bd = policy.batch_data(2);
+        policy
+            .acceleration_batch(&mut bd, &qs, &qds, &p, &mut out)
+            .unwrap();
+        for r in 0..rows {
+            let s = r * 7..(r + 1) * 7;
+            policy
+                .acceleration(&mut a, &qs[s.clone()], &qds[s.clone()], &p)
+                .unwrap();
+            assert_eq!(a.qdd, out[s], "{kind}: batch row {r}");
+        }
+    }
+}
+
+/// With no hand joints the basis must be [0, 0]; with hand joints k >= 1: other shapes are
+/// refused, naming the shape and the rule.
+#[test]
+fn a_hand_basis_that_does_not_fit_the_hand_joints_is_refused() {
+    let arm = common::arm_alone();
+    let model = common::kuka_allegro();
+    let hand = common::hand_joints(&model);
+    let msg =
+        |bytes: &[u8], model: &fabric_core::Model| match Policy::from_bytes(bytes, model, None) {
+            Err(PolicyError::Invalid(m)) => m,
+            other => panic!("expected a refusal, got {other:?}"),
+        };
+    // no hand joints, basis [0, 1]: a policy file of k = 1 on an empty hand
+    let m = msg(
+        &common::random_policy_on(&arm, "ngf", &[8], 2, 1.0, &[], 1, "palm"),
+        &arm,
+    );
+    assert!(
+        m.contains("has shape [0, 1], expected [0, 0]: with no hand joints k = 0"),
+        "{m}"
+    );
+    // two hand joints, basis [2, 0]
+    let m = msg(
+        &common::random_policy_on(&model, "rmp", &[8], 2, 1.0, &hand[..2], 0, "palm"),
+        &model,
+    );
+    assert!(
+        m.contains("has shape [2, 0], expected [2, k] with 1 <= k <= 2"),
+        "{m}"
+    );
+    // and the good ones load
+    Policy::from_bytes(
+        &common::random_policy_on(&arm, "ngf", &[8], 2, 1.0, &[], 0, "palm"),
+        &arm,
+        None,
+    )
+    .unwrap();
+    Policy::from_bytes(
+        &common::random_policy_on(&model, "rmp", &[8], 2, 1.0, &hand[..2], 2, "palm"),
+        &model,
+        None,
+    )
+    .unwrap();
+}

@@ -9,6 +9,25 @@ pub fn kuka_allegro() -> Model {
     Model::from_urdf_file(KUKA_ALLEGRO).expect("the bundled URDF loads")
 }
 
+/// The bundled robot with the Allegro hand's joints made fixed: a 7-joint arm without hand
+/// joints (the hand is a rigid body on the palm).
+pub fn arm_alone() -> Model {
+    let text = std::fs::read_to_string(KUKA_ALLEGRO).expect("the bundled URDF");
+    let text: Vec<String> = text
+        .lines()
+        .map(|l| {
+            if l.contains("<joint name=") && !l.contains("iiwa_joint") {
+                l.replace("type=\"revolute\"", "type=\"fixed\"")
+            } else {
+                l.to_string()
+            }
+        })
+        .collect();
+    let model = Model::from_urdf_str(&text.join("\n")).expect("the arm alone loads");
+    assert_eq!(model.dof(), 7, "the arm alone has the 7 iiwa joints");
+    model
+}
+
 /// `q` clamped 0.05 inside the URDF limits (a measurement past a limit faults the controller).
 pub fn inside_limits(model: &Model, mut q: Vec<f64>) -> Vec<f64> {
     for (i, v) in q.iter_mut().enumerate() {
@@ -53,9 +72,33 @@ pub fn random_policy(
     seed: u64,
     scale: f64,
 ) -> Vec<u8> {
+    random_policy_on(
+        model,
+        kind,
+        hidden,
+        seed,
+        scale,
+        &hand_joints(model),
+        5,
+        "palm",
+    )
+}
+
+/// [`random_policy`] with the task space's hand joints, eigenspace dimension `k` and palm
+/// frame given (no hand joints and k = 0: the palm alone, a `hand_pca.basis` of shape [0, 0]).
+#[allow(clippy::too_many_arguments)]
+pub fn random_policy_on(
+    model: &Model,
+    kind: &str,
+    hidden: &[usize],
+    seed: u64,
+    scale: f64,
+    hand: &[String],
+    k: usize,
+    palm: &str,
+) -> Vec<u8> {
     let n = model.dof();
     let np = 14;
-    let k = 5;
     let d1 = 3 + k;
     let tril = |d: usize| d * (d + 1) / 2;
     let nets: Vec<(&str, usize, usize)> = match kind {
@@ -109,7 +152,7 @@ pub fn random_policy(
             serde_json::json!({"hidden": hidden, "activation": "relu", "inputs": inputs, "outputs": outputs}),
         );
     }
-    let hand = hand_joints(model);
+    let hand = hand.to_vec();
     if kind != "nn" {
         // Orthonormal basis: Gram-Schmidt on random columns.
         let nh = hand.len();
@@ -137,7 +180,7 @@ pub fn random_policy(
         "hand_joints": if kind == "nn" { Vec::new() } else { hand },
     });
     if kind != "nn" {
-        meta["palm_frame"] = "palm".into();
+        meta["palm_frame"] = palm.into();
     }
     let bytes: Vec<(String, Vec<usize>, Vec<u8>)> = tensors
         .into_iter()
