@@ -133,42 +133,70 @@ fn batch(kind: &str, threads: usize) -> TrainingBatch {
     .unwrap()
 }
 
+/// The engine's gradient of `b`'s loss against central finite differences, on a spread of
+/// parameters over every network: every 97th, plus a few random ones.
+fn check_gradient(kind: &str, b: &mut TrainingBatch) {
+    let len = b.parameter_count();
+    let mut params = vec![0.0; len];
+    b.parameters(&mut params);
+    let mut grad = vec![0.0; len];
+    let base = b.evaluate(&params, &mut grad).unwrap();
+    assert!(base.loss > 0.0 && base.delta > 0.0);
+    let mut scratch = vec![0.0; len];
+    let mut rng = common::Rng(77);
+    let mut checked = 0;
+    let picks: Vec<usize> = (0..len)
+        .step_by(97)
+        .chain((0..10).map(|_| (rng.uniform(0.0, 1.0) * len as f64) as usize))
+        .collect();
+    for &i in &picks {
+        let h = 1e-6 * (1.0 + params[i].abs());
+        let mut p = params.clone();
+        p[i] += h;
+        let lp = b.evaluate(&p, &mut scratch).unwrap().loss;
+        p[i] -= 2.0 * h;
+        let lm = b.evaluate(&p, &mut scratch).unwrap().loss;
+        let fd = (lp - lm) / (2.0 * h);
+        let tol = 1e-6 * (fd.abs() + grad[i].abs()) + 1e-10;
+        assert!(
+            (fd - grad[i]).abs() < tol,
+            "{kind} parameter {i}: finite differences {fd}, engine {}",
+            grad[i]
+        );
+        checked += 1;
+    }
+    assert!(checked > 10);
+    assert!(grad.iter().any(|g| *g != 0.0));
+}
+
 #[test]
 fn batch_gradient_matches_finite_differences() {
     for kind in ["nn", "rmp", "ngf"] {
-        let mut b = batch(kind, 1);
-        let len = b.parameter_count();
-        let mut params = vec![0.0; len];
-        b.parameters(&mut params);
-        let mut grad = vec![0.0; len];
-        let base = b.evaluate(&params, &mut grad).unwrap();
-        assert!(base.loss > 0.0 && base.delta > 0.0);
-        let mut scratch = vec![0.0; len];
-        let mut rng = common::Rng(77);
-        let mut checked = 0;
-        // a spread of parameters over every network: every 97th, plus a few random ones
-        let picks: Vec<usize> = (0..len)
-            .step_by(97)
-            .chain((0..10).map(|_| (rng.uniform(0.0, 1.0) * len as f64) as usize))
-            .collect();
-        for &i in &picks {
-            let h = 1e-6 * (1.0 + params[i].abs());
-            let mut p = params.clone();
-            p[i] += h;
-            let lp = b.evaluate(&p, &mut scratch).unwrap().loss;
-            p[i] -= 2.0 * h;
-            let lm = b.evaluate(&p, &mut scratch).unwrap().loss;
-            let fd = (lp - lm) / (2.0 * h);
-            let tol = 1e-6 * (fd.abs() + grad[i].abs()) + 1e-10;
-            assert!(
-                (fd - grad[i]).abs() < tol,
-                "{kind} parameter {i}: finite differences {fd}, engine {}",
-                grad[i]
-            );
-            checked += 1;
-        }
-        assert!(checked > 10);
-        assert!(grad.iter().any(|g| *g != 0.0));
+        check_gradient(kind, &mut batch(kind, 1));
+    }
+}
+
+/// An arm without a hand (no hand joints, k = 0: the task space is the palm alone).
+#[test]
+fn batch_gradient_matches_finite_differences_without_hand_joints() {
+    let model = common::arm_alone();
+    let (qs, ps) = demos(model.dof(), &[7, 4, 6], 3);
+    let qr: Vec<&[f64]> = qs.iter().map(|v| v.as_slice()).collect();
+    let pr: Vec<&[f64]> = ps.iter().map(|v| v.as_slice()).collect();
+    for kind in ["rmp", "ngf"] {
+        let bytes = common::random_policy_on(&model, kind, &[16, 8], 22, 1.0, &[], 0, "palm");
+        let policy = Policy::from_bytes(&bytes, &model, None).unwrap();
+        let mut b = TrainingBatch::new(
+            policy,
+            &qr,
+            &pr,
+            0.1,
+            InitialVelocity::Difference,
+            &FRAMES,
+            1,
+        )
+        .unwrap();
+        check_gradient(kind, &mut b);
     }
 }
 
