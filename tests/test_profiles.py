@@ -6,10 +6,12 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 from click.testing import CliRunner
 
 import ngf_rt
@@ -265,7 +267,11 @@ def test_panda_end_to_end(tmp_path: Path) -> None:
 
 
 def test_an_arm_without_a_hand(tmp_path: Path) -> None:
-    """UR5 (hand_joints = [], k = 0): an nn policy trains and runs; ngf is refused with why."""
+    """UR5 (hand_joints = [], k = 0: the task space is the palm alone, x1 = x_palm): nn, ngf
+    and rmp train (the rust engine; ngf also with the torch engine), the runtime agrees with
+    the torch policy read back from the file, `ngf eval` gives a finite Delta, `ngf loop` runs."""
+    from ngf_rt.train import load_policy
+
     prof_path = tmp_path / "ur5.toml"
     prof_path.write_text(
         'name = "ur5"\n'
@@ -302,14 +308,42 @@ def test_an_arm_without_a_hand(tmp_path: Path) -> None:
         ["demos", "import", str(npz), "-o", str(data), "--task", "reach", "--dt", "0.02", *args],
     )
     assert res.exit_code == 0, res.output
-    base = ["train", "--data", str(data), "--epochs", "2", "--eval-every", "0", "--threads", "1"]
-    res = run.invoke(main, [*base, "--policy", "nn", "-o", str(tmp_path / "nn"), *args])
+    states = [
+        (prof.home + rng.uniform(-0.3, 0.3, 6), rng.uniform(-0.5, 0.5, 6), feats[i])
+        for i in range(6)
+    ]
+    train = ["train", "--data", str(data), "--eval-every", "0", "--threads", "1", *args]
+    for kind in ("nn", "ngf", "rmp"):
+        out = tmp_path / kind
+        res = run.invoke(main, [*train, "--epochs", "2", "--policy", kind, "-o", str(out)])
+        assert res.exit_code == 0, (kind, res.output)
+        path = out / "policy.safetensors"
+        pol = ngf_rt.Policy.load(path, urdf=robot)
+        assert pol.kind == kind and pol.hand_joints == []
+        ref = load_policy(path, robot)  # the torch module the file describes
+        if kind != "nn":
+            assert pol.palm_frame == "tool0"
+            assert ref.task_dim == 3 and tuple(ref.hand_pca.basis.shape) == (0, 0)
+        for q, qd, p in states:
+            got = pol.acceleration(q, qd, p)
+            with torch.no_grad():
+                want = ref(q, qd, p).numpy()
+            assert np.all(np.isfinite(got)) and np.abs(want).max() > 1e-3, (kind, want)
+            assert np.abs(got - want).max() <= 1e-10 * np.abs(want).max(), (kind, got, want)
+        res = run.invoke(main, ["eval", str(path), "--data", str(data), *args])
+        assert res.exit_code == 0, (kind, res.output)
+        found = re.search(r"^Delta = (\S+) m", res.output, re.M)
+        assert found and math.isfinite(float(found.group(1))), (kind, res.output)
+        res = run.invoke(main, ["loop", str(path), *args, "--seconds", "0.2", "--unthrottled"])
+        assert res.exit_code == 0 and "on ur5" in res.output, (kind, res.output)
+    # the torch engine (autograd through the torch policy) trains ngf on it too
+    out = tmp_path / "ngf_torch"
+    res = run.invoke(
+        main, [*train, "--epochs", "1", "--policy", "ngf", "--engine", "torch", "-o", str(out)]
+    )
     assert res.exit_code == 0, res.output
-    pol = ngf_rt.Policy.load(tmp_path / "nn" / "policy.safetensors", urdf=robot)
-    q, qd = robot.position_limits.mean(axis=1), np.zeros(6)
-    assert np.all(np.isfinite(pol.acceleration(q, qd, feats[0])))
-    res = run.invoke(main, [*base, "--policy", "ngf", "-o", str(tmp_path / "ngf"), *args])
-    assert res.exit_code != 0 and "no hand joints" in res.output, res.output
+    pol = ngf_rt.Policy.load(out / "policy.safetensors", urdf=robot)
+    assert all(np.all(np.isfinite(pol.acceleration(q, qd, p))) for q, qd, p in states)
 
 
 def test_trainer_takes_a_profile(tmp_path: Path) -> None:

@@ -104,12 +104,7 @@ def _build_task_space(
     def build(
         config: TrainConfig, robot: ngf_rt.Robot, demos: Sequence[Any], dt: float, n_p: int
     ) -> nn.Module:
-        hand = _hand_joints(robot, config)
-        if not hand:
-            raise ValueError(
-                f"a {config.policy} policy's task space is the palm and the hand's eigenspace: "
-                "this robot has no hand joints (an arm alone); train an nn policy on it"
-            )
+        hand = _hand_joints(robot, config)  # empty for an arm alone: k = 0, the palm alone
         idx = [list(robot.joint_names).index(j) for j in hand]
         basis, mean = fit_hand_pca([np.asarray(d.q) for d in demos], idx, k=config.k)
         policy = cls(

@@ -205,7 +205,7 @@ def train_command(
             raise click.UsageError(str(e)) from e
         try:
             trainer = Trainer(cfg, robot, ds, threads=threads)
-        except ValueError as e:  # e.g. an ngf on an arm without a hand
+        except ValueError as e:  # e.g. a k that does not fit the hand joints
             raise click.ClickException(str(e)) from e
     cfg = trainer.config
     log_path = out / "train.log"

@@ -9,7 +9,8 @@ result, and a 1-D `p` with batched states is shared by the whole batch.
 * `NNPolicy` (`kind = "nn"`): `qdd = accel([q, qd, p])`.
 
 NGF and RMP work in two spaces: the stacked task space `x1 = [x_palm; E^T (q_h - mu_h)]`
-(`d1 = 3 + k`) and the configuration space `x2 = q`. The attribute names of the networks and
+(`d1 = 3 + k`) and the configuration space `x2 = q`. A robot without hand joints (an arm
+alone) has `k = 0`: `x1 = x_palm`, `d1 = 3`, a (0, 0) hand PCA. The attribute names of the networks and
 of the `hand_pca` submodule are the tensor prefixes of the policy file, so `state_dict()` keys
 are exactly the file's tensor names. Which networks each kind has, their order, inputs and
 sizes come from the policy file's one table, the Rust reader's (`network_shapes`,
@@ -206,7 +207,11 @@ class Policy(nn.Module):
 
 
 class TaskSpacePolicy(Policy):
-    """NGF and RMP: the stacked task space (palm + hand eigenspace) and configuration space."""
+    """NGF and RMP: the stacked task space (palm + hand eigenspace) and configuration space.
+
+    `hand_joints` may be empty (an arm without a hand): then `k` must be 0 and the task space
+    is the palm alone; otherwise `1 <= k <= len(hand_joints)`.
+    """
 
     # the networks, registered by `_build_networks` (annotated for type checkers)
     metric_task: MLP
@@ -231,9 +236,11 @@ class TaskSpacePolicy(Policy):
         unknown = [j for j in hand if j not in self.joint_names]
         if unknown:
             raise ValueError(f"hand_joints not among the robot's joints: {unknown}")
-        if len(set(hand)) != len(hand) or not hand:
-            raise ValueError("hand_joints must be non-empty and without repeats")
-        if not 1 <= int(k) <= len(hand):
+        if len(set(hand)) != len(hand):
+            raise ValueError("hand_joints must be without repeats")
+        if not hand and int(k) != 0:
+            raise ValueError(f"k must be 0 with no hand joints (the palm alone), got {k}")
+        if hand and not 1 <= int(k) <= len(hand):
             raise ValueError(f"k must be in 1..{len(hand)} (number of hand joints), got {k}")
         if palm_frame not in robot.frame_names:
             raise ValueError(f"palm_frame {palm_frame!r} is not a frame of the robot")
