@@ -24,19 +24,29 @@ def rel(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.max(np.abs(np.asarray(a) - b)) / max(np.max(np.abs(b)), 1e-300))
 
 
-def build(robot: ngf_rt.Robot, kind: str, seed: int = 0) -> torch.nn.Module:
-    """A random-weight policy whose terms are all of order one (the default init is tiny)."""
+def build(
+    robot: ngf_rt.Robot,
+    kind: str,
+    seed: int = 0,
+    hand: list[str] | None = None,
+    palm_frame: str = "palm",
+) -> torch.nn.Module:
+    """A random-weight policy whose terms are all of order one (the default init is tiny).
+    `hand`: the hand joints (default: the bundled robot's 16, k = 5; empty: k = 0)."""
     rng = np.random.default_rng(seed)
-    hand = robot.joint_names[7:]
+    hand = robot.joint_names[7:] if hand is None else hand
     if kind == "nn":
         pol = NNPolicy(robot, N_FEATURES, hidden=(512, 256), seed=seed)
     else:
         cls = NGFPolicy if kind == "ngf" else RMPPolicy
-        basis, _ = np.linalg.qr(rng.normal(size=(len(hand), 5)))
+        k = min(5, len(hand))
+        basis, _ = np.linalg.qr(rng.normal(size=(len(hand), k)))
         pol = cls(
             robot,
             n_features=N_FEATURES,
             hand_joints=hand,
+            palm_frame=palm_frame,
+            k=k,
             hidden=HIDDEN,
             pca_basis=basis,
             pca_mean=rng.normal(scale=0.1, size=len(hand)),
@@ -55,13 +65,13 @@ def build(robot: ngf_rt.Robot, kind: str, seed: int = 0) -> torch.nn.Module:
     return pol
 
 
-def export(pol: torch.nn.Module, path: Path) -> Path:
+def export(pol: torch.nn.Module, path: Path, urdf: Path | None = None) -> Path:
     save_policy(
         pol,
         path,
         dt=1.0 / 60.0,
         feature_names=[f"p{i}" for i in range(N_FEATURES)],
-        urdf_path=ngf_rt.default_urdf(),
+        urdf_path=ngf_rt.default_urdf() if urdf is None else urdf,
         task="test",
     )
     return path
@@ -114,6 +124,32 @@ def test_ngf_rollout_1000_steps_matches_torch(robot: ngf_rt.Robot, files: dict[s
     assert np.all(np.isfinite(rq)) and np.abs(rq - rq[0]).max() > 1e-2  # it moved
     assert rel(rq, tq.numpy()) <= 1e-8
     assert rel(rqd, tqd.numpy()) <= 1e-8
+
+
+@pytest.mark.parametrize("kind", ["ngf", "rmp"])
+def test_an_arm_without_a_hand_matches_torch(tmp_path: Path, kind: str) -> None:
+    """example-robot-data's UR5 (no hand joints, k = 0: the task space is the palm alone,
+    `hand_pca.basis` of shape [0, 0]): accelerations and a rollout equal the torch policy's."""
+    from conftest import REFERENCE_ROBOTS
+
+    urdf = REFERENCE_ROBOTS["ur5_robot"]()
+    robot = ngf_rt.Robot(urdf)
+    pol = build(robot, kind, seed=4, hand=[], palm_frame="tool0")
+    assert pol.task_dim == 3 and tuple(pol.hand_pca.basis.shape) == (0, 0)
+    rust = ngf_rt.Policy.load(export(pol, tmp_path / f"{kind}.safetensors", urdf), robot)
+    assert rust.hand_joints == [] and rust.palm_frame == "tool0"
+    q, qd, p = states(robot, 64, seed=2)
+    with torch.no_grad():
+        ref = pol(*(torch.from_numpy(a) for a in (q, qd, p))).numpy()
+    worst = max(rel(rust.acceleration(q[i], qd[i], p[i]), ref[i]) for i in range(len(q)))
+    assert np.abs(ref).max() > 1e-3  # the comparison is not between two near-zero vectors
+    assert worst <= 1e-10, worst
+    steps, dt = 300, 0.01
+    rq, rqd = rust.rollout(q[0], qd[0], p[0], steps=steps, dt=dt)
+    with torch.no_grad():
+        tq, tqd = pol.rollout(*(torch.from_numpy(a[0]) for a in (q, qd, p)), steps, dt)
+    assert np.all(np.isfinite(rq)) and np.abs(rq - rq[0]).max() > 1e-2  # it moved
+    assert rel(rq, tq.numpy()) <= 1e-8 and rel(rqd, tqd.numpy()) <= 1e-8
 
 
 def test_default_dt_and_metadata(robot: ngf_rt.Robot, files: dict[str, Path]) -> None:
@@ -226,6 +262,17 @@ BAD_FILES = {
     "basis shape": (
         _tensor("hand_pca.basis", lambda a: a[:, :0]),
         r"expected \[16, k\] with 1 <= k <= 16",
+    ),
+    "basis without hand joints": (
+        lambda t, m: (
+            [
+                m.__setitem__("hand_joints", []),
+                t.__setitem__("hand_pca.basis", np.zeros((0, 5))),
+                t.__setitem__("hand_pca.mean", np.zeros(0)),
+            ]
+            and None
+        ),
+        r"has shape \[0, 5\], expected \[0, 0\]: with no hand joints k = 0",
     ),
     "basis not orthonormal": (
         _tensor("hand_pca.basis", lambda a: a + 1e-6 * (np.arange(a.size) == 0).reshape(a.shape)),
