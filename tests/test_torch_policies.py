@@ -286,6 +286,26 @@ def test_fit_hand_pca():
         fit_hand_pca([bad], hand_idx)
 
 
+def test_no_hand_joints_means_k_0(robot: ngf_rt.Robot) -> None:
+    """An arm without a hand: an empty hand gives a (0, 0) basis and k = 0 only; a hand needs
+    1 <= k <= n_h."""
+    demos = [np.random.default_rng(1).normal(size=(20, 23))]
+    basis, mean = fit_hand_pca(demos, [], k=0)
+    assert basis.shape == (0, 0) and mean.shape == (0,)
+    with pytest.raises(ValueError, match="with no hand joints k must be 0, got 1"):
+        fit_hand_pca(demos, [], k=1)
+    with pytest.raises(ValueError, match=r"k must be in 1\.\.2 \(number of hand joints\), got 0"):
+        fit_hand_pca(demos, [7, 8], k=0)
+    pol = NGFPolicy(robot, n_features=2, hand_joints=[], k=0, hidden=(8,))
+    assert pol.task_dim == 3 and tuple(pol.hand_pca.basis.shape) == (0, 0)
+    x1, j1, jd1 = pol.task_map(torch.zeros(1, 23, dtype=F64), torch.ones(1, 23, dtype=F64))
+    assert x1.shape == (1, 3) and j1.shape == (1, 3, 23) and jd1.shape == (1, 3)
+    with pytest.raises(ValueError, match="k must be 0 with no hand joints"):
+        NGFPolicy(robot, n_features=2, hand_joints=[], k=1, hidden=(8,))
+    with pytest.raises(ValueError, match=r"k must be in 1\.\.1"):
+        RMPPolicy(robot, n_features=2, hand_joints=robot.joint_names[7:8], k=0, hidden=(8,))
+
+
 # -- a numpy reference of the spec on top of the Rust kinematics ----------------------------
 
 
