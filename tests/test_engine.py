@@ -68,17 +68,14 @@ def demo_arrays(trainer: Trainer):
     )
 
 
-@pytest.mark.parametrize("kind", KINDS)
-@pytest.mark.parametrize("initial", ["difference", "zero"])
-def test_engine_equals_torch_autograd(kind, initial, robot, demo_set, tmp_path):
-    tr = reference_trainer(kind, robot, demo_set, initial_velocity=initial)
+def assert_engine_equals_autograd(tr: Trainer, path: Path, initial: str) -> None:
+    """The Rust engine's loss and gradient of `tr`'s policy equal torch autograd's."""
+    kind = tr.config.policy
     loss_t, _ = tr.evaluate_loss()
     loss_t.backward()
     want = {n: p.grad.numpy().copy() for n, p in tr.policy.named_parameters()}
     qs, ps = demo_arrays(tr)
-    loss, grads = ngf_rt.loss_and_gradient(
-        policy_file(tr, tmp_path / "p.safetensors"), qs, ps, initial_velocity=initial
-    )
+    loss, grads = ngf_rt.loss_and_gradient(policy_file(tr, path), qs, ps, initial_velocity=initial)
     assert loss == pytest.approx(loss_t.item(), rel=1e-12)
     assert set(grads) == set(want)  # every trainable tensor, nothing else
     for name, g in want.items():
@@ -87,12 +84,28 @@ def test_engine_equals_torch_autograd(kind, initial, robot, demo_set, tmp_path):
         assert scale > 0, f"{name}: no gradient at all (the test would be vacuous)"
         err = np.abs(grads[name] - g).max() / scale
         assert err < 1e-9, f"{kind} {name}: relative error {err:.2e}"
+
+
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("initial", ["difference", "zero"])
+def test_engine_equals_torch_autograd(kind, initial, robot, demo_set, tmp_path):
+    tr = reference_trainer(kind, robot, demo_set, initial_velocity=initial)
+    assert_engine_equals_autograd(tr, tmp_path / "p.safetensors", initial)
+    qs, ps = demo_arrays(tr)
     if kind == "ngf":
         # the weights are far from trivial: large damping and metric off-diagonals
         terms = tr.policy.terms(qs[0][0], (qs[0][1] - qs[0][0]) / tr.dt, ps[0])
         m2 = terms["M2"].detach().numpy()
         assert np.abs(m2 - np.diag(np.diag(m2))).max() > 1e-2
         assert terms["b"].item() > 0.1
+
+
+@pytest.mark.parametrize("kind", ["ngf", "rmp"])
+def test_engine_equals_torch_autograd_without_hand_joints(kind, robot, demo_set, tmp_path):
+    """No hand joints (k = 0: the task space is the palm alone, an empty hand PCA)."""
+    tr = reference_trainer(kind, robot, demo_set, hand_joints=[], k=0)
+    assert tr.policy.task_dim == 3 and tuple(tr.policy.hand_pca.basis.shape) == (0, 0)
+    assert_engine_equals_autograd(tr, tmp_path / "p.safetensors", "difference")
 
 
 @pytest.mark.parametrize("kind", KINDS)
