@@ -10,11 +10,11 @@ result, and a 1-D `p` with batched states is shared by the whole batch.
 
 NGF and RMP work in two spaces: the stacked task space `x1 = [x_palm; E^T (q_h - mu_h)]`
 (`d1 = 3 + k`) and the configuration space `x2 = q`. A robot without hand joints (an arm
-alone) has `k = 0`: `x1 = x_palm`, `d1 = 3`, a (0, 0) hand PCA. The attribute names of the networks and
-of the `hand_pca` submodule are the tensor prefixes of the policy file, so `state_dict()` keys
-are exactly the file's tensor names. Which networks each kind has, their order, inputs and
-sizes come from the policy file's one table, the Rust reader's (`network_shapes`,
-`network_inputs`; docs/policy-file.md "Networks per kind").
+alone) has `k = 0`: `x1 = x_palm`, `d1 = 3`, a (0, 0) hand PCA. The attribute names of the
+networks and of the `hand_pca` submodule are the tensor prefixes of the policy file, so
+`state_dict()` keys are exactly the file's tensor names. Which networks each kind has, their
+order, inputs and sizes come from the policy file's one table, the Rust reader's
+(`network_shapes`, `network_inputs`; docs/policy-file.md "Networks per kind").
 
 Initialisation: every network is an `MLP` with torch's default `nn.Linear` initialisation. With
 `seed` (an int, or a `torch.Generator`), the networks draw their parameters from that one
