@@ -297,7 +297,7 @@ def render_cmd(
         d = ds[demo_name] if demo_name else demos[0]
     except (KeyError, IndexError) as e:
         raise click.ClickException(f"no demonstration {demo_name or '(empty split)'}") from e
-    scene = build_scene(robot, ds.task, matrix_from_pose7(d.features[:7]), drive=profile.drive)
+    scene = build_scene(profile, ds.task, matrix_from_pose7(d.features[:7]))
     episode: dict[str, Any] = {
         "features": d.features,
         "q0": d.q[0],

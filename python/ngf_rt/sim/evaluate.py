@@ -52,9 +52,7 @@ def _demos(ds: DemoSet, split: str, limit: int | None) -> list[Demo]:
 
 
 def _scene_for(ds: DemoSet, demo: Demo, profile: RobotProfile) -> SimScene:
-    return build_scene(
-        profile.robot, ds.task, matrix_from_pose7(demo.features[:7]), drive=profile.drive
-    )
+    return build_scene(profile, ds.task, matrix_from_pose7(demo.features[:7]))
 
 
 def _profile(profile: RobotProfile | None, robot: ngf_rt.Robot | None) -> RobotProfile:

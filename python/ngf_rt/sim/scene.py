@@ -5,6 +5,10 @@ same rigid bodies, limits and collision primitives as the runtime's `Robot`, for
 accepts; the drive model (armature, damping, dry friction) comes from `Robot.default_drive()`,
 the one the Rust `SimulatedPlant` uses (fabric-core `drive.rs`), unless one is given.
 
+Any robot: the hand (whose geoms count for grasps, `hand_root`) and the drive come from its
+robot profile (`build_scene(profile, ...)`); URDF mimic joints are MuJoCo joint equalities and
+the drive acts on the coordinate (the leader), as in the Robot's model.
+
 World = the robot's root link; the table top is the plane z = 0 (as in `ngf_rt.demos.scenes`).
 Objects carry physical properties (`OBJECTS`): YCB masses and sizes for the sugar box and the
 coffee can, a stated mass for the toolbox tray. Contact friction is stated in `FRICTION`.
@@ -16,6 +20,7 @@ import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import mujoco
 import numpy as np
@@ -25,7 +30,10 @@ import ngf_rt
 from ngf_rt.demos.collision import Box, Capsule, Cylinder, Primitive
 from ngf_rt.demos.scenes import TASKS, quat_from_matrix, scene_geometry
 
-__all__ = ["FRICTION", "OBJECTS", "ObjectSpec", "SimScene", "build_scene"]
+if TYPE_CHECKING:
+    from ngf_rt.profile import RobotProfile
+
+__all__ = ["FRICTION", "OBJECTS", "ObjectSpec", "SimScene", "build_scene", "hand_root_link"]
 
 
 @dataclass(frozen=True)
@@ -59,6 +67,13 @@ NEIGHBOUR_JOINTS = 3
 #: MuJoCo's ratio of frictional to normal constraint impedance (see `build_scene`).
 IMPRATIO = 10.0
 
+#: A mimic joint's equality constraint: MuJoCo's `solref` time constant in MuJoCo steps (its
+#: stiffest stable setting is 2) and its `solimp` impedance. MuJoCo's defaults (20 ms, 0.9 ..
+#: 0.95) let the Panda's second finger sag ~4 mm off its leader under gravity; these hold it
+#: to ~1e-5 m (tests/test_sim_panda.py).
+MIMIC_SOLREF_STEPS = 2.0
+MIMIC_SOLIMP = (0.99, 0.999, 0.001, 0.5, 2.0)
+
 #: The table: a slab under z = 0, large enough for every scene's range.
 TABLE_HALF_SIZE = (1.2, 1.2, 0.02)
 
@@ -69,7 +84,8 @@ class SimScene:
 
     `qpos_adr[i]` / `dof_adr[i]`: the MuJoCo addresses of the Robot's joint i (`joint_names`
     order). Geoms are grouped by role: `robot_geoms` (every geom of a robot body, the base's
-    included), `hand_geoms` (bodies below `hand_root`), `table_geom`, `object_geoms`,
+    included), `hand_geoms` (the bodies of link `hand_root` and below it; none when the hand is
+    unknown, `hand_root` None), `table_geom`, `object_geoms`,
     `obstacle_geoms` (the toolbox body). `excluded_pairs`: robot body pairs that do not
     collide: kinematic neighbours (`NEIGHBOUR_JOINTS`) and pairs whose primitives touch in the
     reference posture `q_home`; every other robot-robot contact is a self-contact.
@@ -93,6 +109,32 @@ class SimScene:
     excluded_pairs: frozenset[tuple[str, str]] = field(default_factory=frozenset)
     #: (follower qpos address, leader joint index, multiplier, offset) of mimic joints
     mimic: tuple[tuple[int, int, float, float], ...] = ()
+    #: the link whose subtree is the hand (None: not known, no hand geoms)
+    hand_root: str | None = None
+    #: the robot's profile name ("kuka_allegro" for the bundled robot; None: built from a
+    #: Robot or URDF without a profile)
+    robot_name: str | None = None
+
+    @property
+    def mimic_dof(self) -> tuple[tuple[int, int, float], ...]:
+        """(follower dof address, leader joint index, multiplier) of the mimic joints."""
+        m = self.model
+        out = []
+        for adr, lead, mult, _ in self.mimic:
+            jnt = int(np.flatnonzero(m.jnt_qposadr == adr)[0])
+            out.append((int(m.jnt_dofadr[jnt]), lead, mult))
+        return tuple(out)
+
+    def coordinate_map(self) -> np.ndarray:
+        """(nv, n) matrix T from the Robot's joint coordinates to the robot's MuJoCo dofs:
+        `qvel = T qd` when the mimic constraints hold, and `T^T f` is a MuJoCo dof force `f`
+        as generalised forces of the Robot's coordinates (the object's free joint: zero rows)."""
+        n = len(self.joint_names)
+        t = np.zeros((self.model.nv, n))
+        t[self.dof_adr, np.arange(n)] = 1.0
+        for dof, lead, mult in self.mimic_dof:
+            t[dof, lead] = mult
+        return t
 
     @property
     def timestep(self) -> float:
@@ -100,12 +142,16 @@ class SimScene:
         return float(self.model.opt.timestep)
 
     def set_robot_state(self, q: npt.ArrayLike, qd: npt.ArrayLike | None = None) -> None:
-        """Puts the robot at `q` (and `qd`, default rest) and recomputes positions."""
+        """Puts the robot at `q` (and `qd`, default rest), mimic joints where their leaders
+        put them, and recomputes positions."""
         q = np.asarray(q, dtype=np.float64)
+        v = np.zeros_like(q) if qd is None else np.asarray(qd, dtype=np.float64)
         self.data.qpos[self.qpos_adr] = q
         for adr, leader, mult, off in self.mimic:
             self.data.qpos[adr] = off + mult * q[leader]
-        self.data.qvel[self.dof_adr] = 0.0 if qd is None else np.asarray(qd, dtype=np.float64)
+        self.data.qvel[self.dof_adr] = v
+        for dof, leader, mult in self.mimic_dof:
+            self.data.qvel[dof] = mult * v[leader]
         mujoco.mj_forward(self.model, self.data)
 
     def robot_state(self) -> tuple[np.ndarray, np.ndarray]:
@@ -167,14 +213,51 @@ def _descendants(model: mujoco.MjModel, root: int) -> set[int]:
     return out
 
 
+def hand_root_link(
+    robot: ngf_rt.Robot, hand_joints: Sequence[str], palm_frame: str | None = None
+) -> str:
+    """The link whose subtree is the hand: the deepest common ancestor of the links that carry
+    the hand joints (and their mimic followers): the Allegro's `palm_link`, the Panda's
+    `panda_hand`. An arm without hand joints: the link of the last moving joint above
+    `palm_frame` (its flange)."""
+    tree = robot.kinematic_tree()
+    links, parent, kind = list(tree["link_names"]), tree["parent"], list(tree["kind"])
+    joints, coord = list(robot.joint_names), tree["coord"]
+    unknown = [j for j in hand_joints if j not in joints]
+    if unknown:
+        raise ValueError(f"hand joints {unknown} are not joints of the robot")
+    hand = {joints.index(j) for j in hand_joints}
+
+    def chain(k: int) -> list[int]:  # k, its parent, ..., the root
+        out = [k]
+        while parent[out[-1]] >= 0:
+            out.append(int(parent[out[-1]]))
+        return out
+
+    carriers = [int(parent[k]) for k in range(len(links)) if coord[k] in hand and parent[k] >= 0]
+    if carriers:
+        common = set(chain(carriers[0]))
+        for c in carriers[1:]:
+            common &= set(chain(c))
+        return links[max(common, key=lambda k: len(chain(k)))]  # the deepest
+    if palm_frame is None or palm_frame not in links:
+        raise ValueError(
+            f"no hand joints and palm frame {palm_frame!r} is not a link: give hand_root"
+        )
+    k = links.index(palm_frame)
+    while kind[k] == "fixed" and parent[k] >= 0:
+        k = int(parent[k])
+    return links[k]
+
+
 def build_scene(
-    robot: ngf_rt.Robot | str | Path | None = None,
+    robot: RobotProfile | ngf_rt.Robot | str | Path | None = None,
     task: str | None = None,
     object_pose: np.ndarray | None = None,
     *,
     drive: Mapping[str, npt.ArrayLike] | None = None,
     timestep: float = 5e-4,
-    hand_root: str = "palm_link",
+    hand_root: str | None = None,
     q_home: npt.ArrayLike | None = None,
     urdf_path: str | Path | None = None,
 ) -> SimScene:
@@ -182,20 +265,47 @@ def build_scene(
     `task` ("pick", "push", "tray") its object at `object_pose` (and the toolbox body for
     the tray).
 
-    `drive` (keys `armature`, `damping`, `friction`; (n,) each) overrides the robot's default
-    drive model. `timestep` is MuJoCo's step (the controller's 1 ms period is a whole number
-    of them; 0.5 ms by default, for stiff finger contacts). `hand_root`: the link whose
-    subtree is the hand (its geoms get the hand's friction). `q_home`: the posture in which
-    touching robot geoms are recorded as allowed self-contacts (default: mid-range, clamped to
-    0 where 0 is inside the limits). `urdf_path`: where the robot's URDF lives, to find its
-    mesh files (`package://NAME/...` is looked up in the folders above it; relative names
-    next to it); known when `robot` is a path.
+    `robot`: a robot profile (`ngf_rt.profile.RobotProfile`: its URDF, drive and hand), a
+    Robot, a URDF path, or None (the bundled robot's profile). `drive` (keys `armature`,
+    `damping`, `friction`; (n,) each) overrides the profile's drive (or, without a profile,
+    the robot's default drive model). `timestep` is MuJoCo's step (the controller's 1 ms period
+    is a whole number of them; 0.5 ms by default, for stiff finger contacts). `hand_root`:
+    the link whose subtree is the hand (its geoms get the hand's friction and count for the
+    tasks' grasps); default `hand_root_link` of the profile's hand joints (the bundled robot's
+    profile for its URDF; a task needs the hand, so another robot without a profile needs
+    `hand_root`). `q_home`: the posture in which touching robot geoms are recorded as
+    allowed self-contacts (default: mid-range, clamped to 0 where 0 is inside the limits).
+    `urdf_path`: where the robot's URDF lives, to find its mesh files (`package://NAME/...`
+    is looked up in the folders above it; relative names next to it); known when `robot` is
+    a profile or a path.
     """
+    from ngf_rt.profile import RobotProfile, default_profile
+
+    profile: RobotProfile | None = None
     if robot is None:
-        robot, urdf_path = ngf_rt.Robot(ngf_rt.default_urdf()), Path(ngf_rt.default_urdf())
+        profile = default_profile()
+    elif isinstance(robot, RobotProfile):
+        profile = robot
     elif not isinstance(robot, ngf_rt.Robot):
         urdf_path = Path(robot)
         robot = ngf_rt.Robot(robot)
+    if profile is not None:
+        robot, urdf_path = profile.robot, profile.urdf
+        if drive is None:
+            drive = profile.drive
+    assert isinstance(robot, ngf_rt.Robot)
+    if profile is None and robot.urdf_sha256 == default_profile().urdf_sha256:
+        profile = default_profile()  # the bundled robot: its profile's hand
+    links = list(robot.kinematic_tree()["link_names"])
+    if hand_root is None and profile is not None:
+        hand_root = hand_root_link(robot, profile.hand_joints, profile.palm_frame)
+    if hand_root is not None and hand_root not in links:
+        raise ValueError(f"hand_root {hand_root!r} is not a link of the robot (links: {links})")
+    if task is not None and hand_root is None:
+        raise ValueError(
+            f"task {task!r} needs the robot's hand: build the scene from the robot's profile "
+            "(build_scene(profile, ...)) or give hand_root"
+        )
     if task is not None and task not in TASKS:
         raise ValueError(f"unknown task {task!r}; expected one of {', '.join(TASKS)}")
     if task is not None and object_pose is None:
@@ -229,15 +339,17 @@ def build_scene(
     spec.option.impratio = IMPRATIO
     by_name = {j.name: j for j in spec.joints}
     mimics = _mimic_joints(robot)
-    coupled = {e.name1 for e in spec.equalities if e.type == mujoco.mjtEq.mjEQ_JOINT}
+    coupled = {e.name1: e for e in spec.equalities if e.type == mujoco.mjtEq.mjEQ_JOINT}
     for follower, leader, mult, offset in mimics:  # q_follower = offset + mult q_leader
-        if follower in coupled:  # MuJoCo's URDF import made it from <mimic> already
-            continue
-        eq = spec.add_equality()
+        # MuJoCo's URDF import writes one from <mimic>; else the scene adds it. Either way its
+        # coefficients are the Robot's (the same coupling in both models)
+        eq = coupled.get(follower) or spec.add_equality()
         eq.type = mujoco.mjtEq.mjEQ_JOINT
         eq.name1, eq.name2 = follower, leader
         eq.data[:5] = [offset, mult, 0.0, 0.0, 0.0]
-    missing = [nm for nm in names if nm not in by_name]
+        eq.solref = [MIMIC_SOLREF_STEPS * float(timestep), 1.0]
+        eq.solimp = list(MIMIC_SOLIMP)
+    missing = [nm for nm in names + [f for f, *_ in mimics] if nm not in by_name]
     if missing:
         raise ValueError(f"MuJoCo's URDF import lost the joints {missing}")
     for i, nm in enumerate(names):
@@ -245,6 +357,12 @@ def build_scene(
         j.armature = float(drv["armature"][i])
         j.damping = [float(drv["damping"][i]), 0.0, 0.0]  # linear term only
         j.frictionloss = float(drv["friction"][i])
+    # a mimic joint has no drive of its own: the Robot's drive model acts on the coordinate
+    # (the leader's joint), so MuJoCo's reduced dynamics T^T (M + A) T equal the Robot's
+    # M + A; the URDF's <dynamics> of a follower (the Panda's damping 0.3) would add to it
+    for follower, *_ in mimics:
+        j = by_name[follower]
+        j.armature, j.damping, j.frictionloss = 0.0, [0.0, 0.0, 0.0], 0.0
     world = spec.worldbody
     table = world.add_geom()
     table.name = "table"
@@ -289,7 +407,11 @@ def build_scene(
     object_body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "object")
     link_names = set(robot.kinematic_tree()["link_names"])
     robot_bodies = {b for b in range(1, model.nbody) if model.body(b).name in link_names}
-    hand_body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, hand_root)
+    hand_body = (
+        mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, hand_root) if hand_root else -1
+    )
+    if hand_root is not None and hand_body < 0:  # pragma: no cover - every link is a body
+        raise ValueError(f"MuJoCo's URDF import lost the hand's link {hand_root!r}")
     hand_bodies = _descendants(model, hand_body) if hand_body >= 0 else set()
     robot_geoms = frozenset(g for g in range(model.ngeom) if model.geom_bodyid[g] in robot_bodies)
     hand_geoms = frozenset(g for g in robot_geoms if model.geom_bodyid[g] in hand_bodies)
@@ -331,6 +453,8 @@ def build_scene(
             )
             for f, lead, mult, off in mimics
         ),
+        hand_root=hand_root,
+        robot_name=None if profile is None else profile.name,
     )
     if object_body >= 0:
         assert object_pose is not None
