@@ -99,6 +99,11 @@ pub struct ControllerConfig {
 
 /// Default position margin inside the URDF limits, rad (about 1.1 degrees).
 pub const DEFAULT_POSITION_MARGIN: f64 = 0.02;
+/// The most of a joint's range the margin takes on each side: a margin stated in rad must
+/// not swallow a short joint (the Panda's 4 cm finger travel would shrink to its midpoint
+/// under a 0.02 margin read as metres; with this cap it keeps 0.002 ... 0.038 m). Every
+/// joint of the bundled robot spans >= 0.94 rad, so its margins stay 0.02 rad.
+pub const MAX_MARGIN_SHARE: f64 = 0.05;
 /// Default acceleration bound, rad/s^2.
 pub const DEFAULT_MAX_ACCELERATION: f64 = 1000.0;
 
@@ -108,7 +113,7 @@ impl ControllerConfig {
     /// about critically damped with the drive model's armature; half of that, the earlier
     /// default, left the arm ringing with ~2 cm overshoot at the end of a reach in MuJoCo);
     /// for a robot that is not the 23-DOF reference, Kp 100 / Kd 10 on every joint. Position
-    /// limits shrunk by [`DEFAULT_POSITION_MARGIN`] (never past the middle of the range),
+    /// limits shrunk by [`DEFAULT_POSITION_MARGIN`] (at most [`MAX_MARGIN_SHARE`] of the range),
     /// velocity and effort limits from the URDF, `max_acceleration`
     /// [`DEFAULT_MAX_ACCELERATION`], policy stepped every tick. Braking envelope: deceleration
     /// 5 rad/s^2 on the arm and 200 rad/s^2 on the hand (the iiwa brakes at >= 25 rad/s^2 on
@@ -161,11 +166,12 @@ impl ControllerConfig {
         cfg
     }
 
-    /// Position limits = URDF limits shrunk by `margin` on each side (never past the middle).
+    /// Position limits = URDF limits shrunk by `margin` on each side, at most
+    /// [`MAX_MARGIN_SHARE`] of the joint's range.
     pub fn set_position_margin(&mut self, model: &Model, margin: f64) {
         for i in 0..model.dof() {
             let (lo, hi) = (model.lower[i], model.upper[i]);
-            let m = margin.min(0.5 * (hi - lo)).max(0.0);
+            let m = margin.min(MAX_MARGIN_SHARE * (hi - lo)).max(0.0);
             self.lower[i] = lo + m;
             self.upper[i] = hi - m;
         }
