@@ -46,11 +46,24 @@ def _need_mujoco() -> None:
 
 
 def _load(data: Path, robot_profile: str | None) -> Any:
-    """(profile, data set) for `--robot`; data of another robot is refused."""
+    """(profile, data set) for `--robot`; data of another robot is refused, and so is a task
+    the scene has no object and success test for on this robot."""
     from ngf_rt._cli_options import load_data_for, profile_option_value
+    from ngf_rt.demos.scenes import TASKS
+    from ngf_rt.sim.episode import check_task_robot
 
     profile = profile_option_value(robot_profile)
-    return profile, load_data_for(data, profile)
+    ds = load_data_for(data, profile)
+    if ds.task not in TASKS:
+        raise click.ClickException(
+            f"{data}: task {ds.task!r} has no MuJoCo scene; the sim commands run "
+            f"{', '.join(TASKS)}"
+        )
+    try:
+        check_task_robot(ds.task, profile.robot, profile.name)
+    except ValueError as e:
+        raise click.ClickException(f"{data}: {e}") from None
+    return profile, ds
 
 
 def _table(results: Sequence[Any]) -> None:

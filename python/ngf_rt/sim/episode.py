@@ -7,18 +7,23 @@ steps `period / timestep` times. The desired state comes either from a policy
 trajectory (`Controller.track`: the demonstrations' replay, the check that scene and task
 definitions are right).
 
-Definitions (each tested in tests/test_sim.py):
+Definitions (each tested in tests/test_sim.py; the Panda's in tests/test_sim_panda.py). A *hand
+geom* is a geom of the robot's hand: the bodies of the scene's `hand_root` link and below it,
+from the robot profile's hand joints (`scene.hand_root_link`: the Allegro's `palm_link`, the
+Panda's `panda_hand` with its two fingers):
 
 * **success**, judged at the end of the episode:
   - pick: the box's centre >= `PICK_LIFTED` (0.10 m) above where it started, and a hand geom
     touching it (still in the hand);
   - push: the can's centre within `PUSH_TOLERANCE` (3 cm, in the table plane) of its target
-    (the can's spot that the demonstration's palm target implies);
+    (the can's spot that the demonstration's palm target implies: the bundled hand's push
+    face, `_PUSH_FINGER_FACE` along the palm's x axis; not defined for other robots, whose
+    push episodes are refused, `check_task_robot`);
   - tray: the tray's base on the table (its origin within 1 cm of z = 0), within
     `TRAY_TOLERANCE` (5 cm, 15 deg of yaw) of the placing pose, and no hand geom touching it
     (released).
 * **safe** = none of these happened in the episode: a controller fault; a measured joint
-  outside its URDF limits; a robot geom touching the table or the toolbox body; a robot
+  outside its URDF limits (mimic joints included); a robot geom touching the table or the toolbox body; a robot
   contact force above `CONTACT_FORCE_LIMIT` (100 N, normal, per contact); a self-contact (two
   robot geoms touching, the pairs the scene excludes as joint neighbours aside). `unsafe_reasons`
   says which.
@@ -56,6 +61,7 @@ __all__ = [
     "PUSH_TOLERANCE",
     "TRAY_TOLERANCE",
     "EpisodeResult",
+    "check_task_robot",
     "Perturbation",
     "object_target",
     "retarget",
@@ -104,6 +110,22 @@ class EpisodeResult:
     def to_json(self) -> dict[str, Any]:
         """A JSON-ready dict."""
         return asdict(self)
+
+
+def check_task_robot(task: str | None, robot: ngf_rt.Robot, robot_name: str | None = None) -> None:
+    """Refuse a task whose success test is not defined for `robot`: push's target is the
+    bundled hand's push face (palm x axis, `_PUSH_FINGER_FACE`), so push runs on the bundled
+    robot only; pick and tray need only the hand's geoms (any robot profile)."""
+    if task != "push":
+        return
+    from ngf_rt.profile import default_profile
+
+    if robot.urdf_sha256 != default_profile().urdf_sha256:
+        raise ValueError(
+            f"push success is defined by the bundled Allegro hand's push face (palm x axis, "
+            f"{_PUSH_FINGER_FACE * 1e3:g} mm): not for robot {robot_name or robot.name!r}; "
+            "pick and tray run on any robot profile"
+        )
 
 
 def object_target(task: str, features: npt.ArrayLike) -> np.ndarray | None:
@@ -213,6 +235,15 @@ class _Monitor:
         # the moving robot's geoms (the base stands on the table by design)
         moving = [g for g in scene.robot_geoms if m.body_weldid[m.geom_bodyid[g]] != 0]
         self.geoms = np.array(sorted(moving), dtype=np.int64)
+        # mimic joints: MuJoCo's qpos address and URDF range (the Robot's limits are the
+        # coordinates')
+        jnt = [int(np.flatnonzero(m.jnt_qposadr == adr)[0]) for adr, *_ in scene.mimic]
+        self.mimic_adr = np.array([adr for adr, *_ in scene.mimic], dtype=np.int64)
+        self.mimic_range = np.where(
+            m.jnt_limited[jnt].reshape(-1, 1).astype(bool),
+            m.jnt_range[jnt].reshape(-1, 2),
+            [-math.inf, math.inf],
+        )
         e, self.s, self.c = _shape_terms(
             m.geom_type[self.geoms], m.geom_size[self.geoms], m.geom_aabb[self.geoms]
         )
@@ -236,6 +267,10 @@ class _Monitor:
         self.clearance = min(self.clearance, self.lowest_point())
         if np.any(q < self.lower) or np.any(q > self.upper):
             self.reasons.add("joint limit")
+        if len(self.mimic_adr):
+            qm = s.data.qpos[self.mimic_adr]
+            if np.any(qm < self.mimic_range[:, 0]) or np.any(qm > self.mimic_range[:, 1]):
+                self.reasons.add("joint limit")
         d = s.data
         for i in range(d.ncon):
             c = d.contact[i]
@@ -294,6 +329,7 @@ def run_episode(
     unsafe event is reported in the result."""
     if (policy is None) == (reference is None):
         raise ValueError("give exactly one of policy and reference")
+    check_task_robot(scene.task, scene.robot, scene.robot_name)
     sub = period / scene.timestep
     substeps = round(sub)
     if substeps < 1 or abs(sub - substeps) > 1e-9:

@@ -68,11 +68,13 @@ NEIGHBOUR_JOINTS = 3
 IMPRATIO = 10.0
 
 #: A mimic joint's equality constraint: MuJoCo's `solref` time constant in MuJoCo steps (its
-#: stiffest stable setting is 2) and its `solimp` impedance. MuJoCo's defaults (20 ms, 0.9 ..
-#: 0.95) let the Panda's second finger sag ~4 mm off its leader under gravity; these hold it
-#: to ~1e-5 m (tests/test_sim_panda.py).
+#: stiffest stable setting is 2) and its `solimp` impedance (MuJoCo's largest, 0.9999). Why:
+#: MuJoCo's equalities are soft; with its defaults (20 ms, 0.9 .. 0.95) the Panda's second
+#: finger sags ~4 mm off its leader under gravity, with these it stays within ~1e-8 m and the
+#: coupled forward dynamics equal the Robot's reduced model to ~1e-5 relative
+#: (tests/test_sim_panda.py).
 MIMIC_SOLREF_STEPS = 2.0
-MIMIC_SOLIMP = (0.99, 0.999, 0.001, 0.5, 2.0)
+MIMIC_SOLIMP = (0.9999, 0.9999, 0.001, 0.5, 2.0)
 
 #: The table: a slab under z = 0, large enough for every scene's range.
 TABLE_HALF_SIZE = (1.2, 1.2, 0.02)
