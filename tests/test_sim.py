@@ -422,16 +422,17 @@ def test_study_sim_adds_closed_loop_rates(robot: ngf_rt.Robot, sets: dict, tmp_p
 
 
 def test_a_urdf_with_meshes_and_a_mimic_joint() -> None:
-    """example-robot-data's Panda: collision meshes found through package:// and its mimic
-    finger joint coupled by an equality constraint (MuJoCo's URDF import writes it); the arm
-    holds a posture to 1e-3 rad."""
+    """example-robot-data's Panda from its URDF alone (no profile: the default drive, no hand):
+    collision meshes found through package:// and its mimic finger joint coupled by an
+    equality constraint; arm and gripper hold a posture to 1e-3, safely (the Panda with its
+    profile: tests/test_sim_panda.py)."""
     from conftest import REFERENCE_ROBOTS
 
     q = np.array([0.1, -0.3, 0.2, -2.0, 0.1, 1.8, 0.5, 0.02])
     scene = build_scene(REFERENCE_ROBOTS["panda"](), q_home=q)
     m = scene.model
     assert any(m.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH for g in scene.robot_geoms)
-    assert m.neq == 1 and len(scene.mimic) == 1
+    assert m.neq == 1 and len(scene.mimic) == 1 and scene.hand_root is None
     scene.set_robot_state(q)
     follower = scene.mimic[0][0]
     assert scene.data.qpos[follower] == q[7]  # the mimic follows its leader
@@ -439,7 +440,6 @@ def test_a_urdf_with_meshes_and_a_mimic_joint() -> None:
         scene, features=np.zeros(14), q0=q, seconds=1.0, reference=(np.stack([q, q]), 1.0)
     )
     qm, _ = scene.robot_state()
-    assert np.max(np.abs(qm[:7] - q[:7])) < 1e-3
-    # the gripper is not validated in MuJoCo yet (its fingers touch and pass the joint limit
-    # in this hold: docs/sim.md); the episode reports that instead of crashing
-    assert r.fault_reasons == ["limit"] and "self-contact" in r.unsafe_reasons
+    assert np.max(np.abs(qm - q)) < 1e-3, qm - q
+    assert abs(scene.data.qpos[follower] - qm[7]) < 1e-6
+    assert r.safe and not r.fault, (r.unsafe_reasons, r.fault_reasons)

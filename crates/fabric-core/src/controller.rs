@@ -738,7 +738,14 @@ impl Controller {
                     self.qd_d[i] = vc;
                     self.cmd.qd[i] = vc;
                 }
-                if qd[i] > up || qd[i] < down {
+                // slack: the speed the envelope sheds in one period. A joint resting at its
+                // margined limit (the PD holds it there when the reference is past it) sits
+                // a hair outside it with a velocity of numerical noise; braking on that held
+                // it at its measured position, deaf to a reference leaving the limit, until
+                // the noise changed sign (the Panda's open gripper did not close for 0.5 s).
+                // Within the slack it overshoots by at most a period^2 / 2 (2.5e-6 rad).
+                let slack = a * self.cfg.period;
+                if qd[i] > up + slack || qd[i] < down - slack {
                     // outside the envelope: brake towards its speed, restart the desired
                     // state of this joint from the measurement (no wind-up)
                     lim |= limited::BRAKING;

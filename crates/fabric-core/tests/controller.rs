@@ -364,6 +364,37 @@ fn tracking_a_reference() {
     assert!(c.policy().is_none() && c.n_features() == 0);
 }
 
+/// A joint resting at its margined limit (a hair past it, a velocity of numerical noise
+/// outwards: where the PD holds it while the reference lies past the limit) follows a
+/// reference that leaves the limit at once; one arriving at speed still brakes.
+#[test]
+fn a_joint_resting_at_its_margined_limit_follows_a_reference_leaving_it() {
+    use fabric_core::controller::limited;
+    let model = common::kuka_allegro();
+    let cfg = ControllerConfig::defaults(&model);
+    let mut c = Controller::tracking(&model, cfg.clone()).unwrap();
+    let n = model.dof();
+    let i = 8; // an Allegro joint
+    let mut q = home(n);
+    q[i] = cfg.upper[i] + 5e-9;
+    let mut qd = vec![0.0; n];
+    qd[i] = 3e-10;
+    c.reset(&q, &qd, &[]).unwrap();
+    let mut q_ref = q.clone();
+    q_ref[i] = cfg.upper[i] - 0.01;
+    let mut qd_ref = vec![0.0; n];
+    qd_ref[i] = -0.1;
+    let cmd = c.track(&q, &qd, &q_ref, &qd_ref).clone();
+    assert_eq!(cmd.limited & limited::BRAKING, 0, "braked at rest");
+    assert_eq!((cmd.q[i], cmd.qd[i]), (q_ref[i], qd_ref[i]));
+    assert!(cmd.tau[i] < 0.0, "the PD pulls it off the limit: {}", cmd.tau[i]);
+    // at speed towards the limit it brakes: the desired state restarts from the measurement
+    qd[i] = 0.5;
+    let cmd = c.track(&q, &qd, &q_ref, &qd_ref).clone();
+    assert_eq!(cmd.limited & limited::BRAKING, limited::BRAKING);
+    assert_eq!((cmd.q[i], cmd.qd[i]), (cfg.upper[i], 0.0));
+}
+
 /// The drive model: stated defaults, validated lengths and signs, used by the plant.
 #[test]
 fn drive_model_defaults_and_validation() {
