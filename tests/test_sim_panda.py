@@ -1,8 +1,9 @@
 """MuJoCo evaluation on a second robot, example-robot-data's Panda (7-DOF arm, a gripper whose
 second finger mimics the first, collision meshes): the scene's joints and hand come from the
 profile, MuJoCo's dynamics equal the Robot's reduced model (the mimic finger included), replays
-of imported recordings track them with no fault, and `ngf sim replay | eval | render --robot`
-run on Panda data (and refuse it without `--robot`)."""
+of imported pick recordings track them, grasp and lift the box (pick success, the hand being
+the Panda's), with no fault, and `ngf sim replay | eval | render --robot` run on Panda data
+(and refuse it without `--robot`)."""
 
 from __future__ import annotations
 
@@ -20,19 +21,105 @@ mujoco = pytest.importorskip("mujoco", reason="the sim extra (mujoco) is part of
 import ngf_rt  # noqa: E402
 from ngf_rt.cli import main  # noqa: E402
 from ngf_rt.demos import import_npz  # noqa: E402
-from ngf_rt.demos.scenes import matrix_from_pose7  # noqa: E402
+from ngf_rt.demos.scenes import (  # noqa: E402
+    PICK_BOX,
+    frame_from_axes,
+    matrix_from_pose7,
+    pose7,
+    pose_matrix,
+    rot_z,
+)
 from ngf_rt.profile import RobotProfile, load_profile  # noqa: E402
-from ngf_rt.sim.episode import SETTLE_SECONDS, _reference, run_episode  # noqa: E402
-from ngf_rt.sim.scene import build_scene, hand_root_link  # noqa: E402
-from test_profiles import _panda_recordings, panda_profile  # noqa: E402
+from ngf_rt.sim.episode import PICK_LIFTED, SETTLE_SECONDS, _reference, run_episode  # noqa: E402
+from ngf_rt.sim.scene import OBJECTS, build_scene, hand_root_link  # noqa: E402
+from test_profiles import PANDA_HOME, panda_profile  # noqa: E402
+
+#: The gripper's Kp (N/m): the test profile's 20 squeezes the box with 0.3 N; lifting the
+#: 0.514 kg sugar box on two friction-1 pads needs > 2.5 N a finger. 800 gives ~7 N.
+GRIP_KP = 800.0
+#: When the recordings' gripper has closed (s): `_panda_picks`' timeline.
+CLOSED_AT = 3.0
+
+
+def _ik(robot: ngf_rt.Robot, target: np.ndarray, q0: np.ndarray) -> np.ndarray:
+    """The arm's joints putting panda_hand_tcp at `target` (damped least squares from q0)."""
+    lim = np.asarray(robot.position_limits)
+    q = q0.copy()
+    for _ in range(200):
+        t = robot.frame_pose(q, "panda_hand_tcp")
+        dr = target[:3, :3] @ t[:3, :3].T
+        ang = 0.5 * np.array([dr[2, 1] - dr[1, 2], dr[0, 2] - dr[2, 0], dr[1, 0] - dr[0, 1]])
+        e = np.concatenate([target[:3, 3] - t[:3, 3], ang])
+        if np.max(np.abs(e)) < 1e-10:
+            return q
+        j = robot.frame_jacobian(q, "panda_hand_tcp")[:, :7]
+        q[:7] = np.clip(q[:7] + j.T @ np.linalg.solve(j @ j.T + 1e-6 * np.eye(6), e), *lim[:7].T)
+    raise AssertionError(f"IK did not converge: {e}")
+
+
+def _panda_picks(robot: ngf_rt.Robot, path: Path, count: int, seed: int) -> Path:
+    """Recorded Panda picks of the sugar box (60 Hz): from home to 12 cm over the grasp with
+    the gripper opening to 0.039 m (past the controller's margined 0.038: the case of a fully
+    open gripper) in 1.5 s, down to the grasp (TCP 3 cm below the box's top, fingers across
+    its 3.8 cm side) in 1 s, closed to 0 in 0.5 s, lifted 15 cm in 1 s. The box stands on the
+    table at a random place and yaw; features: its pose and the lifted TCP pose."""
+    rng = np.random.default_rng(seed)
+    home = np.asarray(PANDA_HOME)
+    r_home = robot.frame_pose(home, "panda_hand_tcp")[:3, :3]
+
+    def blend(k: int) -> np.ndarray:
+        s = np.linspace(0.0, 1.0, k + 1)
+        return 10 * s**3 - 15 * s**4 + 6 * s**5
+
+    qs, feats, objs, names, splits = [], [], [], [], []
+    for i in range(count):
+        x, y, yaw = rng.uniform(0.45, 0.6), rng.uniform(-0.15, 0.15), rng.uniform(-0.5, 0.5)
+        box = pose_matrix(rot_z(yaw), (x, y, 0.5 * PICK_BOX[2]))
+        across = box[:3, 1] if box[:3, 1] @ r_home[:, 1] >= 0 else -box[:3, 1]
+        r = frame_from_axes(np.cross(across, (0.0, 0.0, -1.0)), (0.0, 0.0, -1.0))
+
+        def tcp(h: float, r: np.ndarray = r, x: float = x, y: float = y) -> np.ndarray:
+            return pose_matrix(r, (x, y, PICK_BOX[2] - 0.03 + h))
+
+        q_pre = _ik(robot, tcp(0.12), home)
+        rows = [np.r_[(home + b * (q_pre - home))[:7], 0.02 + 0.019 * b] for b in blend(90)]
+        q = rows[-1].copy()
+        for b in blend(60)[1:]:  # down
+            q = _ik(robot, tcp(0.12 * (1.0 - b)), q)
+            rows.append(q.copy())
+        for b in blend(30)[1:]:  # close
+            q = q.copy()
+            q[7] = 0.039 * (1.0 - b)
+            rows.append(q)
+        for b in blend(60)[1:]:  # lift
+            q = _ik(robot, tcp(0.15 * b), q)
+            rows.append(q.copy())
+        qs.append(np.array(rows))
+        objs.append(pose7(box))
+        feats.append(np.concatenate([pose7(box), pose7(tcp(0.15))]))
+        split = "train" if i < count - 3 else "test"
+        names.append(f"{split}_{i:03d}")
+        splits.append(split)
+    np.savez(
+        path,
+        q=np.stack(qs),
+        features=np.stack(feats),
+        object_pose=np.stack(objs),
+        name=np.array(names),
+        split=np.array(splits),
+        joint_names=np.array(robot.joint_names),
+    )
+    return path
 
 
 @pytest.fixture(scope="module")
 def files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    """A Panda profile, recordings (5: 2 train, 3 test) and their pick data set (CLI import)."""
+    """A Panda profile (the gripper's Kp `GRIP_KP`), pick recordings (5: 2 train, 3 test) and
+    their data set (imported from the CLI)."""
     tmp = tmp_path_factory.mktemp("panda")
     prof = panda_profile(tmp)
-    npz = _panda_recordings(load_profile(prof).robot, tmp / "rec.npz", 5, seed=4)
+    prof.write_text(prof.read_text().replace("50.0, 20.0]", f"50.0, {GRIP_KP}]"))
+    npz = _panda_picks(load_profile(prof).robot, tmp / "rec.npz", 5, seed=4)
     data = tmp / "panda.h5"
     args = ["demos", "import", str(npz), "-o", str(data), "--task", "pick", "--dt", str(1 / 60)]
     res = CliRunner().invoke(main, [*args, "--robot", str(prof)])
@@ -45,20 +132,26 @@ def prof(files: dict[str, Path]) -> RobotProfile:
     return load_profile(files["profile"])
 
 
-def _lag(prof: RobotProfile, q: np.ndarray, dt: float) -> np.ndarray:
-    """Per joint, the largest PD lag the recorded motion implies: the torque it needs beyond
-    gravity, `|(M + armature) qdd + C qd + damping qd|_i`, over Kp_i (a PD with gravity
-    compensation and no inertial feed-forward lags by about that)."""
+def _bound(prof: RobotProfile, q: np.ndarray, dt: float) -> np.ndarray:
+    """Per joint, how far the replay of `q` may be off it: for the arm, twice the PD lag the
+    motion and the box's weight imply, `(|(M + armature) qdd + C qd + damping qd| +
+    |J_tcp^T m_box g|)_i / Kp_i` (a PD with gravity compensation of the robot only and no
+    inertial feed-forward lags by about that), plus 2 mrad; for the gripper, what the box
+    holds it off a closed reference (half the box's thickness) plus 2 mm."""
     robot, drv = prof.robot, prof.drive
     assert prof.kp is not None
     qd = np.diff(q, axis=0) / dt
     qdd = np.diff(qd, axis=0) / dt
     lag = np.zeros(robot.dof)
+    weight = np.array([0.0, 0.0, OBJECTS["pick"].mass * 9.81])
     for k in range(len(qdd)):
         tau = robot.inverse_dynamics(q[k + 1], qd[k], qdd[k]) - robot.gravity_torques(q[k + 1])
-        tau += drv["armature"] * qdd[k] + drv["damping"] * qd[k]
-        lag = np.maximum(lag, np.abs(tau) / prof.kp)
-    return lag
+        tau = np.abs(tau + drv["armature"] * qdd[k] + drv["damping"] * qd[k])
+        tau += np.abs(robot.frame_jacobian(q[k + 1], "panda_hand_tcp")[:3].T @ weight)
+        lag = np.maximum(lag, tau / prof.kp)
+    bound = 2.0 * lag + 2e-3
+    bound[7] = 0.5 * PICK_BOX[1] + 2e-3
+    return bound
 
 
 # --------------------------------------------------------------------------------------
@@ -148,32 +241,34 @@ def test_panda_dynamics_equal_the_robot(prof: RobotProfile) -> None:
         h = robot.inverse_dynamics(q, qd, np.zeros(n)) + drv["damping"] * qd
         want = np.linalg.solve(mass, tau - h)
         np.testing.assert_allclose(d.qacc[scene.dof_adr], want, rtol=1e-4, atol=1e-4)
-        (fdof, lead, mult), = scene.mimic_dof
-        print(d.qacc[fdof], mult * d.qacc[scene.dof_adr[lead]])
+        ((fdof, lead, mult),) = scene.mimic_dof
         assert abs(d.qacc[fdof] - mult * d.qacc[scene.dof_adr[lead]]) < 1e-2
         m.opt.disableflags = 0
 
 
-def test_panda_replay_tracks_the_recording(prof: RobotProfile, files: dict[str, Path]) -> None:
-    """A replay through the controller with the profile's gains and drive: every joint stays
-    within twice its PD lag (`_lag`) plus 2 mm / mrad of the recording, less what the
-    controller's margined limits clamp off it; the gripper ends where the recording closes it
-    (within 1 mm) and the mimic finger stays on its leader (1e-6 m); safe, no fault."""
+def test_panda_replays_pick_the_box(prof: RobotProfile, files: dict[str, Path]) -> None:
+    """Replays through the controller with the profile's gains and drive: every joint within
+    `_bound` of the recording; the open gripper closes when the recording closes it (on the
+    box by `CLOSED_AT`: a gripper resting at its margined limit once braked there until its
+    noise velocity changed sign, 0.5 s late) and the mimic finger stays on its leader
+    (1e-6 m); the box lifted >= PICK_LIFTED and in the Panda's hand: pick success; safe, no
+    fault."""
     ds = import_npz(files["npz"], task="pick", dt=1 / 60, robot=prof.robot)
-    cfg = prof.controller(None).config()
-    lower, upper = np.asarray(cfg["lower"]), np.asarray(cfg["upper"])
     for d in ds.test[:2]:
         scene = build_scene(prof, ds.task, matrix_from_pose7(d.features[:7]))
-        err, follower = np.zeros(8), 0.0
-        (fadr, lead, mult, off), = scene.mimic
+        err, follower, closed = np.zeros(8), 0.0, np.nan
+        ((fadr, lead, mult, off),) = scene.mimic
 
         def watch(tick: int, s, d=d) -> None:  # noqa: ANN001
-            nonlocal err, follower
+            nonlocal err, follower, closed
             q_ref, _ = _reference(d.q, ds.dt, (tick + 1) * 1e-3)
             q, _ = s.robot_state()
             err = np.maximum(err, np.abs(q_ref - q))
             follower = max(follower, abs(s.data.qpos[fadr] - off - mult * q[lead]))
+            if tick + 1 == round(CLOSED_AT * 1e3):
+                closed = q[7]
 
+        start = scene.object_pose()
         r = run_episode(
             scene,
             features=d.features,
@@ -185,12 +280,12 @@ def test_panda_replay_tracks_the_recording(prof: RobotProfile, files: dict[str, 
             observer=watch,
         )
         assert r.safe and not r.fault, (r.unsafe_reasons, r.fault_reasons)
-        clamp = np.max(np.abs(d.q - np.clip(d.q, lower, upper)), axis=0)
-        bound = 2.0 * _lag(prof, d.q, ds.dt) + 2e-3 + clamp
+        bound = _bound(prof, d.q, ds.dt)
         assert np.all(err <= bound), (d.name, err, bound)
-        q, _ = scene.robot_state()
-        assert abs(q[7] - np.clip(d.q[-1, 7], lower[7], upper[7])) < 1e-3, (q[7], d.q[-1, 7])
+        assert abs(closed - 0.5 * PICK_BOX[1]) < 2e-3, closed  # on the box's faces
         assert follower < 1e-6, follower
+        assert r.success, (d.name, r.object_final)
+        assert scene.object_pose()[2, 3] - start[2, 3] >= PICK_LIFTED
 
 
 def test_a_task_needs_the_hand() -> None:
@@ -213,7 +308,7 @@ def test_a_task_needs_the_hand() -> None:
 
 
 def test_panda_sim_commands(prof: RobotProfile, files: dict[str, Path]) -> None:
-    """`ngf sim replay --robot` exits 0, no fault, safe, each episode within the lag bound;
+    """`ngf sim replay --robot` exits 0, each episode a success, safe, no fault, within `_bound`;
     the data without `--robot` is refused naming robot 'panda'; push is refused with why; a
     briefly trained NGF runs in `ngf sim eval --robot`; `ngf sim render --robot` draws it."""
     run = CliRunner()
@@ -223,13 +318,15 @@ def test_panda_sim_commands(prof: RobotProfile, files: dict[str, Path]) -> None:
         main, ["sim", "replay", "--data", data, "--robot", profile, "--json", str(out)]
     )
     assert res.exit_code == 0, res.output
-    assert "replay pick: 3 scenes" in res.output and "0 faulted episodes" in res.output
+    assert "replay pick: 3 scenes: success 100 % first attempt" in res.output, res.output
+    assert "safe 100 %; 0 faulted episodes" in res.output
     eps = json.loads(out.read_text())["episodes"]
     ds = import_npz(files["npz"], task="pick", dt=1 / 60, robot=prof.robot)
     assert [e["demo"] for e in eps] == [d.name for d in ds.test]
     for e, d in zip(eps, ds.test, strict=True):
         assert not e["fault"] and e["safe"], e
-        assert e["max_tracking_error"] <= float(np.max(2.0 * _lag(prof, d.q, ds.dt) + 2e-3)), e
+        assert e["max_tracking_error"] <= float(np.max(_bound(prof, d.q, ds.dt))), e
+        assert e["success"], e
     for cmd in (
         ["sim", "replay", "--data", data],
         ["sim", "eval", profile, "--data", data],
