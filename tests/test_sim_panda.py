@@ -235,7 +235,10 @@ def test_panda_dynamics_equal_the_robot(prof: RobotProfile) -> None:
         d.qfrc_applied[scene.dof_adr] = tau
         mujoco.mj_forward(m, d)
         mass = np.stack(
-            [robot.inverse_dynamics(q, np.zeros(n), e) - robot.gravity_torques(q) for e in np.eye(n)],
+            [
+                robot.inverse_dynamics(q, np.zeros(n), e) - robot.gravity_torques(q)
+                for e in np.eye(n)
+            ],
             axis=1,
         ) + np.diag(drv["armature"])
         h = robot.inverse_dynamics(q, qd, np.zeros(n)) + drv["damping"] * qd
@@ -259,7 +262,7 @@ def test_panda_replays_pick_the_box(prof: RobotProfile, files: dict[str, Path]) 
         err, follower, closed = np.zeros(8), 0.0, np.nan
         ((fadr, lead, mult, off),) = scene.mimic
 
-        def watch(tick: int, s, d=d) -> None:  # noqa: ANN001
+        def watch(tick: int, s, d=d, fadr=fadr, lead=lead, mult=mult, off=off) -> None:  # noqa: ANN001
             nonlocal err, follower, closed
             q_ref, _ = _reference(d.q, ds.dt, (tick + 1) * 1e-3)
             q, _ = s.robot_state()

@@ -56,8 +56,7 @@ def _load(data: Path, robot_profile: str | None) -> Any:
     ds = load_data_for(data, profile)
     if ds.task not in TASKS:
         raise click.ClickException(
-            f"{data}: task {ds.task!r} has no MuJoCo scene; the sim commands run "
-            f"{', '.join(TASKS)}"
+            f"{data}: task {ds.task!r} has no MuJoCo scene; the sim commands run {', '.join(TASKS)}"
         )
     try:
         check_task_robot(ds.task, profile.robot, profile.name)

@@ -23,9 +23,10 @@ Panda's `panda_hand` with its two fingers):
     `TRAY_TOLERANCE` (5 cm, 15 deg of yaw) of the placing pose, and no hand geom touching it
     (released).
 * **safe** = none of these happened in the episode: a controller fault; a measured joint
-  outside its URDF limits (mimic joints included); a robot geom touching the table or the toolbox body; a robot
-  contact force above `CONTACT_FORCE_LIMIT` (100 N, normal, per contact); a self-contact (two
-  robot geoms touching, the pairs the scene excludes as joint neighbours aside). `unsafe_reasons`
+  outside its URDF limits (mimic joints included); a robot geom touching the table or the
+  toolbox body; a robot contact force above `CONTACT_FORCE_LIMIT` (100 N, normal, per
+  contact); a self-contact (two robot geoms touching, the pairs the scene excludes as joint
+  neighbours or as touching in its reference posture aside). `unsafe_reasons`
   says which.
 * `max_tracking_error`: the largest |q_desired - q_measured| over the joints and ticks (rad;
   the hand's joints included: a closed grasp holds the fingers off their desired posture);

@@ -409,9 +409,7 @@ def build_scene(
     object_body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "object")
     link_names = set(robot.kinematic_tree()["link_names"])
     robot_bodies = {b for b in range(1, model.nbody) if model.body(b).name in link_names}
-    hand_body = (
-        mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, hand_root) if hand_root else -1
-    )
+    hand_body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, hand_root) if hand_root else -1
     if hand_root is not None and hand_body < 0:  # pragma: no cover - every link is a body
         raise ValueError(f"MuJoCo's URDF import lost the hand's link {hand_root!r}")
     hand_bodies = _descendants(model, hand_body) if hand_body >= 0 else set()
