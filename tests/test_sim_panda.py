@@ -205,8 +205,8 @@ def test_panda_dynamics_equal_the_robot(prof: RobotProfile) -> None:
     counts with its multiplier), equal `Robot.inverse_dynamics` plus the drive (armature qdd
     + damping qd) to 1e-11 N m (measured ~4e-14); gravity alike. Forward dynamics of the
     coupled model (the mimic equality on, contacts off) equal the reduced model's
-    `(M + A)^-1 (tau - h - b qd)` to 1e-4 relative (MuJoCo's equality is soft) with the
-    follower's acceleration its leader's."""
+    `(M + A)^-1 (tau - h - b qd)` to 1e-4 (MuJoCo's equality is soft: measured 1.5e-5 of the
+    largest), the follower's acceleration its leader's to 1e-3 (measured 4e-4)."""
     robot, drv = prof.robot, prof.drive
     scene = build_scene(prof)
     m, d = scene.model, scene.data
@@ -245,7 +245,8 @@ def test_panda_dynamics_equal_the_robot(prof: RobotProfile) -> None:
         want = np.linalg.solve(mass, tau - h)
         np.testing.assert_allclose(d.qacc[scene.dof_adr], want, rtol=1e-4, atol=1e-4)
         ((fdof, lead, mult),) = scene.mimic_dof
-        assert abs(d.qacc[fdof] - mult * d.qacc[scene.dof_adr[lead]]) < 1e-2
+        lead_acc = mult * d.qacc[scene.dof_adr[lead]]
+        assert abs(d.qacc[fdof] - lead_acc) <= 1e-3 * abs(lead_acc) + 1e-6
         m.opt.disableflags = 0
 
 
@@ -292,8 +293,17 @@ def test_panda_replays_pick_the_box(prof: RobotProfile, files: dict[str, Path]) 
 
 
 def test_a_task_needs_the_hand() -> None:
-    """Without a profile another robot's hand is unknown: a task scene says so."""
+    """Without a profile another robot's hand is unknown: a task scene says so. The hand link
+    of other hands: the bundled Allegro's palm_link, a UR5's flange (no hand joints)."""
     from conftest import REFERENCE_ROBOTS
+
+    bundled = ngf_rt.Robot(ngf_rt.default_urdf())
+    assert hand_root_link(bundled, bundled.joint_names[7:]) == "palm_link"
+    assert build_scene(bundled).hand_root == "palm_link"  # its profile's, found by its URDF
+    ur5 = ngf_rt.Robot(REFERENCE_ROBOTS["ur5_robot"]())
+    assert hand_root_link(ur5, [], "tool0") == "wrist_3_link"
+    with pytest.raises(ValueError, match=r"hand joints \['x'\] are not joints"):
+        hand_root_link(ur5, ["x"])
 
     urdf = REFERENCE_ROBOTS["panda"]()
     with pytest.raises(ValueError, match="needs the robot's hand"):

@@ -387,7 +387,13 @@ fn a_joint_resting_at_its_margined_limit_follows_a_reference_leaving_it() {
     let cmd = c.track(&q, &qd, &q_ref, &qd_ref).clone();
     assert_eq!(cmd.limited & limited::BRAKING, 0, "braked at rest");
     assert_eq!((cmd.q[i], cmd.qd[i]), (q_ref[i], qd_ref[i]));
-    assert!(cmd.tau[i] < 0.0, "the PD pulls it off the limit: {}", cmd.tau[i]);
+    // the PD (not the brake) pulls it off the limit
+    let mut g = vec![0.0; n];
+    let mut kin = fabric_core::Data::new(&model);
+    fabric_core::gravity_torques(&model, &mut kin, &q, &mut g).unwrap();
+    let want = g[i] + cfg.kp[i] * (q_ref[i] - q[i]) + cfg.kd[i] * (qd_ref[i] - qd[i]);
+    assert!((cmd.tau[i] - want).abs() <= 1e-12, "{} vs {want}", cmd.tau[i]);
+    assert!(want < g[i]);
     // at speed towards the limit it brakes: the desired state restarts from the measurement
     qd[i] = 0.5;
     let cmd = c.track(&q, &qd, &q_ref, &qd_ref).clone();
