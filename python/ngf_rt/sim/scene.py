@@ -303,13 +303,13 @@ def build_scene(
         hand_root = hand_root_link(robot, profile.hand_joints, profile.palm_frame)
     if hand_root is not None and hand_root not in links:
         raise ValueError(f"hand_root {hand_root!r} is not a link of the robot (links: {links})")
+    if task is not None and task not in TASKS:
+        raise ValueError(f"unknown task {task!r}; expected one of {', '.join(TASKS)}")
     if task is not None and hand_root is None:
         raise ValueError(
             f"task {task!r} needs the robot's hand: build the scene from the robot's profile "
             "(build_scene(profile, ...)) or give hand_root"
         )
-    if task is not None and task not in TASKS:
-        raise ValueError(f"unknown task {task!r}; expected one of {', '.join(TASKS)}")
     if task is not None and object_pose is None:
         raise ValueError(f"task {task!r} needs the object's initial pose (object_pose)")
     if not (timestep > 0.0 and np.isfinite(timestep)):
