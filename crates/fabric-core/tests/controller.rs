@@ -392,7 +392,11 @@ fn a_joint_resting_at_its_margined_limit_follows_a_reference_leaving_it() {
     let mut kin = fabric_core::Data::new(&model);
     fabric_core::gravity_torques(&model, &mut kin, &q, &mut g).unwrap();
     let want = g[i] + cfg.kp[i] * (q_ref[i] - q[i]) + cfg.kd[i] * (qd_ref[i] - qd[i]);
-    assert!((cmd.tau[i] - want).abs() <= 1e-12, "{} vs {want}", cmd.tau[i]);
+    assert!(
+        (cmd.tau[i] - want).abs() <= 1e-12,
+        "{} vs {want}",
+        cmd.tau[i]
+    );
     assert!(want < g[i]);
     // at speed towards the limit it brakes: the desired state restarts from the measurement
     qd[i] = 0.5;
