@@ -46,11 +46,23 @@ def _need_mujoco() -> None:
 
 
 def _load(data: Path, robot_profile: str | None) -> Any:
-    """(profile, data set) for `--robot`; data of another robot is refused."""
+    """(profile, data set) for `--robot`; data of another robot is refused, and so is a task
+    the scene has no object and success test for on this robot."""
     from ngf_rt._cli_options import load_data_for, profile_option_value
+    from ngf_rt.demos.scenes import TASKS
+    from ngf_rt.sim.episode import check_task_robot
 
     profile = profile_option_value(robot_profile)
-    return profile, load_data_for(data, profile)
+    ds = load_data_for(data, profile)
+    if ds.task not in TASKS:
+        raise click.ClickException(
+            f"{data}: task {ds.task!r} has no MuJoCo scene; the sim commands run {', '.join(TASKS)}"
+        )
+    try:
+        check_task_robot(ds.task, profile.robot, profile.name)
+    except ValueError as e:
+        raise click.ClickException(f"{data}: {e}") from None
+    return profile, ds
 
 
 def _table(results: Sequence[Any]) -> None:
@@ -297,7 +309,7 @@ def render_cmd(
         d = ds[demo_name] if demo_name else demos[0]
     except (KeyError, IndexError) as e:
         raise click.ClickException(f"no demonstration {demo_name or '(empty split)'}") from e
-    scene = build_scene(robot, ds.task, matrix_from_pose7(d.features[:7]), drive=profile.drive)
+    scene = build_scene(profile, ds.task, matrix_from_pose7(d.features[:7]))
     episode: dict[str, Any] = {
         "features": d.features,
         "q0": d.q[0],
