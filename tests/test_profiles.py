@@ -82,11 +82,8 @@ def test_bundled_profile_is_the_defaults() -> None:
     np.testing.assert_array_equal(prof.home, np.concatenate([HOME_ARM, HAND_OPEN]))
     # the expert: four fingers of four joints, the palm link's subtree is the hand, the
     # scenes' own postures (none in the profile), the plan's palm is the robot's
-    from ngf_rt.profile import _default_hand_root
-
     assert prof.expert is not None and prof.expert.fingers == (4, 4, 4, 4)
-    assert prof.expert.hand_root == "palm_link"
-    assert _default_hand_root(prof.urdf, prof.palm_frame, prof.hand_joints) == "palm_link"
+    assert prof.hand_root == "palm_link"
     assert prof.expert.hand_postures("pick") is None
     np.testing.assert_array_equal(prof.expert.palm_offset_for("tray"), np.eye(4))
 
@@ -387,8 +384,9 @@ def test_generation_refusals_say_why(tmp_path: Path) -> None:
         load_profile(panda_profile(tmp_path, expert_preshape="[0.5]"))
     with pytest.raises(ProfileError, match=r"expert\.fingers: must be positive joint counts"):
         load_profile(panda_profile(tmp_path, expert_fingers="[2]"))
-    with pytest.raises(ProfileError, match=r"expert\.hand_root: 'nope' is not a link"):
-        load_profile(panda_profile(tmp_path, expert_hand_root='"nope"'))
+    with pytest.raises(ProfileError, match=r"hand_root: 'nope' is not a link"):
+        load_profile(panda_profile(tmp_path, hand_root='"nope"'))
+    assert load_profile(panda_profile(tmp_path)).hand_root == "panda_hand"
     with pytest.raises(ProfileError, match=r"expert\.palm_rpy: must be a list of 3 numbers"):
         load_profile(panda_profile(tmp_path, expert_palm_rpy="[0.0]"))
 

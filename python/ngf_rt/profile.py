@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import functools
 import sys
-import xml.etree.ElementTree as ET
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -52,6 +51,7 @@ __all__ = [
     "ProfileError",
     "RobotProfile",
     "default_profile",
+    "hand_root_link",
     "load_profile",
     "resolve_profile",
 ]
@@ -66,12 +66,13 @@ _KEYS = {
     "home",
     "drive",
     "gains",
+    "hand_root",
     "expert",
 }
 _TASKS = ("pick", "push", "tray")
 _POSTURE_KEYS = ("open", "preshape", "closed")
 _EXPERT_TASK_KEYS = (*_POSTURE_KEYS, "palm_offset", "palm_rpy")
-_EXPERT_KEYS = ("collision_urdf", "hand_root", "fingers", *_EXPERT_TASK_KEYS)
+_EXPERT_KEYS = ("collision_urdf", "fingers", *_EXPERT_TASK_KEYS)
 _DRIVE_KEYS = ("armature", "damping", "friction")
 _GAIN_KEYS = ("kp", "kd")
 
@@ -87,8 +88,7 @@ class ExpertSettings:
 
     `collision_urdf`: the URDF whose `<collision>` primitives the expert checks (default the
     profile's; a URDF of the same kinematics with sphere / capsule / box / cylinder geometry
-    where the profile's has meshes). `hand_root`: the link whose subtree is the hand, the only
-    part of the robot that may touch the object. `fingers`: how many consecutive hand joints
+    where the profile's has meshes). `fingers`: how many consecutive hand joints
     each finger has (each finger's closing amplitude varies on its own). `postures[task]`:
     the hand's open / preshape / closed postures (hand joints, in `hand_joints` order; the
     hand starts at `home`, and moves by preshape - open, then by closed - preshape; open
@@ -100,7 +100,6 @@ class ExpertSettings:
     """
 
     collision_urdf: Path
-    hand_root: str
     fingers: tuple[int, ...]
     postures: dict[str, dict[str, np.ndarray]]
     palm_offset: dict[str, np.ndarray]
@@ -129,6 +128,7 @@ class RobotProfile:
     drive: dict[str, np.ndarray]
     kp: np.ndarray | None = None
     kd: np.ndarray | None = None
+    hand_root: str = ""  # the link whose subtree is the hand (`hand_root_link` by default)
     expert: ExpertSettings | None = None
     robot_cache: list[ngf_rt.Robot] = field(default_factory=list, repr=False, compare=False)
 
@@ -290,7 +290,16 @@ def profile_from_dict(doc: Mapping[str, Any], *, base: Path | None, where: str) 
         if key not in _GAIN_KEYS:
             raise _fail(where, f"gains.{key}", f"unknown; known: {list(_GAIN_KEYS)}")
         gains[key] = _per_joint(v, n, where, f"gains.{key}", positive=key == "kp")
-    expert = _expert_settings(doc.get("expert", {}), where, base, urdf, robot, palm, hand, home)
+    links = list(robot.kinematic_tree()["link_names"])
+    hand_root = doc.get("hand_root")
+    if hand_root is None:
+        try:
+            hand_root = hand_root_link(robot, hand, palm)
+        except ValueError as e:
+            raise _fail(where, "hand_root", str(e)) from None
+    elif not isinstance(hand_root, str) or hand_root not in links:
+        raise _fail(where, "hand_root", f"{hand_root!r} is not a link of the URDF")
+    expert = _expert_settings(doc.get("expert", {}), where, base, urdf, robot, hand, home)
     return RobotProfile(
         name=name,
         path=None,
@@ -303,43 +312,48 @@ def profile_from_dict(doc: Mapping[str, Any], *, base: Path | None, where: str) 
         drive=drive,
         kp=gains["kp"],
         kd=gains["kd"],
+        hand_root=hand_root,
         expert=expert,
         robot_cache=[robot],
     )
 
 
-def _urdf_tree(path: Path) -> dict[str, str]:
-    """child link -> parent link, from the URDF's joints."""
-    root = ET.fromstring(path.read_text(encoding="utf-8"))
-    parent: dict[str, str] = {}
-    for j in root.iter("joint"):
-        p, c = j.find("parent"), j.find("child")
-        if p is not None and c is not None:
-            parent[c.attrib.get("link", "")] = p.attrib.get("link", "")
-    return parent
+def hand_root_link(
+    robot: ngf_rt.Robot, hand_joints: Sequence[str], palm_frame: str | None = None
+) -> str:
+    """The link whose subtree is the hand: the deepest common ancestor of the links that carry
+    the hand joints (and their mimic followers): the Allegro's `palm_link`, the Panda's
+    `panda_hand`. An arm without hand joints: the link of the last moving joint above
+    `palm_frame` (its flange). What may touch the object: in the synthetic expert's
+    collision check and in MuJoCo's success tests."""
+    tree = robot.kinematic_tree()
+    links, parent, kind = list(tree["link_names"]), tree["parent"], list(tree["kind"])
+    joints, coord = list(robot.joint_names), tree["coord"]
+    unknown = [j for j in hand_joints if j not in joints]
+    if unknown:
+        raise ValueError(f"hand joints {unknown} are not joints of the robot")
+    hand = {joints.index(j) for j in hand_joints}
 
+    def chain(k: int) -> list[int]:  # k, its parent, ..., the root
+        out = [k]
+        while parent[out[-1]] >= 0:
+            out.append(int(parent[out[-1]]))
+        return out
 
-def _chain(parent: Mapping[str, str], link: str) -> list[str]:
-    """`link` and its ancestors up to the root, in that order."""
-    out = [link]
-    while out[-1] in parent and len(out) <= len(parent):
-        out.append(parent[out[-1]])
-    return out
-
-
-def _default_hand_root(urdf: Path, palm: str, hand: Sequence[str]) -> str:
-    """The deepest link above the palm frame and every hand joint (the palm frame itself
-    for an arm alone)."""
-    root = ET.fromstring(urdf.read_text(encoding="utf-8"))
-    child_of = {
-        j.attrib.get("name", ""): c.attrib.get("link", "")
-        for j in root.iter("joint")
-        if (c := j.find("child")) is not None
-    }
-    parent = _urdf_tree(urdf)
-    chains = [_chain(parent, palm)] + [_chain(parent, child_of[h]) for h in hand]
-    common = set(chains[0]).intersection(*map(set, chains[1:]))
-    return next(link for link in chains[0] if link in common)
+    carriers = [int(parent[k]) for k in range(len(links)) if coord[k] in hand and parent[k] >= 0]
+    if carriers:
+        common = set(chain(carriers[0]))
+        for c in carriers[1:]:
+            common &= set(chain(c))
+        return links[max(common, key=lambda k: len(chain(k)))]  # the deepest
+    if palm_frame is None or palm_frame not in links:
+        raise ValueError(
+            f"no hand joints and palm frame {palm_frame!r} is not a link: give hand_root"
+        )
+    k = links.index(palm_frame)
+    while kind[k] == "fixed" and parent[k] >= 0:
+        k = int(parent[k])
+    return links[k]
 
 
 def _transform(where: str, key: str, doc: Mapping[str, Any]) -> np.ndarray:
@@ -407,7 +421,6 @@ def _expert_settings(
     base: Path | None,
     urdf: Path,
     robot: ngf_rt.Robot,
-    palm: str,
     hand: Sequence[str],
     home: np.ndarray,
 ) -> ExpertSettings:
@@ -431,10 +444,6 @@ def _expert_settings(
             col_path = base / col_path
         if not col_path.is_file():
             raise _fail(where, "expert.collision_urdf", f"no such file {col_path}")
-    links = set(_urdf_tree(urdf)) | set(_urdf_tree(urdf).values())
-    hand_root = doc.get("hand_root", _default_hand_root(urdf, palm, hand))
-    if not isinstance(hand_root, str) or hand_root not in links:
-        raise _fail(where, "expert.hand_root", f"{hand_root!r} is not a link of the URDF")
     fingers = doc.get("fingers", [len(hand)] if hand else [])
     if (
         not isinstance(fingers, list)
@@ -464,7 +473,6 @@ def _expert_settings(
             offsets[task] = _transform(where, key, sub)
     return ExpertSettings(
         collision_urdf=col_path.resolve(),
-        hand_root=hand_root,
         fingers=tuple(fingers),
         postures=postures,
         palm_offset=offsets,

@@ -9,8 +9,8 @@ definitions are right).
 
 Definitions (each tested in tests/test_sim.py; the Panda's in tests/test_sim_panda.py). A *hand
 geom* is a geom of the robot's hand: the bodies of the scene's `hand_root` link and below it,
-from the robot profile's hand joints (`scene.hand_root_link`: the Allegro's `palm_link`, the
-Panda's `panda_hand` with its two fingers):
+the robot profile's `hand_root` (`ngf_rt.profile.hand_root_link`: the Allegro's `palm_link`,
+the Panda's `panda_hand` with its two fingers):
 
 * **success**, judged at the end of the episode:
   - pick: the box's centre >= `PICK_LIFTED` (0.10 m) above where it started, and a hand geom

@@ -29,6 +29,7 @@ import numpy.typing as npt
 import ngf_rt
 from ngf_rt.demos.collision import Box, Capsule, Cylinder, Primitive
 from ngf_rt.demos.scenes import TASKS, quat_from_matrix, scene_geometry
+from ngf_rt.profile import hand_root_link
 
 if TYPE_CHECKING:
     from ngf_rt.profile import RobotProfile
@@ -215,43 +216,6 @@ def _descendants(model: mujoco.MjModel, root: int) -> set[int]:
     return out
 
 
-def hand_root_link(
-    robot: ngf_rt.Robot, hand_joints: Sequence[str], palm_frame: str | None = None
-) -> str:
-    """The link whose subtree is the hand: the deepest common ancestor of the links that carry
-    the hand joints (and their mimic followers): the Allegro's `palm_link`, the Panda's
-    `panda_hand`. An arm without hand joints: the link of the last moving joint above
-    `palm_frame` (its flange)."""
-    tree = robot.kinematic_tree()
-    links, parent, kind = list(tree["link_names"]), tree["parent"], list(tree["kind"])
-    joints, coord = list(robot.joint_names), tree["coord"]
-    unknown = [j for j in hand_joints if j not in joints]
-    if unknown:
-        raise ValueError(f"hand joints {unknown} are not joints of the robot")
-    hand = {joints.index(j) for j in hand_joints}
-
-    def chain(k: int) -> list[int]:  # k, its parent, ..., the root
-        out = [k]
-        while parent[out[-1]] >= 0:
-            out.append(int(parent[out[-1]]))
-        return out
-
-    carriers = [int(parent[k]) for k in range(len(links)) if coord[k] in hand and parent[k] >= 0]
-    if carriers:
-        common = set(chain(carriers[0]))
-        for c in carriers[1:]:
-            common &= set(chain(c))
-        return links[max(common, key=lambda k: len(chain(k)))]  # the deepest
-    if palm_frame is None or palm_frame not in links:
-        raise ValueError(
-            f"no hand joints and palm frame {palm_frame!r} is not a link: give hand_root"
-        )
-    k = links.index(palm_frame)
-    while kind[k] == "fixed" and parent[k] >= 0:
-        k = int(parent[k])
-    return links[k]
-
-
 def build_scene(
     robot: RobotProfile | ngf_rt.Robot | str | Path | None = None,
     task: str | None = None,
@@ -273,7 +237,8 @@ def build_scene(
     the robot's default drive model). `timestep` is MuJoCo's step (the controller's 1 ms period
     is a whole number of them; 0.5 ms by default, for stiff finger contacts). `hand_root`:
     the link whose subtree is the hand (its geoms get the hand's friction and count for the
-    tasks' grasps); default `hand_root_link` of the profile's hand joints (the bundled robot's
+    tasks' grasps); default the profile's `hand_root` (`ngf_rt.profile.hand_root_link` of its
+    hand joints) (the bundled robot's
     profile for its URDF; a task needs the hand, so another robot without a profile needs
     `hand_root`). `q_home`: the posture in which touching robot geoms are recorded as
     allowed self-contacts (default: mid-range, clamped to 0 where 0 is inside the limits).
@@ -300,7 +265,7 @@ def build_scene(
         profile = default_profile()  # the bundled robot: its profile's hand
     links = list(robot.kinematic_tree()["link_names"])
     if hand_root is None and profile is not None:
-        hand_root = hand_root_link(robot, profile.hand_joints, profile.palm_frame)
+        hand_root = profile.hand_root
     if hand_root is not None and hand_root not in links:
         raise ValueError(f"hand_root {hand_root!r} is not a link of the robot (links: {links})")
     if task is not None and task not in TASKS:
