@@ -107,6 +107,29 @@ def test_bad_profiles_name_the_key(tmp_path: Path, change: dict, message: str) -
         load_profile(panda_profile(tmp_path, **change))
 
 
+def test_an_unstable_brake_is_refused(tmp_path: Path) -> None:
+    """The controller's brake is a sampled velocity loop: gain * period / inertia < 2. A
+    profile whose gains and drive break it on a joint is refused, naming the joint; the
+    brake follows kd (20 kd) unless gains.brake states it, and the controller gets it."""
+    base = panda_profile(tmp_path).read_text()
+    light = base.replace("armature = 0.1", "armature = 0.01")
+    path = tmp_path / "light.toml"
+    path.write_text(light)
+    with pytest.raises(ProfileError, match=r"gains\.kd: the controller's brake on panda_joint7"):
+        load_profile(path)
+    path.write_text(light.replace("kd = 10.0", "kd = 10.0\nbrake = 5.0"))
+    prof = load_profile(path)
+    np.testing.assert_array_equal(prof.controller(None).config()["brake_gain"], np.full(8, 5.0))
+    path.write_text(light.replace("kd = 10.0", "kd = 10.0\nbrake = 500.0"))
+    with pytest.raises(ProfileError, match=r"gains\.brake: the controller's brake on"):
+        load_profile(path)
+    ok = load_profile(panda_profile(tmp_path))
+    np.testing.assert_array_equal(ok.controller(None).config()["brake_gain"], np.full(8, 200.0))
+    # a kd of one's own moves the default brake with it
+    ctl = ngf_rt.Controller(None, ok.robot, kd=np.full(8, 2.0))
+    np.testing.assert_array_equal(ctl.config()["brake_gain"], np.full(8, 40.0))
+
+
 def test_bad_gains_and_drive_name_the_key(tmp_path: Path) -> None:
     path = panda_profile(tmp_path)
     text = path.read_text()
@@ -403,6 +426,8 @@ def test_an_arm_without_a_hand(tmp_path: Path) -> None:
         f"urdf = {json.dumps(str(REFERENCE_ROBOTS['ur5_robot']()))}\n"
         'palm_frame = "tool0"\nhand_joints = []\nfk_frames = ["tool0"]\n'
         "home = [0.0, -1.2, 1.5, -1.9, -1.57, 0.0]\n"
+        # the reflected rotor inertia: with the generic 0.01 the wrist's brake is unstable
+        "[drive]\narmature = 0.1\n"
     )
     prof = load_profile(prof_path)
     assert prof.k == 0 and prof.hand_joints == ()

@@ -211,6 +211,7 @@ class Controller:
         position_margin: float | None = None,
         max_acceleration: float | None = None,
         integration: str | None = None,  # None: "control_period" ("policy_dt" for eef_gf)
+        brake_gain: _Vec | None = None,  # None: 20 Kd (10 Kd on the iiwa's joints)
     ) -> None: ...
     def reset(self, q: _Vec, qd: _Vec, p: _Vec | None = None) -> None: ...
     def step(self, q: _Vec, qd: _Vec, p: _Vec | None = None) -> Command: ...
@@ -232,6 +233,7 @@ def run_loop(
     kp: _Vec | None = None,
     kd: _Vec | None = None,
     drive: Mapping[str, _Vec] | None = None,
+    brake_gain: _Vec | None = None,
 ) -> dict[str, Any]: ...
 def policy_networks(
     kind: str, dof: int = 0, k: int = 0, n_features: int = 0

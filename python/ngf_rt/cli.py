@@ -198,6 +198,7 @@ def loop_cmd(
             q0=profile.home,
             kp=profile.kp,
             kd=profile.kd,
+            brake_gain=profile.brake_gain,
             drive=profile.drive,
         )
     click.echo(stats["report"])

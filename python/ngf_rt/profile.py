@@ -74,7 +74,10 @@ _POSTURE_KEYS = ("open", "preshape", "closed")
 _EXPERT_TASK_KEYS = (*_POSTURE_KEYS, "palm_offset", "palm_rpy")
 _EXPERT_KEYS = ("collision_urdf", "fingers", *_EXPERT_TASK_KEYS)
 _DRIVE_KEYS = ("armature", "damping", "friction")
-_GAIN_KEYS = ("kp", "kd")
+_GAIN_KEYS = ("kp", "kd", "brake")
+#: The controller's braking loop is a sampled velocity loop: stable while
+#: brake_gain * period / inertia < 2 (docs/controller.md); the profile is checked against it.
+_BRAKE_STABILITY = 2.0
 
 
 class ProfileError(ValueError):
@@ -128,6 +131,7 @@ class RobotProfile:
     drive: dict[str, np.ndarray]
     kp: np.ndarray | None = None
     kd: np.ndarray | None = None
+    brake_gain: np.ndarray | None = None
     hand_root: str = ""  # the link whose subtree is the hand (`hand_root_link` by default)
     expert: ExpertSettings | None = None
     robot_cache: list[ngf_rt.Robot] = field(default_factory=list, repr=False, compare=False)
@@ -285,11 +289,12 @@ def profile_from_dict(doc: Mapping[str, Any], *, base: Path | None, where: str) 
     gains_doc = doc.get("gains", {})
     if not isinstance(gains_doc, dict):
         raise _fail(where, "gains", "must be a table")
-    gains: dict[str, np.ndarray | None] = {"kp": None, "kd": None}
+    gains: dict[str, np.ndarray | None] = {"kp": None, "kd": None, "brake": None}
     for key, v in gains_doc.items():
         if key not in _GAIN_KEYS:
             raise _fail(where, f"gains.{key}", f"unknown; known: {list(_GAIN_KEYS)}")
         gains[key] = _per_joint(v, n, where, f"gains.{key}", positive=key == "kp")
+    _check_brake(where, robot, home, drive, gains)
     links = list(robot.kinematic_tree()["link_names"])
     hand_root = doc.get("hand_root")
     if hand_root is None:
@@ -312,10 +317,52 @@ def profile_from_dict(doc: Mapping[str, Any], *, base: Path | None, where: str) 
         drive=drive,
         kp=gains["kp"],
         kd=gains["kd"],
+        brake_gain=gains["brake"],
         hand_root=hand_root,
         expert=expert,
         robot_cache=[robot],
     )
+
+
+def _check_brake(
+    where: str,
+    robot: ngf_rt.Robot,
+    home: np.ndarray,
+    drive: Mapping[str, np.ndarray],
+    gains: Mapping[str, np.ndarray | None],
+) -> None:
+    """Refuse gains whose braking loop is unstable on the robot: per joint, the smallest
+    inertia seen (the mass matrix's diagonal at home and at 16 random postures within the
+    limits, plus the drive's armature) against the controller's brake gain and period."""
+    names = {"kp": "kp", "kd": "kd", "brake": "brake_gain"}
+    settings: dict[str, Any] = {names[k]: v for k, v in gains.items() if v is not None}
+    cfg = ngf_rt.Controller(None, robot, **settings).config()
+    brake, period = np.asarray(cfg["brake_gain"]), float(cfg["period"])
+    n = robot.dof
+    lim = np.asarray(robot.position_limits)
+    rng = np.random.default_rng(0)
+    postures = [home] + [rng.uniform(lim[:, 0], lim[:, 1]) for _ in range(16)]
+    inertia = np.full(n, np.inf)
+    zero = np.zeros(n)
+    for q in postures:
+        g = np.asarray(robot.inverse_dynamics(q, zero, zero))
+        for j in range(n):
+            e = np.zeros(n)
+            e[j] = 1.0
+            inertia[j] = min(inertia[j], float(robot.inverse_dynamics(q, zero, e)[j] - g[j]))
+    inertia = inertia + drive["armature"]
+    ratio = brake * period / inertia
+    if (ratio >= _BRAKE_STABILITY).any():
+        j = int(np.argmax(ratio))
+        key = "gains.brake" if gains["brake"] is not None else "gains.kd"
+        raise _fail(
+            where,
+            key,
+            f"the controller's brake on {robot.joint_names[j]} (gain {brake[j]:g}) is unstable: "
+            f"gain * period / inertia = {ratio[j]:.2g} >= {_BRAKE_STABILITY:g} with its "
+            f"inertia {inertia[j]:.3g} (links at their lightest plus drive.armature); lower "
+            "gains.brake (default 20 kd) or kd, or state the drive's armature",
+        )
 
 
 def hand_root_link(

@@ -108,6 +108,23 @@ pub const MAX_MARGIN_SHARE: f64 = 0.05;
 pub const DEFAULT_MAX_ACCELERATION: f64 = 1000.0;
 
 impl ControllerConfig {
+    /// The default brake gain for damping gains `kd`: 10 Kd on the reference robot's seven
+    /// iiwa joints, 20 Kd on every other joint (see [`ControllerConfig::defaults`]). Setting
+    /// new Kd without a brake gain of one's own keeps this rule.
+    pub fn brake_gain_for(model: &Model, kd: &[f64]) -> Vec<f64> {
+        let reference = model.dof() == 23 && model.joint_names[0] == "iiwa_joint_1";
+        kd.iter()
+            .enumerate()
+            .map(|(i, k)| {
+                if reference && i < 7 {
+                    10.0 * k
+                } else {
+                    20.0 * k
+                }
+            })
+            .collect()
+    }
+
     /// Defaults for `model`: period 1 ms; Kp 600, 600, 500, 400, 250, 150, 50 N m/rad on the
     /// seven iiwa joints and 3 N m/rad on hand joints (Kd 80, 80, 60, 50, 30, 20, 10 and 0.05:
     /// about critically damped with the drive model's armature; half of that, the earlier
@@ -136,17 +153,7 @@ impl ControllerConfig {
         let deceleration = (0..n)
             .map(|i| if reference && i >= 7 { 200.0 } else { 5.0 })
             .collect();
-        let brake_gain = kd
-            .iter()
-            .enumerate()
-            .map(|(i, k)| {
-                if reference && i < 7 {
-                    10.0 * k
-                } else {
-                    20.0 * k
-                }
-            })
-            .collect();
+        let brake_gain = Self::brake_gain_for(model, &kd);
         let mut cfg = ControllerConfig {
             period: 1e-3,
             kp,

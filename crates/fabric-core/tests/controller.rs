@@ -538,3 +538,21 @@ fn real_time_setup_stays_inside_the_loop() {
         vec!["deadlines without real-time measures".to_string()]
     );
 }
+
+#[test]
+fn the_brake_gain_follows_kd_by_one_rule() {
+    // 10 Kd on the reference robot's iiwa joints, 20 Kd on its hand and on every other robot
+    let model = common::kuka_allegro();
+    let cfg = ControllerConfig::defaults(&model);
+    assert_eq!(
+        cfg.brake_gain,
+        ControllerConfig::brake_gain_for(&model, &cfg.kd)
+    );
+    assert_eq!(cfg.brake_gain[0], 10.0 * cfg.kd[0]);
+    assert_eq!(cfg.brake_gain[7], 20.0 * cfg.kd[7]);
+    let arm = common::arm_alone();
+    let kd = vec![3.0; arm.dof()];
+    assert!(ControllerConfig::brake_gain_for(&arm, &kd)
+        .iter()
+        .all(|&g| g == 60.0));
+}

@@ -82,19 +82,21 @@ pub struct Controller {
     last_tick_ns: std::sync::atomic::AtomicU64,
 }
 
-/// The robot (and the profile's gains, None where it gives none) of a `robot` argument.
+/// The robot (and the profile's kp, kd and brake gains, None where it gives none) of a
+/// `robot` argument.
 type RobotArg<'py> = (
     Option<Bound<'py, Robot>>,
+    Option<Bound<'py, PyAny>>,
     Option<Bound<'py, PyAny>>,
     Option<Bound<'py, PyAny>>,
 );
 
 fn robot_or_profile<'py>(robot: Option<&Bound<'py, PyAny>>) -> PyResult<RobotArg<'py>> {
     let Some(r) = robot else {
-        return Ok((None, None, None));
+        return Ok((None, None, None, None));
     };
     if let Ok(r) = r.cast::<Robot>() {
-        return Ok((Some(r.clone()), None, None));
+        return Ok((Some(r.clone()), None, None, None));
     }
     let not_a_robot = || {
         pyo3::exceptions::PyTypeError::new_err(
@@ -107,13 +109,13 @@ fn robot_or_profile<'py>(robot: Option<&Bound<'py, PyAny>>) -> PyResult<RobotArg
         let v = r.getattr(name)?;
         Ok(if v.is_none() { None } else { Some(v) })
     };
-    Ok((Some(inner), gain("kp")?, gain("kd")?))
+    Ok((Some(inner), gain("kp")?, gain("kd")?, gain("brake_gain")?))
 }
 
 #[pymethods]
 impl Controller {
     #[new]
-    #[pyo3(signature = (policy, robot=None, *, period=None, kp=None, kd=None, position_margin=None, max_acceleration=None, integration=None))]
+    #[pyo3(signature = (policy, robot=None, *, period=None, kp=None, kd=None, position_margin=None, max_acceleration=None, integration=None, brake_gain=None))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         policy: Option<&Bound<'_, PyAny>>,
@@ -124,12 +126,14 @@ impl Controller {
         position_margin: Option<f64>,
         max_acceleration: Option<f64>,
         integration: Option<&str>,
+        brake_gain: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Self> {
         // `robot`: an ngf_rt.Robot, or a robot profile (ngf_rt.profile.RobotProfile: its
         // robot, and its gains where kp / kd are not given)
-        let (robot, profile_kp, profile_kd) = robot_or_profile(robot)?;
+        let (robot, profile_kp, profile_kd, profile_brake) = robot_or_profile(robot)?;
         let kp = kp.or(profile_kp.as_ref());
         let kd = kd.or(profile_kd.as_ref());
+        let brake_gain = brake_gain.or(profile_brake.as_ref());
         let robot = robot.as_ref();
         // a Policy, or the hand-designed Fabric (its features: the palm and hand targets)
         let fabric = match policy.map(|p| p.cast::<Fabric>()) {
@@ -205,7 +209,7 @@ impl Controller {
         }
         cfg.set_position_margin(model, position_margin);
         cfg.max_acceleration = max_acceleration.unwrap_or(DEFAULT_MAX_ACCELERATION);
-        set_gains_and_integration(&mut cfg, n, kp, kd, integration)?;
+        set_gains_and_integration(&mut cfg, model, kp, kd, brake_gain, integration)?;
         let inner = match (policy, fabric) {
             _ if eef.is_some() => fc::Controller::with_eef_gf(eef.expect("checked"), cfg),
             (_, Some(f)) => fc::Controller::with_fabric(f, cfg),
@@ -317,6 +321,8 @@ impl Controller {
         d.set_item("velocity", PyArray1::from_slice(py, &cfg.velocity))?;
         d.set_item("effort", PyArray1::from_slice(py, &cfg.effort))?;
         d.set_item("max_acceleration", cfg.max_acceleration)?;
+        d.set_item("brake_gain", PyArray1::from_slice(py, &cfg.brake_gain))?;
+        d.set_item("deceleration", PyArray1::from_slice(py, &cfg.deceleration))?;
         d.set_item(
             "integration",
             match cfg.integration {
@@ -334,7 +340,7 @@ impl Controller {
 #[pyfunction]
 /// `kp`, `kd` override the controller's gains and `drive` (a dict of `armature`, `damping`,
 /// `friction` arrays) the plant's drive model (a robot profile's; default: the robot's).
-#[pyo3(signature = (policy, seconds=60.0, *, realtime=true, integration="control_period", q0=None, p=None, kp=None, kd=None, drive=None))]
+#[pyo3(signature = (policy, seconds=60.0, *, realtime=true, integration="control_period", q0=None, p=None, kp=None, kd=None, drive=None, brake_gain=None))]
 #[allow(clippy::too_many_arguments)]
 pub fn run_loop<'py>(
     py: Python<'py>,
@@ -347,6 +353,7 @@ pub fn run_loop<'py>(
     kp: Option<&Bound<'py, PyAny>>,
     kd: Option<&Bound<'py, PyAny>>,
     drive: Option<&Bound<'py, PyDict>>,
+    brake_gain: Option<&Bound<'py, PyAny>>,
 ) -> PyResult<Bound<'py, PyDict>> {
     let pol = policy.get().policy.clone();
     let model = pol.model().clone();
@@ -357,7 +364,7 @@ pub fn run_loop<'py>(
         )));
     }
     let mut cfg = ControllerConfig::defaults(&model);
-    set_gains_and_integration(&mut cfg, n, kp, kd, integration)?;
+    set_gains_and_integration(&mut cfg, &model, kp, kd, brake_gain, integration)?;
     let mut plant_drive = fc::DriveModel::default_for(&model);
     if let Some(d) = drive {
         for (key, value) in d.iter() {
@@ -417,16 +424,23 @@ pub fn run_loop<'py>(
 /// each, when given) and the integration mode by name (an unknown name is refused).
 fn set_gains_and_integration(
     cfg: &mut ControllerConfig,
-    n: usize,
+    model: &fc::Model,
     kp: Option<&Bound<'_, PyAny>>,
     kd: Option<&Bound<'_, PyAny>>,
+    brake_gain: Option<&Bound<'_, PyAny>>,
     integration: &str,
 ) -> PyResult<()> {
+    let n = model.dof();
     if let Some(v) = opt_vec(kp, "kp", n)? {
         cfg.kp = v;
     }
     if let Some(v) = opt_vec(kd, "kd", n)? {
+        // the brake follows Kd by the default rule unless it is given too
+        cfg.brake_gain = ControllerConfig::brake_gain_for(model, &v);
         cfg.kd = v;
+    }
+    if let Some(v) = opt_vec(brake_gain, "brake_gain", n)? {
+        cfg.brake_gain = v;
     }
     cfg.integration = match integration {
         "control_period" => Integration::ControlPeriod,

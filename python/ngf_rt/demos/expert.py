@@ -527,7 +527,9 @@ class _Context:
             raise ValueError(f"profile {profile.name!r} has no expert settings")
         self.settings = expert
         try:
-            self.spheres = RobotSpheres.from_urdf(expert.collision_urdf, hand_root=profile.hand_root)
+            self.spheres = RobotSpheres.from_urdf(
+                expert.collision_urdf, hand_root=profile.hand_root
+            )
         except ValueError as e:
             raise ValueError(
                 f"{profile.name}: the expert checks collisions with sphere / capsule / box / "
