@@ -32,9 +32,10 @@ commit_rows() {
 ( while sleep 120; do commit_rows; done ) &
 watcher=$!
 trap 'kill $watcher 2>/dev/null || true; commit_rows' EXIT
-# The policies of the Rust engine first (minutes per run), then the torch-only recurrent ones
-# (hours per run at N = 80): the central comparison fills in before the slow cells.
-for policies in "ngf rmp nn" "lstm ndp"; do
+# The policies of the Rust engine first (minutes per run), then EEF-GF (the paper's strongest
+# baseline; Rust engine, ~1.2x an NGF epoch), then the torch-only recurrent ones (hours per
+# run at N = 80): the central comparison fills in before the slow cells.
+for policies in "ngf rmp nn" "eef_gf" "lstm ndp"; do
   # shellcheck disable=SC2086
   ngf study --task pick --data data/pick.h5 --demos 10 30 60 80 --seeds 5 --epochs 2000 \
     --policies $policies --threads "${THREADS:-1}" -o "$out"
