@@ -515,3 +515,34 @@ def test_trainer_takes_a_profile(tmp_path: Path) -> None:
     assert trainer.config.palm_frame == "panda_hand_tcp" and trainer.config.k == 1
     assert trainer.config.fk_frames == list(prof.fk_frames)
     assert math.isfinite(trainer.step().loss)
+
+
+def test_robot_init_writes_a_valid_starter_profile(tmp_path: Path) -> None:
+    """`ngf robot init URDF -o P`: a profile that validates, the lines to check marked; an
+    arm's palm is its flange, a hand's leaf links join the loss frames."""
+    run = CliRunner()
+    out = tmp_path / "ur5.toml"
+    res = run.invoke(main, ["robot", "init", str(REFERENCE_ROBOTS["ur5_robot"]()), "-o", str(out)])
+    assert res.exit_code == 0, res.output
+    prof = load_profile(out)
+    assert prof.hand_joints == () and prof.k == 0 and prof.palm_frame in ("ee_link", "tool0")
+    assert "CHECK" in out.read_text()
+    res = run.invoke(main, ["robot", "init", str(REFERENCE_ROBOTS["ur5_robot"]()), "-o", str(out)])
+    assert res.exit_code != 0 and "exists" in res.output
+    panda = REFERENCE_ROBOTS["panda"]()
+    out = tmp_path / "sub" / "panda.toml"
+    out.parent.mkdir()
+    res = run.invoke(
+        main,
+        ["robot", "init", str(panda), "-o", str(out), "--hand-joint", "panda_finger_joint1"],
+    )
+    assert res.exit_code == 0, res.output
+    prof = load_profile(out)
+    assert prof.palm_frame == "panda_hand_tcp" and prof.k == 1
+    assert set(prof.fk_frames) == {"panda_hand_tcp", "panda_leftfinger", "panda_rightfinger"}
+    assert prof.hand_root == "panda_hand"
+    res = run.invoke(
+        main, ["robot", "init", str(panda), "-o", str(tmp_path / "x.toml"), "--hand-joint", "nope"]
+    )
+    assert res.exit_code != 0 and "hand joints ['nope'] are not joints" in res.output
+    assert not (tmp_path / "x.toml").exists()

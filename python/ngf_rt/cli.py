@@ -51,6 +51,41 @@ def robot_info(urdf: Path | None, robot_profile: str | None) -> None:
         click.echo(f"{name:<16}{lim[i, 0]:>10.4f}{lim[i, 1]:>10.4f}{vel[i]:>8.3f}{eff[i]:>8.1f}")
 
 
+@robot.command("init")
+@click.argument("urdf", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), required=True)
+@click.option("--palm-frame", help="The palm frame (default: the arm's tool flange).")
+@click.option("--hand-joint", "hand_joints", multiple=True, help="A hand joint (repeat).")
+@click.option("--name", help="The robot's name (default: the URDF's).")
+def robot_init(
+    urdf: Path,
+    output: Path,
+    palm_frame: str | None,
+    hand_joints: tuple[str, ...],
+    name: str | None,
+) -> None:
+    """Write a first robot profile for URDF (validated; the lines to check are marked)."""
+    from ngf_rt._atomic import write_text
+    from ngf_rt.profile import ProfileError, load_profile, starter_profile
+
+    if output.exists():
+        raise click.ClickException(f"{output} exists; remove it or choose another -o")
+    try:
+        text = starter_profile(
+            urdf, output, palm_frame=palm_frame, hand_joints=hand_joints, name=name
+        )
+    except (ProfileError, ValueError) as e:
+        raise click.ClickException(str(e)) from None
+    write_text(output, text)
+    try:
+        prof = load_profile(output)
+    except ProfileError as e:
+        output.unlink()
+        raise click.ClickException(f"the starter profile does not validate: {e}") from None
+    click.echo(prof.describe())
+    click.echo(f"wrote {output}: check the lines marked CHECK (docs/robots.md)")
+
+
 @main.command()
 @click.option("--demos", default=10, show_default=True, help="Training demonstrations.")
 @click.option("--test", "n_test", default=4, show_default=True, help="Held-out demonstrations.")

@@ -52,6 +52,7 @@ __all__ = [
     "RobotProfile",
     "default_profile",
     "hand_root_link",
+    "starter_profile",
     "load_profile",
     "resolve_profile",
 ]
@@ -321,6 +322,89 @@ def profile_from_dict(doc: Mapping[str, Any], *, base: Path | None, where: str) 
         hand_root=hand_root,
         expert=expert,
         robot_cache=[robot],
+    )
+
+
+def starter_profile(
+    urdf: str | Path,
+    output: str | Path,
+    *,
+    palm_frame: str | None = None,
+    hand_joints: Sequence[str] = (),
+    name: str | None = None,
+) -> str:
+    """The text of a first profile for `urdf`, to be written at `output` (`ngf robot init`).
+
+    Defaults, each marked in the text for the user to check: palm frame = the frame with the
+    most moving joints above it outside the hand (an arm's tool flange), loss frames = the
+    palm and the hand's leaf links, k = min(5, hand joints), home = the middle of every
+    joint's limits, a 0.1 kg m^2 armature on every joint (a reflected rotor inertia; the
+    generic 0.01 leaves light wrists' brakes unstable) and the controller's default gains.
+    The caller validates the result with `load_profile`.
+    """
+    robot = ngf_rt.Robot(urdf)
+    tree = robot.kinematic_tree()
+    links, parent, kind = list(tree["link_names"]), tree["parent"], list(tree["kind"])
+    joints, coord = list(robot.joint_names), tree["coord"]
+    unknown = [j for j in hand_joints if j not in joints]
+    if unknown:
+        raise ProfileError(f"hand joints {unknown} are not joints of {urdf} (joints: {joints})")
+    hand = {joints.index(j) for j in hand_joints}
+    children = {k for k in range(len(links)) if parent[k] >= 0}
+    has_child = {int(parent[k]) for k in children}
+    leaves = [k for k in range(len(links)) if k not in has_child]
+
+    def moving(k: int, *, arm_only: bool) -> int:
+        n = 0
+        while k >= 0:
+            if kind[k] != "fixed" and not (arm_only and coord[k] in hand):
+                n += 1
+            if arm_only and coord[k] in hand:
+                return -1  # below a hand joint: a finger, not the palm
+            k = int(parent[k])
+        return n
+
+    if palm_frame is None:
+        palm_frame = links[max(leaves, key=lambda k: (moving(k, arm_only=True), -k))]
+    if palm_frame not in robot.frame_names:
+        raise ProfileError(f"palm frame {palm_frame!r} is not a frame of {urdf}")
+    fk = [palm_frame] + [links[k] for k in leaves if hand and moving(k, arm_only=True) < 0]
+    lim = np.asarray(robot.position_limits)
+    home = np.where(np.isfinite(lim).all(axis=1), lim.mean(axis=1), 0.0)
+    out_dir = Path(output).resolve().parent
+    try:
+        rel = Path(urdf).resolve().relative_to(out_dir)
+    except ValueError:
+        rel = Path(urdf).resolve()
+
+    def lst(v: Sequence[object]) -> str:
+        return "[" + ", ".join(json_str(x) for x in v) + "]"
+
+    def json_str(x: object) -> str:
+        return f"{x:.6g}" if isinstance(x, float) else f'"{x}"'
+
+    return "\n".join(
+        [
+            f"# Robot profile for {robot.name} (written by `ngf robot init`; docs/robots.md).",
+            "# Check every line marked CHECK before training on it.",
+            f'name = "{name or robot.name}"',
+            f'urdf = "{rel}"',
+            f'palm_frame = "{palm_frame}"   # CHECK: the task space\'s palm (tool flange)',
+            f"hand_joints = {lst(list(hand_joints))}",
+            f"fk_frames = {lst(fk)}   # CHECK: the frames of the loss and of Delta",
+            f"k = {min(5, len(hand_joints))}",
+            f"home = {lst([float(x) for x in home])}   # CHECK: mid-limits, not a posture",
+            "",
+            "[drive]   # CHECK: your motors' reflected inertia and friction",
+            "armature = 0.1",
+            "damping = 0.5",
+            "friction = 0.0",
+            "",
+            "# [gains]   # the controller's defaults (Kp 100, Kd 10; brake 20 Kd) unless given",
+            "# kp = ...",
+            "# kd = ...",
+            "",
+        ]
     )
 
 
