@@ -33,7 +33,7 @@ def panda_expert_table(**change: str) -> str:
             str(REFERENCE_ROBOTS["panda"]().parent / "panda_collision.urdf")
         ),
         "preshape": "[0.034]",
-        "closed": "[0.016]",
+        "closed": "[0.008]",
         "palm_offset": "[0.037, 0.0, 0.0]",
         "palm_rpy": f"[0.0, 0.0, {math.pi / 2!r}]",
     }

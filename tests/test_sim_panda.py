@@ -377,3 +377,25 @@ def test_panda_sim_commands(prof: RobotProfile, files: dict[str, Path]) -> None:
 
     img = matplotlib.image.imread(png)
     assert img.shape[1] == 6 * 480 and img.std() > 0.01  # six frames, not a blank image
+
+
+def test_generated_panda_picks_lift_the_box(files: dict[str, Path]) -> None:
+    """The synthetic expert's Panda picks (the profile's [expert] table), replayed in MuJoCo
+    through the controller with the gripper's Kp `GRIP_KP`: every one grasps and lifts the
+    box, safely (the expert checks kinematics only; this is the physics)."""
+    data = files["dir"] / "generated.h5"
+    run = CliRunner()
+    prof = str(files["profile"])
+    args = ["demos", "generate", "--task", "pick", "--n", "3", "--test", "0", "-o", str(data)]
+    res = run.invoke(main, [*args, "--robot", prof])
+    assert res.exit_code == 0, res.output
+    out = files["dir"] / "generated.json"
+    res = run.invoke(
+        main,
+        ["sim", "replay", "--data", str(data), "--robot", prof, "--split", "train",
+         "--json", str(out)],
+    )  # fmt: skip
+    assert res.exit_code == 0, res.output
+    episodes = json.loads(out.read_text())["episodes"]
+    assert len(episodes) == 3
+    assert all(e["success"] and e["safe"] and not e["fault"] for e in episodes), episodes
