@@ -14,7 +14,6 @@ import pytest
 import torch
 from click.testing import CliRunner
 
-os.environ.setdefault("MUJOCO_GL", "egl")
 mujoco = pytest.importorskip("mujoco", reason="the sim extra (mujoco) is part of the test extras")
 
 import ngf_rt  # noqa: E402
@@ -336,8 +335,16 @@ def test_sim_commands(robot: ngf_rt.Robot, sets: dict, tmp_path: Path) -> None:
     assert res.exit_code == 0, res.output
     eps = json.loads(out.read_text())["episodes"]
     assert eps[0]["attempt"] == 1 and len(eps) in (1, 2)
+    # rendered as a user's shell would: without MUJOCO_GL set (the child process gets EGL,
+    # the caller's environment stays as it was)
     png = tmp_path / "strip.png"
-    res = runner.invoke(main, ["sim", "render", "--data", str(data), "-o", str(png)])
+    gl = os.environ.pop("MUJOCO_GL", None)
+    try:
+        res = runner.invoke(main, ["sim", "render", "--data", str(data), "-o", str(png)])
+        assert "MUJOCO_GL" not in os.environ
+    finally:
+        if gl is not None:
+            os.environ["MUJOCO_GL"] = gl
     assert res.exit_code == 0, res.output
     import matplotlib.image
 

@@ -8,14 +8,12 @@ the Panda's), with no fault, and `ngf sim replay | eval | render --robot` run on
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 import numpy as np
 import pytest
 from click.testing import CliRunner
 
-os.environ.setdefault("MUJOCO_GL", "egl")
 mujoco = pytest.importorskip("mujoco", reason="the sim extra (mujoco) is part of the test extras")
 
 import ngf_rt  # noqa: E402
@@ -399,3 +397,30 @@ def test_generated_panda_picks_lift_the_box(files: dict[str, Path]) -> None:
     episodes = json.loads(out.read_text())["episodes"]
     assert len(episodes) == 3
     assert all(e["success"] and e["safe"] and not e["fault"] for e in episodes), episodes
+
+
+def test_the_render_camera_frames_any_robot(prof: RobotProfile) -> None:
+    """`camera_distance`: the least distance where everything fits (the bundled robot's view
+    unchanged), farther exactly as far as a tall reach needs: the farthest-out body then sits
+    on the edge of `fill` of the field of view."""
+    from ngf_rt.sim.evaluate import CAMERA, _body_points, camera_distance
+
+    lookat = np.array([0.4, 0.0, 0.4])
+    near = np.array([[0.5, 0.0, 0.3], [0.3, 0.1, 0.5]])
+    assert camera_distance(near, lookat, CAMERA[1], CAMERA[2], 45.0, 4 / 3) == CAMERA[0]
+    tall = np.array([[0.4, 0.0, 2.4]])
+    d = camera_distance(tall, lookat, CAMERA[1], CAMERA[2], 45.0, 4 / 3)
+    az, el = np.radians(CAMERA[1]), np.radians(CAMERA[2])
+    fwd = np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+    cam = lookat - d * fwd
+    v = tall[0] - cam
+    right = np.cross(fwd, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    up = np.cross(right, fwd)
+    assert abs(v @ up / (v @ fwd) - 0.9 * np.tan(np.radians(22.5))) < 1e-12
+    # the Panda stretched up: its bodies need more than the least distance, and get it
+    scene = build_scene(prof)
+    q = np.zeros(scene.model.nq)
+    q[:8] = [0.0, 0.0, 0.0, -0.07, 0.0, 0.0, 0.0, 0.04]  # the arm straight up
+    pts = _body_points(scene, [q])
+    assert camera_distance(pts, lookat, CAMERA[1], CAMERA[2], 45.0, 4 / 3) > CAMERA[0]

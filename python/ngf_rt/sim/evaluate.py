@@ -280,11 +280,13 @@ def render_episode(
     """Write recorded MuJoCo states (`qpos` vectors) as an image strip (`.png`, 6 frames side
     by side) or a video (`.mp4`, imageio-ffmpeg).
 
-    The OpenGL work runs in a child process (headless: `MUJOCO_GL=egl` there unless set).
+    The OpenGL work runs in a child process (headless: `MUJOCO_GL=egl` there unless the
+    caller's environment sets it; the caller's own environment is left as it was).
     Why: Mesa's software renderer loads its own LLVM, and a process that later loads torch's
     triton (its own LLVM) crashes; the child keeps the caller's process free of it.
     """
     import multiprocessing as mp
+    import os
 
     out = Path(out)
     suffix = out.suffix.lower()
@@ -304,24 +306,84 @@ def render_episode(
     # between the robot's shoulder and the object's start, from the front-left
     target = scene.object_pose()[:3, 3] if scene.object_body >= 0 else np.array([0.55, 0, 0])
     lookat = 0.6 * target + 0.4 * np.array([0.0, 0.0, 0.6])
-    job = (scene.model, chosen, lookat, width, height, str(out), fps)
-    with mp.get_context("spawn").Pool(1) as pool:
-        pool.apply(_render_in_child, (job,))
+    points = _body_points(scene, chosen)
+    distance = camera_distance(
+        points, lookat, CAMERA[1], CAMERA[2], float(scene.model.vis.global_.fovy), width / height
+    )
+    job = (scene.model, chosen, lookat, distance, width, height, str(out), fps)
+    # MuJoCo picks its GL platform when the child imports it (to unpickle the model, before
+    # any code of ours runs there): the child's environment has to say EGL from the start
+    unset = "MUJOCO_GL" not in os.environ
+    if unset:
+        os.environ["MUJOCO_GL"] = "egl"
+    try:
+        with mp.get_context("spawn").Pool(1) as pool:
+            pool.apply(_render_in_child, (job,))
+    finally:
+        if unset:
+            del os.environ["MUJOCO_GL"]
     return out
 
 
-def _render_in_child(job: tuple[Any, list[np.ndarray], np.ndarray, int, int, str, float]) -> None:
-    """The rendering itself (in `render_episode`'s child process)."""
-    import os
+#: The render camera: distance (m; the least: farther when the bodies need it), azimuth and
+#: elevation (degrees): from the front-left, a little above.
+CAMERA = (1.25, 215.0, -18.0)
 
-    os.environ.setdefault("MUJOCO_GL", "egl")
+
+def _body_points(scene: SimScene, frames: Sequence[np.ndarray]) -> np.ndarray:
+    """Every body's position (but the world's) in every frame to be drawn, (F * B, 3)."""
     import mujoco
 
-    model, frames, lookat, width, height, out, fps = job
+    d = mujoco.MjData(scene.model)
+    out = []
+    for qpos in frames:
+        d.qpos[:] = qpos
+        mujoco.mj_kinematics(scene.model, d)
+        out.append(d.xpos[1:].copy())
+    return np.concatenate(out) if out else np.zeros((0, 3))
+
+
+def camera_distance(
+    points: np.ndarray,
+    lookat: np.ndarray,
+    azimuth: float,
+    elevation: float,
+    fovy: float,
+    aspect: float,
+    *,
+    least: float = CAMERA[0],
+    fill: float = 0.9,
+) -> float:
+    """The camera distance (>= `least`) at which every point lies inside `fill` of the view
+    (MuJoCo's free camera: looking along azimuth / elevation at `lookat`, vertical field of
+    view `fovy` degrees, width / height `aspect`). Why: a camera framed for the bundled
+    robot's workspace cut a tall robot's reach off at the top."""
+    az, el = np.radians(azimuth), np.radians(elevation)
+    fwd = np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+    right = np.cross(fwd, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    up = np.cross(right, fwd)
+    rel = np.asarray(points, dtype=np.float64) - np.asarray(lookat, dtype=np.float64)
+    depth, x, y = rel @ fwd, np.abs(rel @ right), np.abs(rel @ up)
+    tan_y = fill * np.tan(np.radians(fovy) / 2)
+    tan_x = tan_y * aspect
+    # a point at (x, y, depth) from lookat is in view from distance D when
+    # x <= tan_x (D + depth) and y <= tan_y (D + depth)
+    need = np.maximum(x / tan_x, y / tan_y) - depth if len(rel) else np.zeros(1)
+    return float(max(least, need.max()))
+
+
+def _render_in_child(
+    job: tuple[Any, list[np.ndarray], np.ndarray, float, int, int, str, float],
+) -> None:
+    """The rendering itself (in `render_episode`'s child process)."""
+    import mujoco
+
+    model, frames, lookat, distance, width, height, out, fps = job
     renderer = mujoco.Renderer(model, height, width)
     cam = mujoco.MjvCamera()
     cam.lookat[:] = lookat
-    cam.distance, cam.azimuth, cam.elevation = 1.25, 215.0, -18.0
+    cam.distance, cam.azimuth, cam.elevation = distance, CAMERA[1], CAMERA[2]
     d = mujoco.MjData(model)
     images = []
     for qpos in frames:
