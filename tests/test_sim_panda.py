@@ -320,7 +320,8 @@ def test_a_task_needs_the_hand() -> None:
 
 def test_panda_sim_commands(prof: RobotProfile, files: dict[str, Path]) -> None:
     """`ngf sim replay --robot` exits 0, each episode a success, safe, no fault, within `_bound`;
-    the data without `--robot` is refused naming robot 'panda'; push is refused with why; a
+    the data without `--robot` is refused naming robot 'panda'; push runs where the profile
+    maps the plan's palm onto the Panda's and is refused with why where it does not; a
     briefly trained NGF runs in `ngf sim eval --robot`; `ngf sim render --robot` draws it."""
     run = CliRunner()
     data, profile, tmp = str(files["data"]), str(files["profile"]), files["dir"]
@@ -350,9 +351,18 @@ def test_panda_sim_commands(prof: RobotProfile, files: dict[str, Path]) -> None:
     args = ["demos", "import", str(files["npz"]), "-o", str(push), "--task", "push"]
     res = run.invoke(main, [*args, "--dt", str(1 / 60), "--robot", profile])
     assert res.exit_code == 0, res.output
-    res = run.invoke(main, ["sim", "replay", "--data", str(push), "--robot", profile])
-    assert res.exit_code != 0 and "push success is defined by the bundled" in res.output
-    assert "'panda'" in res.output
+    # push: its success target is the plan's push face, mapped onto the Panda's palm by the
+    # profile's [expert] palm offset; a profile that states none is refused with why
+    bare = tmp / "bare"
+    bare.mkdir(exist_ok=True)
+    bare_profile = panda_profile(bare, expert_palm_offset="", expert_palm_rpy="")
+    res = run.invoke(main, ["sim", "replay", "--data", str(push), "--robot", str(bare_profile)])
+    assert res.exit_code != 0 and "push success is the plan's push face" in res.output
+    assert "'panda'" in res.output and "palm_offset" in res.output
+    res = run.invoke(
+        main, ["sim", "replay", "--data", str(push), "--robot", profile, "--limit", "1"]
+    )
+    assert res.exit_code == 0 and "safe 100 %" in res.output, res.output
     # a briefly trained NGF in closed loop
     train = ["train", "--data", data, "--robot", profile, "--policy", "ngf", "--epochs", "2"]
     res = run.invoke(main, [*train, "--eval-every", "0", "--threads", "1", "-o", str(tmp / "r")])

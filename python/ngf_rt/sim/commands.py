@@ -51,6 +51,7 @@ def _load(data: Path, robot_profile: str | None) -> Any:
     from ngf_rt._cli_options import load_data_for, profile_option_value
     from ngf_rt.demos.scenes import TASKS
     from ngf_rt.sim.episode import check_task_robot
+    from ngf_rt.sim.scene import push_frame_of
 
     profile = profile_option_value(robot_profile)
     ds = load_data_for(data, profile)
@@ -59,7 +60,7 @@ def _load(data: Path, robot_profile: str | None) -> Any:
             f"{data}: task {ds.task!r} has no MuJoCo scene; the sim commands run {', '.join(TASKS)}"
         )
     try:
-        check_task_robot(ds.task, profile.robot, profile.name)
+        check_task_robot(ds.task, push_frame_of(profile), profile.name)
     except ValueError as e:
         raise click.ClickException(f"{data}: {e}") from None
     return profile, ds

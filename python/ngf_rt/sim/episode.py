@@ -16,9 +16,10 @@ the Panda's `panda_hand` with its two fingers):
   - pick: the box's centre >= `PICK_LIFTED` (0.10 m) above where it started, and a hand geom
     touching it (still in the hand);
   - push: the can's centre within `PUSH_TOLERANCE` (3 cm, in the table plane) of its target
-    (the can's spot that the demonstration's palm target implies: the bundled hand's push
-    face, `_PUSH_FINGER_FACE` along the palm's x axis; not defined for other robots, whose
-    push episodes are refused, `check_task_robot`);
+    (the can's spot that the demonstration's palm target implies: the plan's push face,
+    `_PUSH_FINGER_FACE` along the plan palm's x axis, the robot's palm mapped onto the plan's
+    by its profile's `[expert]` palm offset, `scene.push_frame_of`; a robot whose profile
+    states none has its push episodes refused, `check_task_robot`);
   - tray: the tray's base on the table (its origin within 1 cm of z = 0), within
     `TRAY_TOLERANCE` (5 cm, 15 deg of yaw) of the placing pose, and no hand geom touching it
     (released).
@@ -113,28 +114,35 @@ class EpisodeResult:
         return asdict(self)
 
 
-def check_task_robot(task: str | None, robot: ngf_rt.Robot, robot_name: str | None = None) -> None:
-    """Refuse a task whose success test is not defined for `robot`: push's target is the
-    bundled hand's push face (palm x axis, `_PUSH_FINGER_FACE`), so push runs on the bundled
-    robot only; pick and tray need only the hand's geoms (any robot profile)."""
-    if task != "push":
+def check_task_robot(
+    task: str | None, push_frame: np.ndarray | None, robot_name: str | None = None
+) -> None:
+    """Refuse a task whose success test is not defined for the robot: push's target is the
+    plan's push face (`_PUSH_FINGER_FACE` along the plan palm's x axis), defined where the
+    robot's palm frame in the plan's palm frame is known (`push_frame_of`); pick and tray need
+    only the hand's geoms (any robot profile)."""
+    if task != "push" or push_frame is not None:
         return
-    from ngf_rt.profile import default_profile
-
-    if robot.urdf_sha256 != default_profile().urdf_sha256:
-        raise ValueError(
-            f"push success is defined by the bundled Allegro hand's push face (palm x axis, "
-            f"{_PUSH_FINGER_FACE * 1e3:g} mm): not for robot {robot_name or robot.name!r}; "
-            "pick and tray run on any robot profile"
-        )
+    raise ValueError(
+        f"push success is the plan's push face (palm x axis, {_PUSH_FINGER_FACE * 1e3:g} mm "
+        f"past the palm target), and robot {robot_name or 'without a profile'!r} does not say "
+        "where its palm frame lies in the plan's: state the profile's [expert] palm_offset / "
+        "palm_rpy (or [expert.push]); pick and tray run on any robot profile"
+    )
 
 
-def object_target(task: str, features: npt.ArrayLike) -> np.ndarray | None:
+def object_target(
+    task: str, features: npt.ArrayLike, push_frame: np.ndarray | None = None
+) -> np.ndarray | None:
     """Where the task wants the object at the end, as a (4, 4) pose, from the 14 features
-    (object pose, palm target); None for pick (success is a height, not a pose)."""
+    (object pose, palm target); None for pick (success is a height, not a pose). Push:
+    `push_frame` is the robot's palm frame in the plan's palm frame (default the identity:
+    the bundled hand's)."""
     p = np.asarray(features, dtype=np.float64)
     if task == "push":
         palm = matrix_from_pose7(p[7:14])
+        if push_frame is not None:
+            palm = palm @ np.linalg.inv(push_frame)
         u = palm[:3, 0]  # palm normal = push direction
         t = np.eye(4)
         t[:3, 3] = palm[:3, 3] + (PUSH_RADIUS + _PUSH_FINGER_FACE) * u
@@ -172,7 +180,7 @@ def task_success(scene: SimScene, features: npt.ArrayLike, start_pose: np.ndarra
     touching = _hand_touches_object(scene)
     if task == "pick":
         return bool(pose[2, 3] - start_pose[2, 3] >= PICK_LIFTED and touching)
-    target = object_target(str(task), features)
+    target = object_target(str(task), features, scene.push_frame)
     assert target is not None
     if task == "push":
         return bool(np.linalg.norm(pose[:2, 3] - target[:2, 3]) <= PUSH_TOLERANCE)
@@ -330,7 +338,7 @@ def run_episode(
     unsafe event is reported in the result."""
     if (policy is None) == (reference is None):
         raise ValueError("give exactly one of policy and reference")
-    check_task_robot(scene.task, scene.robot, scene.robot_name)
+    check_task_robot(scene.task, scene.push_frame, scene.robot_name)
     sub = period / scene.timestep
     substeps = round(sub)
     if substeps < 1 or abs(sub - substeps) > 1e-9:

@@ -34,7 +34,15 @@ from ngf_rt.profile import hand_root_link
 if TYPE_CHECKING:
     from ngf_rt.profile import RobotProfile
 
-__all__ = ["FRICTION", "OBJECTS", "ObjectSpec", "SimScene", "build_scene", "hand_root_link"]
+__all__ = [
+    "FRICTION",
+    "OBJECTS",
+    "ObjectSpec",
+    "SimScene",
+    "build_scene",
+    "hand_root_link",
+    "push_frame_of",
+]
 
 
 @dataclass(frozen=True)
@@ -117,6 +125,9 @@ class SimScene:
     #: the robot's profile name ("kuka_allegro" for the bundled robot; None: built from a
     #: Robot or URDF without a profile)
     robot_name: str | None = None
+    #: the robot's palm frame in the push plan's palm frame (`episode.push_frame_of`; None:
+    #: not known, push has no success test)
+    push_frame: np.ndarray | None = None
 
     @property
     def mimic_dof(self) -> tuple[tuple[int, int, float], ...]:
@@ -214,6 +225,23 @@ def _descendants(model: mujoco.MjModel, root: int) -> set[int]:
         if model.body_parentid[b] in out:
             out.add(b)
     return out
+
+
+def push_frame_of(profile: RobotProfile | None) -> np.ndarray | None:
+    """The robot's palm frame in the push plan's palm frame (the bundled hand's: +x the push
+    face's normal), or None where the profile does not say: the bundled robot's is the
+    identity; another profile's is its `[expert]` palm offset (`[expert.push]`, or the table
+    itself), when it states one."""
+    if profile is None:
+        return None
+    from ngf_rt.profile import default_profile
+
+    if profile.urdf_sha256 == default_profile().urdf_sha256:
+        return np.eye(4)
+    ex = profile.expert
+    if ex is None or not ({"push", ""} & set(ex.palm_offset)):
+        return None
+    return ex.palm_offset_for("push")
 
 
 def build_scene(
@@ -420,6 +448,7 @@ def build_scene(
         ),
         hand_root=hand_root,
         robot_name=None if profile is None else profile.name,
+        push_frame=push_frame_of(profile),
     )
     if object_body >= 0:
         assert object_pose is not None
