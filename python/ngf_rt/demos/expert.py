@@ -834,7 +834,10 @@ def generate(
 
     Rejected attempts are resampled with the next attempt seed of the same slot (see
     `demo_seed`); the counts of rejections by reason are kept in `DemoSet.source`.
-    `progress(k)` is called with the number of newly accepted demonstrations.
+    `progress(k)` is called with the number of newly accepted demonstrations. `profile`: the
+    robot's profile (default the bundled one; its `[expert]` table says what the expert needs
+    of another robot, docs/robots.md); a robot that cannot reach the task's objects is refused
+    at once (`ValueError`), a slot rejected `max_attempts` times stops it (`RuntimeError`).
     """
     if n_train < 0 or n_test < 0 or n_train + n_test == 0:
         raise ValueError("need at least one demonstration (n_train + n_test > 0)")
