@@ -82,6 +82,10 @@ def test_bundled_profile_is_the_defaults() -> None:
     np.testing.assert_array_equal(prof.home, np.concatenate([HOME_ARM, HAND_OPEN]))
     # the expert: four fingers of four joints, the palm link's subtree is the hand, the
     # scenes' own postures (none in the profile), the plan's palm is the robot's
+    from ngf_rt.demos.scenes import TASKS
+    from ngf_rt.profile import _TASKS
+
+    assert _TASKS == TASKS  # the [expert.TASK] tables name the scenes' tasks
     assert prof.expert is not None and prof.expert.fingers == (4, 4, 4, 4)
     assert prof.hand_root == "palm_link"
     assert prof.expert.hand_postures("pick") is None

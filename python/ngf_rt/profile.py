@@ -70,6 +70,7 @@ _KEYS = {
     "hand_root",
     "expert",
 }
+#: `ngf_rt.demos.scenes.TASKS` (stated here: the demos import this module, not the reverse)
 _TASKS = ("pick", "push", "tray")
 _POSTURE_KEYS = ("open", "preshape", "closed")
 _EXPERT_TASK_KEYS = (*_POSTURE_KEYS, "palm_offset", "palm_rpy")
