@@ -175,9 +175,24 @@ class RobotProfile:
                 f"(k = {self.k}); loss frames {', '.join(self.fk_frames)}",
                 f"  drive armature {_short(self.drive['armature'])}, damping "
                 f"{_short(self.drive['damping'])}, friction {_short(self.drive['friction'])}",
-                f"  gains kp {_short(self.kp)}, kd {_short(self.kd)}",
+                f"  gains kp {_short(self.kp)}, kd {_short(self.kd)}, brake "
+                f"{_short(self.brake_gain) if self.brake_gain is not None else 'by the kd rule'}",
+                f"  hand root {self.hand_root}",
+                *([self._describe_expert()] if self.expert is not None else []),
             ]
         )
+
+    def _describe_expert(self) -> str:
+        ex = self.expert
+        assert ex is not None
+        tasks = sorted(t or "every task" for t in ex.postures)
+        own = (
+            "hand postures for " + ", ".join(tasks)
+            if tasks
+            else "no hand postures (the bundled Allegro: the scenes' own)"
+        )
+        col = "" if ex.collision_urdf == self.urdf else f", collisions from {ex.collision_urdf}"
+        return f"  expert: {own}; fingers {list(ex.fingers)}{col}"
 
 
 def _short(v: np.ndarray | None) -> str:
