@@ -194,11 +194,13 @@ fn fill_factor(raw: &[f64], d: usize, lt: &mut [f64]) {
             k += 1;
         }
     }
-    // the diagonal through softplus, all of it at once; its raw values are in place
-    let mut diag = [0.0f64; 8];
-    let mut out = [0.0f64; 8];
-    for c in (0..d).step_by(8) {
-        let m = (d - c).min(8);
+    // the diagonal through softplus, up to 32 values in one call (its vector iterations are
+    // independent: they overlap, where a call per 8 would run one after the other); its raw
+    // values are in place
+    let mut diag = [0.0f64; 32];
+    let mut out = [0.0f64; 32];
+    for c in (0..d).step_by(32) {
+        let m = (d - c).min(32);
         for i in 0..m {
             diag[i] = lt[(c + i) * s + c + i];
         }
@@ -221,21 +223,60 @@ dispatched! {
     /// the lower triangle), its diagonal `softplus(.) + 1e-5`. Both matrices are row-major
     /// with rows padded to `s` = [`padded`]`(d)` (buffers of `d * s`): `lt` receives `L^T`
     /// (row c = column c of L, zero elsewhere and in the padding), `m` the whole symmetric
-    /// `M` (zero padding). Row i of M is `sum_{c <= i} L_ic (row c of L^T)`, whole 8-wide
-    /// chunks, each entry summed over c in order (the entries above the diagonal equal those
-    /// below, bit for bit: the extra terms are exact zeros).
+    /// `M` (zero padding). Row i of M is `sum_{c <= i} L_ic (row c of L^T)` on the 8-wide
+    /// chunks from the one that holds the diagonal on (the upper triangle, about half the
+    /// work of whole rows for d = 23), each entry summed over c in order; the chunks before
+    /// it are copied from the rows above (the same bits as summing them: their extra terms
+    /// are exact zeros), since the pullback's `M2 a2` reads whole rows.
     pub fn metric_from_raw / metric_from_raw_on = metric_g(raw: &[f64], d: usize, lt: &mut [f64], m: &mut [f64])
 }
 
-/// Row i of `M` = `sum_{c <= i} L_ic (row c of L^T)`, whole rows of stride `s`.
+/// Row i of `M` = `sum_{c <= i} L_ic (row c of L^T)` on the chunks of stride `s` from
+/// `8 floor(i / 8)` on, then the columns before that chunk from the transposed entries of
+/// the rows above (`M_ij = M_ji`, exact copies).
 #[inline(always)]
 fn lower_times_upper<R: Rows>(v: R, s: usize, d: usize, lt: &[f64], m: &mut [f64]) {
     for (i, row) in m[..d * s].chunks_exact_mut(s).enumerate() {
-        row.fill(0.0);
-        for c in 0..=i {
-            v.axpy(row, lt[c * s + i], &lt[c * s..(c + 1) * s]);
+        let k0 = i / 8 * 8;
+        let row = &mut row[k0..];
+        match s - k0 {
+            8 => upper_row::<R, 8>(v, s, i, k0, lt, row),
+            16 => upper_row::<R, 16>(v, s, i, k0, lt, row),
+            24 => upper_row::<R, 24>(v, s, i, k0, lt, row),
+            32 => upper_row::<R, 32>(v, s, i, k0, lt, row),
+            _ => {
+                row.fill(0.0);
+                for c in 0..=i {
+                    v.axpy(row, lt[c * s + i], &lt[c * s + k0..(c + 1) * s]);
+                }
+            }
         }
     }
+    for i in 8..d {
+        let (above, below) = m.split_at_mut(i * s);
+        for (j, x) in below[..i / 8 * 8].iter_mut().enumerate() {
+            *x = above[j * s + i];
+        }
+    }
+}
+
+/// One row's upper chunks (`L` values from `k0`), summed in a local array (registers, not
+/// a store and a reload per term), then stored: the same additions in the same order.
+#[inline(always)]
+fn upper_row<R: Rows, const L: usize>(
+    v: R,
+    s: usize,
+    i: usize,
+    k0: usize,
+    lt: &[f64],
+    out: &mut [f64],
+) {
+    let mut acc = [0.0f64; L];
+    for c in 0..=i {
+        let x = &lt[c * s + k0..c * s + k0 + L];
+        v.axpy(&mut acc, lt[c * s + i], x);
+    }
+    out[..L].copy_from_slice(&acc);
 }
 
 #[cfg(test)]
@@ -295,7 +336,7 @@ mod tests {
     #[test]
     fn every_path_gives_the_same_bits() {
         use crate::kernels::Simd;
-        for d in [1, 7, 8, 9, 23] {
+        for d in [1, 7, 8, 9, 16, 23, 24, 31, 33, 40] {
             let raw: Vec<f64> = (0..tril_len(d))
                 .map(|k| ((k * 37) % 11) as f64 * 0.3 - 1.4)
                 .collect();
@@ -304,6 +345,20 @@ mod tests {
             for simd in [Simd::Portable, Simd::Avx2, Simd::Avx512] {
                 let (mut l, mut m) = (vec![0.0; d * s], vec![0.0; d * s]);
                 metric_from_raw_on(simd, &raw, d, &mut l, &mut m);
+                // the bits of whole rows, every entry summed over c <= i in order (the
+                // product before it was restricted to the upper triangle)
+                let mut whole = vec![0.0; d * s];
+                for i in 0..d {
+                    for c in 0..=i {
+                        for j in 0..s {
+                            whole[i * s + j] += l[c * s + i] * l[c * s + j];
+                        }
+                    }
+                }
+                assert!(m
+                    .iter()
+                    .zip(&whole)
+                    .all(|(a, b)| a.to_bits() == b.to_bits()));
                 for i in 0..d {
                     for j in 0..d {
                         assert_eq!(m[i * s + j], m[j * s + i]);
