@@ -66,7 +66,10 @@ fn names(bits: u8, table: &[(u8, &'static str)]) -> Vec<&'static str> {
 /// compensation, behind an always-on safety layer (see `docs/controller.md`).
 ///
 /// `Controller(policy, robot=None, period=1e-3, kp=None, kd=None, position_margin=0.02,
-/// max_acceleration=1000.0, integration=None)`; `integration="policy_dt"` steps the
+/// max_acceleration=1000.0, integration=None, brake_gain=None)`; `robot` may be a robot
+/// profile (`ngf_rt.profile.RobotProfile`: its robot, and its kp / kd / brake gain where
+/// those are not given); `brake_gain` defaults to the Kd rule (`docs/controller.md`);
+/// `integration="policy_dt"` steps the
 /// policy at its training dt and interpolates, "control_period" every tick (the default, but
 /// for an `ngf_rt.EefGfPolicy`, which steps at its dt only). Defaults are documented in
 /// `docs/controller.md`.
