@@ -274,6 +274,25 @@ def _palm_batch(
     return pose, jac
 
 
+def _pose_error(pos: np.ndarray, rot: np.ndarray, pose: np.ndarray) -> np.ndarray:
+    """(B, 6): target position minus the palm's, and the rotation taking the palm's to the
+    target's (axis-angle, world frame)."""
+    return np.concatenate(
+        [pos - pose[:, :3, 3], _so3_log(rot @ np.swapaxes(pose[:, :3, :3], 1, 2))], axis=1
+    )
+
+
+def _dls_step(
+    jac: np.ndarray, e: np.ndarray, wvec: np.ndarray, damp: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One weighted damped-least-squares step `dq = Jw^T (Jw Jw^T + damp)^-1 (w e)`, with
+    the weighted Jacobian and the matrix (for a null-space projection with the same one)."""
+    jw = jac * wvec[None, :, None]
+    a = jw @ np.swapaxes(jw, 1, 2) + damp
+    dq = np.einsum("bji,bj->bi", jw, np.linalg.solve(a, (e * wvec)[..., None])[..., 0])
+    return dq, jw, a
+
+
 def _track(
     robot: ngf_rt.Robot,
     refs: Sequence[_Reference],
@@ -315,17 +334,7 @@ def _track(
                 err_r[:, t] = np.linalg.norm(
                     _so3_log(rot[:, t - 1] @ np.swapaxes(pose[:, :3, :3], 1, 2)), axis=-1
                 )
-            e = np.concatenate(
-                [
-                    pos[:, t] - pose[:, :3, 3],
-                    _so3_log(rot[:, t] @ np.swapaxes(pose[:, :3, :3], 1, 2)),
-                ],
-                axis=1,
-            )
-            jw = jac * wvec[None, :, None]
-            ew = e * wvec
-            a = jw @ np.swapaxes(jw, 1, 2) + damp
-            dq = np.einsum("bji,bj->bi", jw, np.linalg.solve(a, ew[..., None])[..., 0])
+            dq, jw, a = _dls_step(jac, _pose_error(pos[:, t], rot[:, t], pose), wvec, damp)
             if it == 0:
                 z = cfg.null_gain * wn[:, t, None] * (attractor - q_full[:, arm])
                 jz = np.einsum("bij,bj->bi", jw, z)
@@ -698,33 +707,22 @@ def _check_reach(ctx: _Context, task: str, cfg: ExpertConfig) -> None:
     ]
     q = np.repeat(ctx.home[None], len(scenes), 0)
     wvec = np.array([1.0, 1.0, 1.0, cfg.rotation_weight, cfg.rotation_weight, cfg.rotation_weight])
+    damp = cfg.ik_damping**2 * np.eye(6)
     worst = np.zeros((len(scenes), 2))
     worst_seg = [""] * len(scenes)
     for k in range(len(scenes[0].segments)):
         goal = np.stack([hand.palm(sc.segments[k].palm) for sc in scenes])
         for _ in range(60):
             pose, jac = _palm_batch(ctx.robot, q, ctx.palm_frame, arm)
-            e = np.concatenate(
-                [
-                    goal[:, :3, 3] - pose[:, :3, 3],
-                    _so3_log(goal[:, :3, :3] @ np.swapaxes(pose[:, :3, :3], 1, 2)),
-                ],
-                axis=1,
-            )
-            jw = jac * wvec[None, :, None]
-            a = jw @ np.swapaxes(jw, 1, 2) + 1e-4 * np.eye(6)
-            dq = np.einsum("bji,bj->bi", jw, np.linalg.solve(a, (e * wvec)[..., None])[..., 0])
+            e = _pose_error(goal[:, :3, 3], goal[:, :3, :3], pose)
+            dq, _, _ = _dls_step(jac, e, wvec, damp)
             q[:, arm] = np.clip(q[:, arm] + dq, lower, upper)
         pose, _ = _palm_batch(ctx.robot, q, ctx.palm_frame, arm)
-        err_p = np.linalg.norm(goal[:, :3, 3] - pose[:, :3, 3], axis=1)
-        err_r = np.linalg.norm(
-            _so3_log(goal[:, :3, :3] @ np.swapaxes(pose[:, :3, :3], 1, 2)), axis=1
-        )
-        for i in range(len(scenes)):
-            if err_p[i] > worst[i, 0] or err_r[i] > worst[i, 1]:
-                if err_p[i] > _REACH_POS or err_r[i] > _REACH_ROT:
-                    worst_seg[i] = worst_seg[i] or scenes[i].segments[k].name
-            worst[i] = np.maximum(worst[i], [err_p[i], err_r[i]])
+        e = _pose_error(goal[:, :3, 3], goal[:, :3, :3], pose)
+        err = np.stack([np.linalg.norm(e[:, :3], axis=1), np.linalg.norm(e[:, 3:], axis=1)], 1)
+        for m in np.nonzero((err[:, 0] > _REACH_POS) | (err[:, 1] > _REACH_ROT))[0]:
+            worst_seg[m] = worst_seg[m] or scenes[m].segments[k].name  # the first missed
+        worst = np.maximum(worst, err)
     missed = (worst[:, 0] > _REACH_POS) | (worst[:, 1] > _REACH_ROT)
     if 2 * missed.sum() > len(scenes):
         i = int(np.argmax(worst[:, 0]))
