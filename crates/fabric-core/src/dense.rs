@@ -45,11 +45,23 @@ fn cholesky_s<R: Rows>(
         // The chain from pivot to pivot is one division, not a square root and a division:
         // the rows below are updated with row k before it is scaled, `U_j -= (U_kj / p) U_k`.
         let ip = 1.0 / pivot;
-        // trailing update of the rows j > k, whole rows (a fixed length: fully unrolled):
-        // the columns before j get junk (cleared when j is the pivot), those from j on the
-        // Schur complement's upper triangle
-        for (i, rj) in below[..(n - k - 1) * s].chunks_exact_mut(s).enumerate() {
-            v.axmy(rj, row[k + 1 + i] * ip, row);
+        // trailing update of the rows j > k on the chunks from the one that holds column
+        // k + 1 (a fixed length per chunk count: fully unrolled): the columns from j on are
+        // the Schur complement's upper triangle; those before j are never read (junk where
+        // updated, cleared when j is the pivot), so skipping the chunks wholly before k + 1
+        // leaves every value read, and the result, bit for bit as with whole rows
+        let c0 = (k + 1) / 8 * 8;
+        let rows = below[..(n - k - 1) * s].chunks_exact_mut(s);
+        match s - c0 {
+            8 => trailing::<R, 8>(v, rows, c0, &row[k + 1..], ip, row),
+            16 => trailing::<R, 16>(v, rows, c0, &row[k + 1..], ip, row),
+            24 => trailing::<R, 24>(v, rows, c0, &row[k + 1..], ip, row),
+            32 => trailing::<R, 32>(v, rows, c0, &row[k + 1..], ip, row),
+            _ => {
+                for (i, rj) in rows.enumerate() {
+                    v.axmy(&mut rj[c0..], row[k + 1 + i] * ip, &row[c0..]);
+                }
+            }
         }
         // column k of L (`U_k / sqrt(p)` past the diagonal) into row-major L, whose row k is
         // complete now: scaled by its pivot's reciprocal; row k of L^T over its pivot
@@ -67,6 +79,23 @@ fn cholesky_s<R: Rows>(
         }
     }
     Ok(())
+}
+
+/// The trailing update `U_j -= (U_kj / p) U_k` of the rows below pivot k on their last `L`
+/// columns (from chunk start `c0`); `coef[i]` is `U_kj` for the i-th row below.
+#[inline(always)]
+fn trailing<'a, R: Rows, const L: usize>(
+    v: R,
+    rows: std::slice::ChunksExactMut<'a, f64>,
+    c0: usize,
+    coef: &[f64],
+    ip: f64,
+    pivot_row: &[f64],
+) {
+    let src = &pivot_row[c0..c0 + L];
+    for (rj, &u) in rows.zip(coef) {
+        v.axmy(&mut rj[c0..c0 + L], u * ip, src);
+    }
 }
 
 #[inline(always)]
@@ -198,13 +227,26 @@ fn pullback_s<R: Rows>(
             v.axpy(&mut a[c0..c1], m1[r * s1 + q], &row(j1, s, q)[c0..c1]);
         }
     }
-    // whole rows (a fixed length: fully unrolled; the Cholesky reads the upper triangle)
+    // each row from the chunk that holds its diagonal on (a fixed length per chunk count:
+    // fully unrolled): the Cholesky reads the upper triangle only, and the chunks before
+    // are left as they were
     for (i, out) in mt[..n * s].chunks_exact_mut(s).enumerate() {
-        out.copy_from_slice(row(m2, s, i));
-        for r in 0..d1 {
-            let jri = j1[r * s + i];
-            if jri != 0.0 {
-                v.axpy(out, scale * jri, row(m1j1, s, r));
+        let k0 = i / 8 * 8;
+        let row_of = |r: usize| &m1j1[r * s..(r + 1) * s];
+        let coef = |r: usize| j1[r * s + i];
+        match s - k0 {
+            8 => mt_row::<R, 8>(v, k0, &row(m2, s, i)[k0..], d1, scale, coef, row_of, out),
+            16 => mt_row::<R, 16>(v, k0, &row(m2, s, i)[k0..], d1, scale, coef, row_of, out),
+            24 => mt_row::<R, 24>(v, k0, &row(m2, s, i)[k0..], d1, scale, coef, row_of, out),
+            32 => mt_row::<R, 32>(v, k0, &row(m2, s, i)[k0..], d1, scale, coef, row_of, out),
+            _ => {
+                let out = &mut out[k0..];
+                out.copy_from_slice(&row(m2, s, i)[k0..]);
+                for r in 0..d1 {
+                    if coef(r) != 0.0 {
+                        v.axpy(out, scale * coef(r), &row_of(r)[k0..]);
+                    }
+                }
             }
         }
     }
@@ -222,6 +264,32 @@ fn pullback_s<R: Rows>(
             v.axpy(&mut f1[c0..c1], wf[r], jr);
         }
     }
+}
+
+/// Row i of `Mt` on its last `L` columns (from `k0`): `M2`'s, then `scale J1_ri (M1 J1)_r`
+/// for J1's non-zero `J1_ri` in order, summed in registers and stored once (the same
+/// additions in the same order as in place).
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn mt_row<'a, R: Rows, const L: usize>(
+    v: R,
+    k0: usize,
+    m2_row: &[f64],
+    d1: usize,
+    scale: f64,
+    coef: impl Fn(usize) -> f64,
+    m1j1_row: impl Fn(usize) -> &'a [f64],
+    out: &mut [f64],
+) {
+    let mut acc = [0.0f64; L];
+    acc.copy_from_slice(&m2_row[..L]);
+    for r in 0..d1 {
+        let jri = coef(r);
+        if jri != 0.0 {
+            v.axpy(&mut acc, scale * jri, &m1j1_row(r)[k0..k0 + L]);
+        }
+    }
+    out[k0..k0 + L].copy_from_slice(&acc);
 }
 
 #[inline(always)]
@@ -249,7 +317,7 @@ fn pullback_g<R: Rows>(
 
 dispatched! {
     /// The pullback of Algorithm 1 on padded rows (stride `s` = [`padded`]`(n)`): `Mt = M2 +
-    /// scale J1^T M1 J1` into `mt` (whole rows; [`cholesky`] reads the upper triangle), with `M1 J1` into `m1j1` (d1 x s), and the
+    /// scale J1^T M1 J1` into `mt` (its upper triangle, the chunks that hold it: what [`cholesky`] reads), with `M1 J1` into `m1j1` (d1 x s), and the
     /// right-hand sides `f0 = M2 a2 + J1^T w`, `f1 = J1^T wf` (zero without `wf`). `m2` is
     /// the whole symmetric M2 (n x s), `m1` M1 (d1 x padded(d1)), `j1` J1 (d1 x s, `d1 = w.len()`) whose row r is
     /// non-zero only on the columns `j1_rows[r]` (whole chunks); only J1's non-zero chunks
@@ -354,6 +422,105 @@ mod tests {
                 results.push((l, lt, inv, x0, x1));
             }
             assert!(results.windows(2).all(|w| w[0] == w[1]), "{n}");
+        }
+    }
+
+    /// The factorisation with every trailing update on whole rows (the form before the
+    /// updates were restricted to the chunks from column k + 1), in plain scalar code.
+    fn cholesky_whole_rows(a: &[f64], n: usize) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+        let s = padded(n);
+        let (mut lt, mut l, mut inv) = (a.to_vec(), vec![0.0; n * s], vec![0.0; n]);
+        for k in 0..n {
+            let row: Vec<f64> = lt[k * s..(k + 1) * s].to_vec();
+            let ip = 1.0 / row[k];
+            for j in k + 1..n {
+                let m = row[j] * ip;
+                for c in 0..s {
+                    lt[j * s + c] -= m * row[c];
+                }
+            }
+            let ik = 1.0 / row[k].sqrt();
+            inv[k] = ik;
+            for i in k + 1..n {
+                l[i * s + k] = row[i] * ik;
+            }
+            for x in &mut l[k * s..k * s + k] {
+                *x *= ik;
+            }
+            for j in 0..s {
+                lt[k * s + j] = if j > k { row[j] * ip } else { 0.0 };
+            }
+        }
+        (l, lt, inv)
+    }
+
+    #[test]
+    fn restricted_updates_give_the_bits_of_whole_rows() {
+        for n in [1, 5, 8, 9, 16, 23, 24, 31, 33] {
+            let s = padded(n);
+            let (a, _, _) = problem(n, 3 * n as u64 + 1);
+            let want = cholesky_whole_rows(&a, n);
+            for simd in [Simd::Portable, Simd::Avx2, Simd::Avx512] {
+                let (mut l, mut lt, mut inv) = (vec![7.0; n * s], vec![7.0; n * s], vec![0.0; n]);
+                cholesky_on(simd, &a, n, &mut l, &mut lt, &mut inv).unwrap();
+                assert!(l == want.0 && lt == want.1 && inv == want.2, "{n} {simd:?}");
+            }
+            // the pullback's Mt on its upper triangle, against whole rows
+            let d1 = 8.min(n);
+            let (m2, _, _) = problem(n, n as u64 + 7);
+            let (m1, _, _) = problem(d1, 5);
+            let m1p = {
+                let (s1, sd) = (padded(d1), padded(d1));
+                let mut m = vec![0.0; d1 * s1];
+                for r in 0..d1 {
+                    m[r * s1..r * s1 + d1].copy_from_slice(&m1[r * sd..r * sd + d1]);
+                }
+                m
+            };
+            let mut j1 = vec![0.0; d1 * s];
+            let (_, col, _) = problem(d1 * s, 9);
+            for r in 0..d1 {
+                for c in 0..n {
+                    // the reference robot's pattern: some exact zeros
+                    if (r + c) % 3 != 0 {
+                        j1[r * s + c] = col[r * s + c];
+                    }
+                }
+            }
+            let rows: Vec<(usize, usize)> = vec![(0, s); d1];
+            let (a2, w, wf) = (vec![0.5; s], vec![0.25; d1], vec![-0.5; d1]);
+            for simd in [Simd::Portable, Simd::Avx2, Simd::Avx512] {
+                let (mut m1j1, mut mt) = (vec![0.0; d1 * s], vec![f64::NAN; n * s]);
+                let (mut f0, mut f1) = (vec![0.0; s], vec![0.0; s]);
+                pullback_on(
+                    simd,
+                    &m2,
+                    &m1p,
+                    &j1,
+                    &rows,
+                    &a2,
+                    &w,
+                    Some(&wf),
+                    2.0,
+                    n,
+                    &mut m1j1,
+                    &mut mt,
+                    &mut f0,
+                    &mut f1,
+                );
+                for i in 0..n {
+                    for j in i / 8 * 8..s {
+                        let mut v = m2[i * s + j];
+                        for r in 0..d1 {
+                            let jri = j1[r * s + i];
+                            if jri != 0.0 {
+                                v += (2.0 * jri) * m1j1[r * s + j];
+                            }
+                        }
+                        assert_eq!(v.to_bits(), mt[i * s + j].to_bits(), "{n} {i} {j}");
+                    }
+                }
+            }
         }
     }
 
