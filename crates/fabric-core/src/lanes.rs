@@ -277,13 +277,14 @@ unsafe fn tile<T: Real, V: Vector<T>, const NV: usize>(
     width: usize,
     x: &[T],
     active: &[usize],
+    init: *const T,
     y: *mut T,
 ) {
     let last = width - (NV - 1) * V::LANES;
     let mut acc = [unsafe { V::splat(T::ZERO) }; NV];
     unsafe {
         for (v, a) in acc.iter_mut().enumerate() {
-            let p = y.add(col + v * V::LANES);
+            let p = init.add(col + v * V::LANES);
             *a = if v + 1 < NV {
                 V::load(p)
             } else {
@@ -320,9 +321,19 @@ unsafe fn tile<T: Real, V: Vector<T>, const NV: usize>(
 /// # Safety
 /// The CPU has `V`'s extension.
 #[inline(always)]
-unsafe fn tiles<T: Real, V: Vector<T>>(w_t: &[T], x: &[T], active: &[usize], y: &mut [T]) {
+unsafe fn tiles<T: Real, V: Vector<T>>(
+    w_t: &[T],
+    x: &[T],
+    active: &[usize],
+    init: Option<&[T]>,
+    y: &mut [T],
+) {
     let outputs = y.len();
     let span = V::TILE * V::LANES;
+    let ip = match init {
+        Some(i) => i.as_ptr(),
+        None => y.as_ptr(),
+    };
     let yp = y.as_mut_ptr();
     let mut col = 0;
     while col < outputs {
@@ -331,7 +342,7 @@ unsafe fn tiles<T: Real, V: Vector<T>>(w_t: &[T], x: &[T], active: &[usize], y: 
         macro_rules! go {
             ($($k:literal)*) => {
                 match nv {
-                    $($k => unsafe { tile::<T, V, $k>(w_t, outputs, col, width, x, active, yp) },)*
+                    $($k => unsafe { tile::<T, V, $k>(w_t, outputs, col, width, x, active, ip, yp) },)*
                     _ => unreachable!(),
                 }
             };
@@ -512,31 +523,61 @@ pub(crate) fn union_nonzero<T: Real>(xs: &[&[T]; ROWS], start: usize, out: &mut 
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
-unsafe fn accumulate_avx512_f64(w_t: &[f64], x: &[f64], active: &[usize], y: &mut [f64]) {
-    unsafe { tiles::<f64, x86::F64x8>(w_t, x, active, y) }
+unsafe fn accumulate_avx512_f64(
+    w_t: &[f64],
+    x: &[f64],
+    active: &[usize],
+    init: Option<&[f64]>,
+    y: &mut [f64],
+) {
+    unsafe { tiles::<f64, x86::F64x8>(w_t, x, active, init, y) }
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
-unsafe fn accumulate_avx512_f32(w_t: &[f32], x: &[f32], active: &[usize], y: &mut [f32]) {
-    unsafe { tiles::<f32, x86::F32x16>(w_t, x, active, y) }
+unsafe fn accumulate_avx512_f32(
+    w_t: &[f32],
+    x: &[f32],
+    active: &[usize],
+    init: Option<&[f32]>,
+    y: &mut [f32],
+) {
+    unsafe { tiles::<f32, x86::F32x16>(w_t, x, active, init, y) }
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn accumulate_avx2_f64(w_t: &[f64], x: &[f64], active: &[usize], y: &mut [f64]) {
-    unsafe { tiles::<f64, x86::F64x4>(w_t, x, active, y) }
+unsafe fn accumulate_avx2_f64(
+    w_t: &[f64],
+    x: &[f64],
+    active: &[usize],
+    init: Option<&[f64]>,
+    y: &mut [f64],
+) {
+    unsafe { tiles::<f64, x86::F64x4>(w_t, x, active, init, y) }
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn accumulate_avx2_f32(w_t: &[f32], x: &[f32], active: &[usize], y: &mut [f32]) {
-    unsafe { tiles::<f32, x86::F32x8>(w_t, x, active, y) }
+unsafe fn accumulate_avx2_f32(
+    w_t: &[f32],
+    x: &[f32],
+    active: &[usize],
+    init: Option<&[f32]>,
+    y: &mut [f32],
+) {
+    unsafe { tiles::<f32, x86::F32x8>(w_t, x, active, init, y) }
 }
 
-fn accumulate_portable<T: Real>(w_t: &[T], x: &[T], active: &[usize], y: &mut [T]) {
+fn accumulate_portable<T: Real>(
+    w_t: &[T],
+    x: &[T],
+    active: &[usize],
+    init: Option<&[T]>,
+    y: &mut [T],
+) {
     // SAFETY: scalar code; the bounds are checked by `accumulate_on`.
-    unsafe { tiles::<T, One<T>>(w_t, x, active, y) }
+    unsafe { tiles::<T, One<T>>(w_t, x, active, init, y) }
 }
 
 /// `relu_index` in AVX-512 registers: eight (f64) or sixteen (f32) entries at a time, the
@@ -667,7 +708,14 @@ pub(crate) fn relu_index<T: Kernel>(
 /// The element types the kernels are compiled for.
 pub trait Kernel: Real {
     /// [`accumulate_on`] for this type.
-    fn accumulate(simd: Simd, w_t: &[Self], x: &[Self], active: &[usize], y: &mut [Self]);
+    fn accumulate(
+        simd: Simd,
+        w_t: &[Self],
+        x: &[Self],
+        active: &[usize],
+        init: Option<&[Self]>,
+        y: &mut [Self],
+    );
     /// `out[j] = sum_o w_t[j, o] d[o]` for `j` in `active`, 0 elsewhere (eight lanes and a
     /// fixed reduction tree, as [`crate::kernels::transposed_product`]).
     fn transposed(w_t: &[Self], outputs: usize, d: &[Self], active: &[usize], out: &mut [Self]);
@@ -713,20 +761,27 @@ impl Kernel for f64 {
         unsafe { tiles_rows::<f64, One<f64>>(w_t, outputs, xs, union, ys) }
     }
     #[inline]
-    fn accumulate(simd: Simd, w_t: &[f64], x: &[f64], active: &[usize], y: &mut [f64]) {
+    fn accumulate(
+        simd: Simd,
+        w_t: &[f64],
+        x: &[f64],
+        active: &[usize],
+        init: Option<&[f64]>,
+        y: &mut [f64],
+    ) {
         #[cfg(target_arch = "x86_64")]
         {
             // SAFETY: each variant runs only where this CPU has its extension; the bounds
             // were checked by the caller.
             if simd == Simd::Avx512 && has_avx512() {
-                return unsafe { accumulate_avx512_f64(w_t, x, active, y) };
+                return unsafe { accumulate_avx512_f64(w_t, x, active, init, y) };
             }
             if simd == Simd::Avx2 && has_avx2() {
-                return unsafe { accumulate_avx2_f64(w_t, x, active, y) };
+                return unsafe { accumulate_avx2_f64(w_t, x, active, init, y) };
             }
         }
         let _ = simd;
-        accumulate_portable(w_t, x, active, y)
+        accumulate_portable(w_t, x, active, init, y)
     }
     #[inline]
     fn transposed(w_t: &[f64], outputs: usize, d: &[f64], active: &[usize], out: &mut [f64]) {
@@ -850,19 +905,26 @@ impl Kernel for f32 {
         unsafe { tiles_rows::<f32, One<f32>>(w_t, outputs, xs, union, ys) }
     }
     #[inline]
-    fn accumulate(simd: Simd, w_t: &[f32], x: &[f32], active: &[usize], y: &mut [f32]) {
+    fn accumulate(
+        simd: Simd,
+        w_t: &[f32],
+        x: &[f32],
+        active: &[usize],
+        init: Option<&[f32]>,
+        y: &mut [f32],
+    ) {
         #[cfg(target_arch = "x86_64")]
         {
             // SAFETY: as for f64.
             if simd == Simd::Avx512 && has_avx512() {
-                return unsafe { accumulate_avx512_f32(w_t, x, active, y) };
+                return unsafe { accumulate_avx512_f32(w_t, x, active, init, y) };
             }
             if simd == Simd::Avx2 && has_avx2() {
-                return unsafe { accumulate_avx2_f32(w_t, x, active, y) };
+                return unsafe { accumulate_avx2_f32(w_t, x, active, init, y) };
             }
         }
         let _ = simd;
-        accumulate_portable(w_t, x, active, y)
+        accumulate_portable(w_t, x, active, init, y)
     }
     #[inline]
     fn transposed(w_t: &[f32], outputs: usize, d: &[f32], active: &[usize], out: &mut [f32]) {
@@ -915,7 +977,7 @@ pub(crate) fn accumulate_on<T: Kernel>(
     );
 
     if outputs > 0 {
-        T::accumulate(simd, w_t, x, active, y)
+        T::accumulate(simd, w_t, x, active, None, y)
     }
 }
 
@@ -923,6 +985,41 @@ pub(crate) fn accumulate_on<T: Kernel>(
 #[inline]
 pub(crate) fn accumulate<T: Kernel>(w_t: &[T], x: &[T], active: &[usize], y: &mut [T]) {
     accumulate_on(simd(), w_t, x, active, y)
+}
+
+/// `y = init + sum_{j in active} x[j] w_t[j, :]`: [`accumulate_on`] starting from `init` (a
+/// bias, a cached partial sum) instead of `y`'s own values, so that no separate pass copies
+/// it into `y` first; the same bits as copying and then accumulating.
+pub(crate) fn accumulate_from_on<T: Kernel>(
+    simd: Simd,
+    w_t: &[T],
+    x: &[T],
+    active: &[usize],
+    init: &[T],
+    y: &mut [T],
+) {
+    let outputs = y.len();
+    assert_eq!(init.len(), outputs, "init and y of unequal width");
+    let inputs = w_t.len().checked_div(outputs).unwrap_or(0);
+    assert!(
+        outputs == 0 || w_t.len() == inputs * outputs,
+        "weights are not inputs x outputs"
+    );
+    if outputs > 0 {
+        T::accumulate(simd, w_t, x, active, Some(init), y)
+    }
+}
+
+/// [`accumulate_from_on`] with this CPU's widest extension.
+#[inline]
+pub(crate) fn accumulate_from<T: Kernel>(
+    w_t: &[T],
+    x: &[T],
+    active: &[usize],
+    init: &[T],
+    y: &mut [T],
+) {
+    accumulate_from_on(simd(), w_t, x, active, init, y)
 }
 
 #[cfg(test)]
@@ -959,6 +1056,15 @@ mod tests {
             for s in [Simd::Portable, Simd::Avx2, Simd::Avx512] {
                 let mut y = y0.clone();
                 accumulate_on(s, &w, &x, &active, &mut y);
+                // from a separate start: the same bits, y's old values unread
+                let mut z = vec![T::from_f64(f64::NAN); outputs];
+                accumulate_from_on(s, &w, &x, &active, &y0, &mut z);
+                assert!(
+                    z.iter()
+                        .zip(&y)
+                        .all(|(a, b)| a.to_f64().to_bits() == b.to_f64().to_bits()),
+                    "{inputs}x{outputs} {s:?}"
+                );
                 out.push(y);
             }
             assert!(out.windows(2).all(|p| p[0] == p[1]), "{inputs}x{outputs}");

@@ -327,16 +327,25 @@ impl Mlp {
             let m = lanes::relu_index(&mut x[head..], false, head, active);
             lanes::accumulate(&first.w_t, x, &active[..m], c);
         };
-        match cache {
-            Some((c, true)) => y.copy_from_slice(c),
-            Some((c, false)) => {
-                fill(c, x, active);
-                y.copy_from_slice(c);
+        // the rest of the first layer starts from the cached partial sum where there is
+        // one (no copy into y first: the same bits)
+        let c = match cache {
+            Some((c, ok)) => {
+                if !ok {
+                    fill(c, x, active);
+                }
+                Some(c)
             }
-            None => fill(y, x, active),
-        }
+            None => {
+                fill(y, x, active);
+                None
+            }
+        };
         let m = lanes::relu_index(&mut x[..head], false, 0, active);
-        lanes::accumulate(&first.w_t, x, &active[..m], y);
+        match c {
+            Some(c) => lanes::accumulate_from(&first.w_t, x, &active[..m], c, y),
+            None => lanes::accumulate(&first.w_t, x, &active[..m], y),
+        }
         // each layer's ReLU and the list of its non-zero outputs (the next layer's inputs)
         let mut m = if rest.is_empty() {
             0
@@ -346,8 +355,7 @@ impl Mlp {
         for (i, layer) in rest.iter().enumerate() {
             let (done, later) = rec.acts.split_at_mut(i + 2);
             let y = &mut later[0];
-            y.copy_from_slice(&layer.bias);
-            lanes::accumulate(&layer.w_t, &done[i + 1], &active[..m], y);
+            lanes::accumulate_from(&layer.w_t, &done[i + 1], &active[..m], &layer.bias, y);
             if i + 1 < rest.len() {
                 m = lanes::relu_index(y, true, 0, active);
             }
