@@ -814,7 +814,10 @@ impl Policy {
         );
     }
 
-    /// Part: the Cholesky factor of `Mt` into the tape.
+    /// Part: the Cholesky factor of `Mt` into the tape. Of `Mt` itself, not through M2's
+    /// factor L2 and the Woodbury identity (a d1 x d1 factorisation, cheaper): that route's
+    /// error follows the conditioning of L2, which a priority metric may well lose where the
+    /// task metric covers it, while this one's follows Mt's alone (`docs/policy.md`).
     fn factorise(&self, w: &mut PolicyWork, t: &mut PolicyTape) -> Result<(), EvalError> {
         dense::cholesky(&w.mt, self.n, &mut t.mt, &mut t.mt_t, &mut t.mt_inv)
             .map_err(EvalError::NotPositiveDefinite)
