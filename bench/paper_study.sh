@@ -1,42 +1,74 @@
 #!/usr/bin/env bash
-# The sample-efficiency study at the paper's settings on `pick` (issue 17), resumable across
-# sessions: rows live in runs/study_pick_paper/results.csv while it runs and are copied to
-# docs/results/study_pick_paper/results.csv and committed (that file alone) as they come.
-# A new session resumes from the committed rows. One engine thread per run by default (so it
-# can share a 2-core machine with other work): THREADS=2 bash bench/paper_study.sh for both.
+# The sample-efficiency studies at the paper's settings (issue 17), resumable across sessions:
+# pick, push and tray, and the network-size ablation on pick at N = 30 (Appendix J). Each
+# study's rows live in runs/study_NAME/results.csv while it runs and are copied to
+# docs/results/study_NAME/results.csv and committed (those files alone) as they come; a new
+# session resumes from the committed rows. One engine thread per run by default (so it can
+# share a 2-core machine with other work): THREADS=2 bash bench/paper_study.sh for both.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-out=runs/study_pick_paper
-kept=docs/results/study_pick_paper/results.csv
-mkdir -p "$out" "$(dirname "$kept")"
-# The study's data set is pinned (docs/results/study_pick_paper/pick.h5.gz, its sha256 below):
-# the expert has changed since it was generated (the pick grasp's squeeze, issue 11), and
-# every row must come from the same demonstrations.
-pinned=docs/results/study_pick_paper/pick.h5.gz
-sha=4e98a29b40cdd174454fbb093cc1680799caf7f9af237244f45ab393e1576c41
-mkdir -p data
-[ -f data/pick.h5 ] || gunzip -c "$pinned" > data/pick.h5
-if [ "$(sha256sum data/pick.h5 | cut -d' ' -f1)" != "$sha" ]; then
-  echo "data/pick.h5 is not the study's data set (sha256 $sha); move it away and rerun" >&2
-  exit 1
-fi
-if [ -f "$kept" ] && [ ! -f "$out/results.csv" ]; then cp "$kept" "$out/results.csv"; fi
+mkdir -p data runs
+# Each task's data set is pinned (docs/results/study_TASK_paper/TASK.h5.gz, its sha256 here):
+# the expert changes over time (the pick grasp's squeeze, issue 11), and every row of a study
+# must come from the same demonstrations.
+pinned_data() {
+  local task=$1 sha=$2
+  local gz=docs/results/study_${task}_paper/$task.h5.gz
+  [ -f "data/$task.h5" ] || gunzip -c "$gz" > "data/$task.h5"
+  if [ "$(sha256sum "data/$task.h5" | cut -d' ' -f1)" != "$sha" ]; then
+    echo "data/$task.h5 is not the $task study's data set (sha256 $sha); move it away and rerun" >&2
+    exit 1
+  fi
+}
+pinned_data pick 4e98a29b40cdd174454fbb093cc1680799caf7f9af237244f45ab393e1576c41
+pinned_data push 168dd93308d361caab3d32833788c7498403e8b6c8fb8de3a194074c9a745542
+pinned_data tray c60eb9ffcc92585becced9290377f42b552136f4f0db6c0dd64c29cb2717cffe
+studies="pick_paper push_paper tray_paper pick_sizes"
+for s in $studies; do
+  mkdir -p "runs/study_$s" "docs/results/study_$s"
+  kept=docs/results/study_$s/results.csv
+  if [ -f "$kept" ] && [ ! -f "runs/study_$s/results.csv" ]; then cp "$kept" "runs/study_$s/results.csv"; fi
+done
 commit_rows() {
-  if [ -f "$out/results.csv" ] && ! cmp -s "$out/results.csv" "$kept"; then
-    cp "$out/results.csv" "$kept"
-    git add "$kept"
-    git commit -q -m "study (pick, paper settings): $(($(wc -l < "$kept") - 1)) runs done" -- "$kept" \
-      || true
+  local changed=() msg=()
+  for s in $studies; do
+    local rows=runs/study_$s/results.csv kept=docs/results/study_$s/results.csv
+    if [ -f "$rows" ] && ! cmp -s "$rows" "$kept"; then
+      cp "$rows" "$kept"
+      git add "$kept"
+      changed+=("$kept")
+      msg+=("$s $(($(wc -l < "$kept") - 1))")
+    fi
+  done
+  if [ ${#changed[@]} -gt 0 ]; then
+    git commit -q -m "study (paper settings): runs done: ${msg[*]}" -- "${changed[@]}" || true
   fi
 }
 ( while sleep 120; do commit_rows; done ) &
 watcher=$!
 trap 'kill $watcher 2>/dev/null || true; commit_rows' EXIT
-# The policies of the Rust engine first (minutes per run), then EEF-GF (the paper's strongest
-# baseline; Rust engine, ~1.2x an NGF epoch), then the torch-only recurrent ones (hours per
-# run at N = 80): the central comparison fills in before the slow cells.
-for policies in "ngf rmp nn" "eef_gf" "lstm ndp"; do
-  # shellcheck disable=SC2086
-  ngf study --task pick --data data/pick.h5 --demos 10 30 60 80 --seeds 5 --epochs 2000 \
-    --policies $policies --threads "${THREADS:-1}" -o "$out"
-done
+# One `ngf study` call; a failed call is reported and the queue goes on (its rows so far are
+# kept, and the next session retries it).
+study() {
+  local name=$1
+  shift
+  ngf study "$@" --seeds 5 --epochs 2000 --threads "${THREADS:-1}" -o "runs/study_$name" \
+    || echo "paper_study: study $name failed (exit $?): $*" >&2
+}
+four=(--demos 10 30 60 80)
+# The order puts the central comparison first: the policies of the Rust engine (minutes to
+# half an hour per run) on pick, EEF-GF (the paper's strongest baseline, ~1.2x an NGF run),
+# the same on push, tray (6 demonstrations: short runs), the size ablation, and last the
+# torch-only recurrent policies (hours per run at N = 80).
+study pick_paper --task pick --data data/pick.h5 "${four[@]}" --policies ngf rmp nn
+study pick_paper --task pick --data data/pick.h5 "${four[@]}" --policies eef_gf
+study push_paper --task push --data data/push.h5 "${four[@]}" --policies ngf rmp nn
+study tray_paper --task tray --data data/tray.h5 --demos 6 --policies ngf rmp nn eef_gf
+# Appendix J on pick at N = 30: Table 4's sizes; the cells whose networks are Table 2's (ngf
+# and rmp "median", nn "large") are the main study's N = 30 rows, not run twice
+study pick_sizes --task pick --data data/pick.h5 --demos 30 --policies ngf rmp --sizes small large
+study pick_sizes --task pick --data data/pick.h5 --demos 30 --policies nn --sizes small median
+study push_paper --task push --data data/push.h5 "${four[@]}" --policies eef_gf
+study tray_paper --task tray --data data/tray.h5 --demos 6 --policies lstm ndp
+study pick_paper --task pick --data data/pick.h5 "${four[@]}" --policies lstm ndp
+study push_paper --task push --data data/push.h5 "${four[@]}" --policies lstm ndp
