@@ -263,6 +263,87 @@ def test_resume_equals_uninterrupted(robot, tmp_path):
         assert torch.equal(a, b), name
 
 
+def _failing_at(trainer: Trainer, calls: set[int]) -> None:
+    """Make the trainer's loss evaluations number `calls` (1-based) raise as a diverged
+    rollout does."""
+    real = trainer.evaluate_loss
+    count = {"n": 0}
+
+    def evaluate_loss():
+        count["n"] += 1
+        if count["n"] in calls:
+            raise FloatingPointError("demonstration 0, step 3: the acceleration is not finite")
+        return real()
+
+    trainer.evaluate_loss = evaluate_loss  # type: ignore[method-assign]
+
+
+def test_diverged_rollouts_rewind_one_epoch_with_half_the_learning_rate(robot):
+    ds = synthetic_set(robot, n_train=3, n_test=0, steps=(12, 10))
+    hit = Trainer(config("ngf", epochs=5, lr=1e-2), robot, ds)
+    _failing_at(hit, {4})  # epoch 4's rollouts diverge
+    hit.run()
+    assert hit.epoch == 5 and [h.epoch for h in hit.history] == [1, 2, 3, 4, 5]
+    assert hit.lr_backoffs == [4]
+    assert hit.optimizer.param_groups[0]["lr"] == 5e-3
+    assert hit.training_metadata()["lr_backoffs"] == [4]
+    # the same as two epochs at 1e-2 and three at 5e-3: epoch 3's update was redone
+    ref = Trainer(config("ngf", epochs=5, lr=1e-2), robot, ds)
+    ref.run(2)
+    for group in ref.optimizer.param_groups:
+        group["lr"] = 5e-3
+    ref.run()
+    assert [h.loss for h in hit.history] == [h.loss for h in ref.history]
+    for (name, a), (_, b) in zip(hit.policy.state_dict().items(), ref.policy.state_dict().items()):
+        assert torch.equal(a, b), name
+    # a run that never diverges is untouched: no backoffs, the configured learning rate
+    assert ref.lr_backoffs == []
+
+
+def test_divergence_with_nothing_to_rewind_or_too_often_fails_with_the_reason(robot, monkeypatch):
+    import ngf_rt.train.trainer as trainer_module
+
+    ds = synthetic_set(robot, n_train=2, n_test=0, steps=(10,))
+    first = Trainer(config("ngf", epochs=3, lr=1e-2), robot, ds)
+    _failing_at(first, {1})
+    with pytest.raises(FloatingPointError, match="epoch 1: .*not finite.*smaller learning rate"):
+        first.run()
+    assert first.lr_backoffs == [] and first.epoch == 0
+    monkeypatch.setattr(trainer_module, "LR_BACKOFFS", 1)
+    often = Trainer(config("ngf", epochs=6, lr=1e-2), robot, ds)
+    _failing_at(often, {3, 5})  # the second divergence is one too many
+    with pytest.raises(FloatingPointError, match="halving the learning rate 1 times"):
+        often.run()
+    assert often.lr_backoffs == [3]
+
+
+def test_a_checkpoint_keeps_the_backoffs(robot, tmp_path):
+    ds = synthetic_set(robot, n_train=2, n_test=0, steps=(10,))
+    tr = Trainer(config("ngf", epochs=4, lr=1e-2), robot, ds)
+    _failing_at(tr, {3})
+    tr.run(checkpoint_dir=tmp_path, checkpoint_every=4)
+    resumed = Trainer.resume(tmp_path / "epoch_00004.pt", robot, ds)
+    assert resumed.lr_backoffs == [3]
+    assert resumed.optimizer.param_groups[0]["lr"] == 5e-3
+
+
+def test_a_study_counts_a_run_that_backed_off_and_leaves_out_a_failed_one():
+    from ngf_rt.train.study import StudyRow, ok_status, succeeded, summarise
+
+    assert ok_status([]) == "ok" and succeeded("ok")
+    status = ok_status([726, 1010])
+    assert status.startswith("ok;") and "726, 1010" in status and succeeded(status)
+    assert not succeeded("failed at epoch 726: the rollouts diverged")
+
+    def row(seed: int, test: float, status: str) -> StudyRow:
+        return StudyRow("ngf", 6, seed, 10, 1e-3, test, test, 0.0, 1.0, "", "", status)
+
+    rows = [row(0, 0.1, "ok"), row(1, 0.2, ok_status([5])), row(2, float("nan"), "failed: x")]
+    (cell,) = summarise(rows, ["ngf"], [6], 10)
+    assert cell["seeds"] == 2 and cell["failed"] == 1
+    assert abs(cell["test_delta_mean"] - 0.15) < 1e-12
+
+
 # -- refusals -------------------------------------------------------------------------------------
 
 

@@ -175,10 +175,26 @@ def run_one(spec: RunSpec) -> StudyRow:
         seconds=seconds,
         policy_file=str(path),
         source=train.source,
+        status=ok_status(trainer.lr_backoffs),
         net_size=spec.net_size,
     )
     write_text(out / "result.json", json.dumps(asdict(row), indent=1))
     return row
+
+
+def ok_status(lr_backoffs: Sequence[int]) -> str:
+    """A finished run's `status`: "ok", or "ok; ..." naming the epochs whose rollouts diverged
+    and were rewound with a halved learning rate (`ngf_rt.train.trainer.LR_BACKOFFS`)."""
+    if not lr_backoffs:
+        return "ok"
+    return "ok; learning rate halved after diverged rollouts at epoch " + ", ".join(
+        str(e) for e in lr_backoffs
+    )
+
+
+def succeeded(status: str) -> bool:
+    """Whether a row's `status` is a finished run's (see `ok_status`)."""
+    return status == "ok" or status.startswith("ok;")
 
 
 Key = tuple[str, int, int, int, str]
@@ -465,7 +481,7 @@ def summarise(
             for n in sizes:
                 key = (pol, int(n), int(epochs), size)
                 runs = [r for r in rows if (r.policy, r.demos, r.epochs, r.net_size) == key]
-                cell = [r for r in runs if r.status == "ok" and math.isfinite(r.test_delta)]
+                cell = [r for r in runs if succeeded(r.status) and math.isfinite(r.test_delta)]
                 test = np.array([r.test_delta for r in cell])
                 train = np.array([r.train_delta for r in cell])
                 table.append(

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from ngf_rt._atomic import atomic_path, write_text
-from ngf_rt.train.study import StudyRow
+from ngf_rt.train.study import StudyRow, succeeded
 
 __all__ = ["SimRow", "evaluate_study", "read_sim_rows", "write_sim_summary"]
 
@@ -109,7 +109,7 @@ def evaluate_study(
     path = Path(out) / "sim.csv"
     have = {_key(r) for r in read_sim_rows(path)}
     for r in rows:
-        if _key(r) in have or r.status != "ok" or not r.policy_file.endswith(".safetensors"):
+        if _key(r) in have or not succeeded(r.status) or not r.policy_file.endswith(".safetensors"):
             continue
         if not Path(r.policy_file).exists():
             continue  # the run's folder is gone (rows copied from elsewhere): nothing to run

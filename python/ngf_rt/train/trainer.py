@@ -18,6 +18,13 @@ sizes follow Table 2 (`default_hidden`). Before training: the input normalisatio
 network is fitted on the training demonstrations (per-quantity mean and std, std floored at
 `STD_FLOOR`) and so is the hand PCA (k = 5).
 
+Divergence: where an epoch's rollouts diverge (a non-finite acceleration or loss: an Adam step
+took the parameters where the explicit-Euler rollout is unstable), the trainer rewinds one
+epoch (the parameters and Adam's state before the previous update), halves the learning rate
+and goes on; at most `LR_BACKOFFS` times per run, then the run fails with the reason. A run
+that never diverges is untouched by this (the same updates, bit for bit). The epochs at which
+it happened are kept (`Trainer.lr_backoffs`, the checkpoint, the exported metadata).
+
 Reproducibility: the initial parameters are drawn from `seed` alone, the data order is fixed
 (longest first, then the file's order) and there is no sampling, so a run is a function of
 (data, config). A checkpoint holds the parameters, the optimiser state and the loss history;
@@ -27,6 +34,7 @@ bitwise equal on one machine with one thread count).
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import json
 import time
@@ -65,6 +73,7 @@ __all__ = [
     "ENGINES",
     "EXPORTABLE",
     "LAMBDA",
+    "LR_BACKOFFS",
     "NET_SIZES",
     "POLICY_BUILDERS",
     "TrainConfig",
@@ -78,6 +87,9 @@ __all__ = [
 ]
 
 CHECKPOINT_FORMAT = "ngf_rt.checkpoint"
+
+#: How many times a run may halve its learning rate after diverged rollouts before it fails.
+LR_BACKOFFS = 6
 
 # -- the trainer ------------------------------------------------------------------------------
 
@@ -156,6 +168,10 @@ class Trainer:
         )
         self.epoch = 0
         self.history: list[EpochLog] = []
+        #: epochs whose rollouts diverged, each answered by a rewind and a halved learning rate
+        self.lr_backoffs: list[int] = []
+        # the parameters and Adam's state before the last update (what a rewind restores)
+        self._before_last_update: tuple[dict[str, Any], dict[str, Any]] | None = None
         self.threads = threads
         self._engine: ngf_rt.TrainingBatch | None = None  # built at first use (after resume)
         self._engine_params: list[nn.Parameter] = []
@@ -186,7 +202,35 @@ class Trainer:
         return multi_step_loss(rollout_q, self.targets, self.fk, self.config.lam)
 
     def step(self) -> EpochLog:
-        """One epoch: rollout, loss, BPTT, clip, Adam step."""
+        """One epoch: rollout, loss, BPTT, clip, Adam step. Where the rollouts diverge, one
+        epoch is rewound with a halved learning rate instead (see the module docstring)."""
+        while True:
+            try:
+                return self._step()
+            except FloatingPointError as e:
+                if self._before_last_update is None or len(self.lr_backoffs) >= LR_BACKOFFS:
+                    tried = (
+                        f" (after halving the learning rate {len(self.lr_backoffs)} times)"
+                        if self.lr_backoffs
+                        else ""
+                    )
+                    raise FloatingPointError(f"{e}{tried}") from e
+                self._rewind(self.epoch + 1)
+
+    def _rewind(self, failed_epoch: int) -> None:
+        """Back to before the last update, with half the learning rate."""
+        assert self._before_last_update is not None
+        model, optim = self._before_last_update
+        self.policy.load_state_dict(model)
+        self.optimizer.load_state_dict(optim)
+        for group in self.optimizer.param_groups:
+            group["lr"] = group["lr"] * 0.5
+        self._before_last_update = None  # two rewinds in a row go back one epoch only
+        self.epoch -= 1
+        self.history.pop()
+        self.lr_backoffs.append(failed_epoch)
+
+    def _step(self) -> EpochLog:
         t0 = time.perf_counter()
         self.optimizer.zero_grad(set_to_none=True)
         try:
@@ -202,6 +246,10 @@ class Trainer:
             )
         loss.backward()
         norm = torch.nn.utils.clip_grad_norm_(self.policy.parameters(), self.config.clip_norm)
+        self._before_last_update = (
+            copy.deepcopy(self.policy.state_dict()),
+            copy.deepcopy(self.optimizer.state_dict()),
+        )
         self.optimizer.step()
         self.epoch += 1
         log = EpochLog(
@@ -243,6 +291,7 @@ class Trainer:
             "model": self.policy.state_dict(),
             "optimizer": self.optimizer.state_dict(),
             "history": [asdict(h) for h in self.history],
+            "lr_backoffs": list(self.lr_backoffs),
         }
 
     def save_checkpoint(self, path: str | Path) -> Path:
@@ -287,6 +336,7 @@ class Trainer:
             raise ValueError(f"{path}: the checkpoint does not fit its own config ({e})") from None
         trainer.epoch = int(ckpt["epoch"])
         trainer.history = [EpochLog(**h) for h in ckpt["history"]]
+        trainer.lr_backoffs = [int(e) for e in ckpt.get("lr_backoffs", [])]
         return trainer
 
     # -- the result ---------------------------------------------------------------------------
@@ -299,6 +349,7 @@ class Trainer:
             "demos": len(self.demos),
             "final_loss": None if last is None else last.loss,
             "final_train_delta_torch": None if last is None else last.delta,
+            "lr_backoffs": list(self.lr_backoffs),
         }
         meta.update(extra)
         return json.loads(json.dumps(meta, default=str))
