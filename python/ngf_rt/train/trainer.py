@@ -210,11 +210,11 @@ class Trainer:
             except FloatingPointError as e:
                 if self._before_last_update is None or len(self.lr_backoffs) >= LR_BACKOFFS:
                     tried = (
-                        f" (after halving the learning rate {len(self.lr_backoffs)} times)"
+                        f"after halving the learning rate {len(self.lr_backoffs)} times: "
                         if self.lr_backoffs
                         else ""
                     )
-                    raise FloatingPointError(f"{e}{tried}") from e
+                    raise FloatingPointError(f"{tried}{e}") from e
                 self._rewind(self.epoch + 1)
 
     def _rewind(self, failed_epoch: int) -> None:
