@@ -231,20 +231,20 @@ fn pullback_s<R: Rows>(
     // fully unrolled): the Cholesky reads the upper triangle only, and the chunks before
     // are left as they were
     for (i, out) in mt[..n * s].chunks_exact_mut(s).enumerate() {
-        let k0 = i / 8 * 8;
-        let row_of = |r: usize| &m1j1[r * s..(r + 1) * s];
-        let coef = |r: usize| j1[r * s + i];
-        match s - k0 {
-            8 => mt_row::<R, 8>(v, k0, &row(m2, s, i)[k0..], d1, scale, coef, row_of, out),
-            16 => mt_row::<R, 16>(v, k0, &row(m2, s, i)[k0..], d1, scale, coef, row_of, out),
-            24 => mt_row::<R, 24>(v, k0, &row(m2, s, i)[k0..], d1, scale, coef, row_of, out),
-            32 => mt_row::<R, 32>(v, k0, &row(m2, s, i)[k0..], d1, scale, coef, row_of, out),
+        let m1j1 = &*m1j1;
+        match s - i / 8 * 8 {
+            8 => mt_row::<R, 8>(v, m2, m1j1, j1, s, d1, scale, i, out),
+            16 => mt_row::<R, 16>(v, m2, m1j1, j1, s, d1, scale, i, out),
+            24 => mt_row::<R, 24>(v, m2, m1j1, j1, s, d1, scale, i, out),
+            32 => mt_row::<R, 32>(v, m2, m1j1, j1, s, d1, scale, i, out),
             _ => {
+                let k0 = i / 8 * 8;
                 let out = &mut out[k0..];
                 out.copy_from_slice(&row(m2, s, i)[k0..]);
                 for r in 0..d1 {
-                    if coef(r) != 0.0 {
-                        v.axpy(out, scale * coef(r), &row_of(r)[k0..]);
+                    let jri = j1[r * s + i];
+                    if jri != 0.0 {
+                        v.axpy(out, scale * jri, &row(m1j1, s, r)[k0..]);
                     }
                 }
             }
@@ -266,30 +266,32 @@ fn pullback_s<R: Rows>(
     }
 }
 
-/// Row i of `Mt` on its last `L` columns (from `k0`): `M2`'s, then `scale J1_ri (M1 J1)_r`
-/// for J1's non-zero `J1_ri` in order, summed in registers and stored once (the same
-/// additions in the same order as in place).
+/// Row i of `Mt` on its last `L` columns (from its diagonal's chunk `k0`): `M2`'s, then
+/// `scale J1_ri (M1 J1)_r` for J1's non-zero `J1_ri` in order, summed in registers and stored
+/// once (the same additions in the same order as in place); arguments as in [`pullback`].
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn mt_row<'a, R: Rows, const L: usize>(
+fn mt_row<R: Rows, const L: usize>(
     v: R,
-    k0: usize,
-    m2_row: &[f64],
+    m2: &[f64],
+    m1j1: &[f64],
+    j1: &[f64],
+    s: usize,
     d1: usize,
     scale: f64,
-    coef: impl Fn(usize) -> f64,
-    m1j1_row: impl Fn(usize) -> &'a [f64],
+    i: usize,
     out: &mut [f64],
 ) {
+    let k0 = s - L;
     let mut acc = [0.0f64; L];
-    acc.copy_from_slice(&m2_row[..L]);
+    acc.copy_from_slice(&m2[i * s + k0..(i + 1) * s]);
     for r in 0..d1 {
-        let jri = coef(r);
+        let jri = j1[r * s + i];
         if jri != 0.0 {
-            v.axpy(&mut acc, scale * jri, &m1j1_row(r)[k0..k0 + L]);
+            v.axpy(&mut acc, scale * jri, &m1j1[r * s + k0..(r + 1) * s]);
         }
     }
-    out[k0..k0 + L].copy_from_slice(&acc);
+    out[k0..].copy_from_slice(&acc);
 }
 
 #[inline(always)]
