@@ -5,9 +5,32 @@
 # docs/results/study_NAME/results.csv and committed (those files alone) as they come; a new
 # session resumes from the committed rows. One engine thread per run by default (so it can
 # share a 2-core machine with other work): THREADS=2 bash bench/paper_study.sh for both.
+#
+# The studies run on a pinned engine: the code of ENGINE_COMMIT, built once into
+# runs/engine-COMMIT (its own Python package and Rust extension) and put first on PYTHONPATH,
+# whatever main holds now. Every row then comes from the same arithmetic (a run's 2000 epochs
+# of back-propagation through time amplify a change in rounding into a different policy), so
+# the tables can change the engine's order of operations (issue 15) without mixing rows of two
+# engines. A new engine for the study means a new commit here and rerunning it from scratch.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 mkdir -p data runs
+# 027e0fc: the code that made the rows committed so far (every change since the first row
+# kept the engine's and the runtime's bits; checked by comparing rollouts, losses and
+# gradients before and after each change).
+ENGINE_COMMIT=${ENGINE_COMMIT:-027e0fc}
+engine=runs/engine-$ENGINE_COMMIT
+if [ ! -f "$engine/python/ngf_rt/_core.abi3.so" ]; then
+  echo "paper_study: building the pinned engine $ENGINE_COMMIT in $engine (once)"
+  rm -rf "$engine" && mkdir -p "$engine"
+  git archive "$ENGINE_COMMIT" | tar -x -C "$engine"
+  (cd "$engine" && CARGO_TARGET_DIR="$PWD/target" cargo build -q --release -p ngf-rt-py)
+  cp "$engine/target/release/lib_core.so" "$engine/python/ngf_rt/_core.abi3.so.tmp"
+  mv "$engine/python/ngf_rt/_core.abi3.so.tmp" "$engine/python/ngf_rt/_core.abi3.so"
+  rm -rf "$engine/target"
+fi
+export PYTHONPATH="$PWD/$engine/python${PYTHONPATH:+:$PYTHONPATH}"
+python3 -c "import ngf_rt, sys; sys.exit(0 if ngf_rt.__file__.startswith('$PWD/$engine/') else 'paper_study: ngf_rt does not come from the pinned engine: ' + ngf_rt.__file__)"
 # Each task's data set is pinned (docs/results/study_TASK_paper/TASK.h5.gz, its sha256 here):
 # the expert changes over time (the pick grasp's squeeze, issue 11), and every row of a study
 # must come from the same demonstrations.
@@ -28,6 +51,7 @@ for s in $studies; do
   mkdir -p "runs/study_$s" "docs/results/study_$s"
   kept=docs/results/study_$s/results.csv
   if [ -f "$kept" ] && [ ! -f "runs/study_$s/results.csv" ]; then cp "$kept" "runs/study_$s/results.csv"; fi
+  git rev-parse "$ENGINE_COMMIT" > "docs/results/study_$s/engine.txt"
 done
 commit_rows() {
   local changed=() msg=()
@@ -35,8 +59,8 @@ commit_rows() {
     local rows=runs/study_$s/results.csv kept=docs/results/study_$s/results.csv
     if [ -f "$rows" ] && ! cmp -s "$rows" "$kept"; then
       cp "$rows" "$kept"
-      git add "$kept"
-      changed+=("$kept")
+      git add "$kept" "docs/results/study_$s/engine.txt"
+      changed+=("$kept" "docs/results/study_$s/engine.txt")
       msg+=("$s $(($(wc -l < "$kept") - 1))")
     fi
   done
