@@ -65,35 +65,32 @@ fn main() {
         std::hint::black_box(policy.weights_sum());
         t.elapsed().as_nanos()
     };
-    let mut rows = Vec::new();
-    for (name, part) in &parts {
+    // minimum over 400 runs of 20 calls, per part, in float64 and with float32 networks
+    let single = policy.clone().with_precision(fabric_core::Precision::F32);
+    let mut d32 = single.data();
+    let time = |pol: &Policy, d: &mut fabric_core::PolicyData, part: &Option<Part>| {
         let mut best = u128::MAX;
         for _ in 0..400 {
             let t = Instant::now();
             for _ in 0..20 {
                 match part {
-                    None => policy.acceleration(&mut d, &q, &qd, &p).unwrap(),
-                    Some(pt) => policy.run_part(&mut d, *pt, &q, &qd, &p).unwrap(),
+                    None => pol.acceleration(d, &q, &qd, &p).unwrap(),
+                    Some(pt) => pol.run_part(d, *pt, &q, &qd, &p).unwrap(),
                 }
             }
             best = best.min(t.elapsed().as_nanos() / 20);
         }
-        rows.push((name.clone(), best));
+        best
+    };
+    let mut rows = Vec::new();
+    let mut rows32 = Vec::new();
+    for (name, part) in &parts {
+        rows.push((name.clone(), time(&policy, &mut d, part)));
+        rows32.push(time(&single, &mut d32, part));
     }
     let mut fl = u128::MAX;
     for _ in 0..2000 {
         fl = fl.min(floor());
-    }
-    // float32 networks: the step and its floor
-    let single = policy.clone().with_precision(fabric_core::Precision::F32);
-    let mut d32 = single.data();
-    let mut best32 = u128::MAX;
-    for _ in 0..400 {
-        let t = Instant::now();
-        for _ in 0..20 {
-            single.acceleration(&mut d32, &q, &qd, &p).unwrap();
-        }
-        best32 = best32.min(t.elapsed().as_nanos() / 20);
     }
     let mut fl32 = u128::MAX;
     for _ in 0..2000 {
@@ -106,12 +103,19 @@ fn main() {
         .filter(|(n, _)| !n.starts_with("net_") && n != "step" && n != "potential")
         .map(|r| r.1)
         .sum();
-    println!("simd {}; min over runs, ns:", fabric_core::simd_name());
-    for (n, t) in rows {
-        println!("{n:>20} {t:>8}");
+    let fixed32: u128 = parts
+        .iter()
+        .zip(&rows32)
+        .filter(|((n, _), _)| !n.starts_with("net_") && n != "step" && n != "potential")
+        .map(|(_, t)| *t)
+        .sum();
+    println!(
+        "simd {}; min over runs, ns (networks in float64 | float32):",
+        fabric_core::simd_name()
+    );
+    for ((n, t), t32) in rows.iter().zip(&rows32) {
+        println!("{n:>20} {t:>8} {t32:>8}");
     }
-    println!("{:>20} {fl:>8}", "floor");
-    println!("{:>20} {best32:>8}", "step f32");
-    println!("{:>20} {fl32:>8}", "floor f32");
-    println!("{:>20} {fixed:>8}", "fixed part (sum)");
+    println!("{:>20} {fl:>8} {fl32:>8}", "floor");
+    println!("{:>20} {fixed:>8} {fixed32:>8}", "fixed part (sum)");
 }

@@ -102,8 +102,8 @@ impl Policy {
     }
 
     /// Runs `f(worker, first row, row count, its rows of each output)` over contiguous row
-    /// ranges (whole groups of [`ROWS`] but the last), one per worker (in this thread when
-    /// there is one worker or one group). `outs[k]` holds `rows` rows of `row_len[k]` values.
+    /// ranges (whole groups of [`ROWS`] but the last), one per worker (the first in this
+    /// thread, the others on scoped threads). `outs[k]` holds `rows` rows of `row_len[k]` values.
     /// The lowest failing row wins.
     fn split_rows<const K: usize, F>(
         &self,
@@ -138,20 +138,27 @@ impl Policy {
             }
             parts.push(here);
         }
+        // worker 0 runs in this thread (one thread start fewer: on this VM a start and join
+        // cost ~50 us, a sixth of a 64-state batch)
+        let mut workers_here = d.workers[..workers].iter_mut().zip(parts);
+        let (first, first_part) = workers_here.next().expect("two or more workers");
         let results: Vec<Result<(), BatchError>> = std::thread::scope(|s| {
-            let handles: Vec<_> = d.workers[..workers]
-                .iter_mut()
-                .zip(parts)
+            let handles: Vec<_> = workers_here
                 .enumerate()
                 .map(|(w, (worker, part))| {
                     let f = &f;
-                    let (start, count) = range(w);
+                    let (start, count) = range(w + 1);
                     s.spawn(move || f(worker, start, count, part))
                 })
                 .collect();
-            handles
-                .into_iter()
-                .map(|h| h.join().expect("a batch worker panicked"))
+            let (start, count) = range(0);
+            let mine = f(first, start, count, first_part);
+            std::iter::once(mine)
+                .chain(
+                    handles
+                        .into_iter()
+                        .map(|h| h.join().expect("a batch worker panicked")),
+                )
                 .collect()
         });
         // workers hold increasing row ranges: the first error is the lowest row
