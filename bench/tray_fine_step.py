@@ -72,7 +72,8 @@ def main() -> None:
     fine.validate()
     save_demos(out, fine)
     steps = [d.steps for d in fine.demos]
-    print(f"{out}: {len(demos)} demonstrations, dt {fine.dt:.6g} s, {min(steps)}-{max(steps)} steps")
+    span = f"{min(steps)}-{max(steps)} steps"
+    print(f"{out}: {len(demos)} demonstrations, dt {fine.dt:.6g} s, {span}")
 
 
 if __name__ == "__main__":
