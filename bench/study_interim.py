@@ -1,6 +1,6 @@
 """An interim summary of a study still running (issue 17): the table and the Fig. 4-style plot
-from the rows committed so far, with the references (stand still, mean demo, nearest demo)
-on the same test set.
+from the rows committed so far, with the references (stand still, mean demo, nearest demo,
+the expert's noise floor) on the same test set.
 
     python bench/study_interim.py [--rows docs/results/study_pick_paper/results.csv]
         [--data data/pick.h5] [-o docs/results/study_pick_paper/interim]
@@ -15,7 +15,7 @@ from pathlib import Path
 
 import ngf_rt
 from ngf_rt.demos.hdf5 import load_demos
-from ngf_rt.train.metrics import reference_deltas
+from ngf_rt.train.metrics import NOISE_FLOOR, noise_floor, reference_deltas
 from ngf_rt.train.study import _read_rows, summarise, write_summary
 
 
@@ -33,6 +33,10 @@ def main() -> None:
     robot = ngf_rt.Robot(ngf_rt.default_urdf())
     data = load_demos(args.data)
     refs = {n: reference_deltas(robot, data.train[:n], data.test) for n in sizes}
+    floor, how = noise_floor(robot, data)  # as `ngf study` does
+    if floor is not None:
+        for n in sizes:
+            refs[n][NOISE_FLOOR] = floor
     hours = sum(r.seconds for r in rows) / 3600
     args.out.mkdir(parents=True, exist_ok=True)
     paths = write_summary(
@@ -40,10 +44,11 @@ def main() -> None:
         args.out,
         policies=policies,
         sizes=sizes,
-        title=f"pick, {epochs} epochs, interim: {len(rows)} runs done ({hours:.1f} CPU-hours, "
-        "one engine thread each)",
+        title=f"{data.task}, {epochs} epochs, interim: {len(rows)} runs done "
+        f"({hours:.1f} CPU-hours, one engine thread each)",
         references=refs,
-        task="pick",
+        task=data.task,
+        notes=[f"*reference: {NOISE_FLOOR}*: {how}."],
     )
     print(paths["md"].read_text())
 
