@@ -30,6 +30,9 @@ if [ ! -f "$engine/python/ngf_rt/_core.abi3.so" ]; then
   rm -rf "$engine/target"
 fi
 export PYTHONPATH="$PWD/$engine/python${PYTHONPATH:+:$PYTHONPATH}"
+# Provenance: the same engine gives the same bits on one machine (tested), not across CPUs or
+# torch builds (the tray NGF seed 0 row, made on an Intel Xeon, fails at epoch 874 instead of
+# 729 on an AMD EPYC with torch 2.16.0), so every start records where the rows that follow run.
 python3 -c "import ngf_rt, sys; sys.exit(0 if ngf_rt.__file__.startswith('$PWD/$engine/') else 'paper_study: ngf_rt does not come from the pinned engine: ' + ngf_rt.__file__)"
 # Each task's data set is pinned (docs/results/study_TASK_paper/TASK.h5.gz, its sha256 here):
 # the expert changes over time (the pick grasp's squeeze, issue 11), and every row of a study
@@ -65,9 +68,18 @@ commit_rows() {
     fi
   done
   if [ ${#changed[@]} -gt 0 ]; then
+    changed+=(docs/results/study_provenance.txt)
     git commit -q -m "study (paper settings): runs done: ${msg[*]}" -- "${changed[@]}" || true
   fi
 }
+{
+  printf '%s engine %s cpu "%s" torch %s rows' "$(date -u +%FT%TZ)" "$ENGINE_COMMIT" \
+    "$(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | sed 's/^ *//')" \
+    "$(python3 -c 'import torch; print(torch.__version__)')"
+  for s in $studies; do printf ' %s=%s' "$s" "$(($(wc -l < "runs/study_$s/results.csv" 2>/dev/null || echo 1) - 1))"; done
+  echo
+} >> docs/results/study_provenance.txt
+git add docs/results/study_provenance.txt
 ( while sleep 120; do commit_rows; done ) &
 watcher=$!
 trap 'kill $watcher 2>/dev/null || true; commit_rows' EXIT
