@@ -76,7 +76,10 @@ commit_rows() {
   printf '%s engine %s cpu "%s" torch %s rows' "$(date -u +%FT%TZ)" "$ENGINE_COMMIT" \
     "$(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | sed 's/^ *//')" \
     "$(python3 -c 'import torch; print(torch.__version__)')"
-  for s in $studies; do printf ' %s=%s' "$s" "$(($(wc -l < "runs/study_$s/results.csv" 2>/dev/null || echo 1) - 1))"; done
+  for s in $studies; do
+    rows=runs/study_$s/results.csv
+    printf ' %s=%s' "$s" "$(if [ -f "$rows" ]; then echo $(($(wc -l < "$rows") - 1)); else echo 0; fi)"
+  done
   echo
 } >> docs/results/study_provenance.txt
 git add docs/results/study_provenance.txt
