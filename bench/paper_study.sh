@@ -4,7 +4,8 @@
 # study's rows live in runs/study_NAME/results.csv while it runs and are copied to
 # docs/results/study_NAME/results.csv and committed (those files alone) as they come; a new
 # session resumes from the committed rows. One engine thread per run by default (so it can
-# share a 2-core machine with other work): THREADS=2 bash bench/paper_study.sh for both.
+# share a 2-core machine with other work): THREADS=2 bash bench/paper_study.sh for both, or
+# JOBS=2 for two runs at once (one per core; the local process pool of `ngf study --jobs`).
 #
 # The studies run on a pinned engine: the code of ENGINE_COMMIT, built once into
 # runs/engine-COMMIT (its own Python package and Rust extension) and put first on PYTHONPATH,
@@ -91,7 +92,8 @@ trap 'kill $watcher 2>/dev/null || true; commit_rows' EXIT
 study() {
   local name=$1
   shift
-  ngf study "$@" --seeds 5 --epochs 2000 --threads "${THREADS:-1}" -o "runs/study_$name" \
+  ngf study "$@" --seeds 5 --epochs 2000 --threads "${THREADS:-1}" --jobs "${JOBS:-1}" \
+    -o "runs/study_$name" \
     || echo "paper_study: study $name failed (exit $?): $*" >&2
 }
 four=(--demos 10 30 60 80)
