@@ -44,7 +44,10 @@ def budget(
     policy = cast(NGFPolicy, tr.policy)
     with torch.no_grad():
         for _ in range(steps):
-            t = policy.terms(q, qd, p)
+            try:
+                t = policy.terms(q, qd, p)
+            except torch.linalg.LinAlgError:  # Mt no longer positive definite: diverged
+                return rows, True
             if not all(bool(torch.isfinite(v).all()) for v in t.values()):
                 return rows, True
             chol = torch.linalg.cholesky(t["Mt"])
