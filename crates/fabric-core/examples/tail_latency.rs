@@ -46,15 +46,25 @@ fn main() {
     println!("{what}, {steps} calls ({} policy):", policy.kind().as_str());
     println!("| setup | p50 | p99 | p99.9 | max | p99.9 / p50 |");
     println!("|---|---:|---:|---:|---:|---:|");
+    let mut tails = Vec::new();
     for (name, setup) in [
         ("plain thread", RealtimeSetup::none()),
         ("real-time setup", RealtimeSetup::full()),
     ] {
         // a thread of its own: the scheduler and the affinity end with it
-        let (hist, lines) = std::thread::scope(|s| {
+        let (hist, lines, seconds, timer) = std::thread::scope(|s| {
             s.spawn(|| {
                 let (lines, _guard) = setup.apply();
-                (measure(&policy, &model, steps, controller_mode), lines)
+                let before = local_timer_interrupts();
+                let t0 = Instant::now();
+                let hist = measure(&policy, &model, steps, controller_mode);
+                let seconds = t0.elapsed().as_secs_f64();
+                let after = local_timer_interrupts();
+                let timer = before.zip(after).map(|(b, a)| {
+                    // per CPU: the largest count is the CPU this thread ran on most
+                    a.iter().zip(&b).map(|(a, b)| a - b).max().unwrap_or(0)
+                });
+                (hist, lines, seconds, timer)
             })
             .join()
             .expect("the measuring thread")
@@ -70,7 +80,32 @@ fn main() {
             us(hist.max()),
             hist.value_at_quantile(0.999) as f64 / hist.value_at_quantile(0.5) as f64
         );
+        tails.push((name, hist, seconds, timer));
     }
+    // What sets the tail: calls slower than 3x the median, per second, beside the local timer
+    // interrupts the busiest CPU took per second meanwhile (one per 1/HZ s even on a busy
+    // CPU without nohz_full; each costs a VM exit here).
+    for (name, hist, seconds, timer) in tails {
+        let slow = hist.count_between(3 * hist.value_at_quantile(0.5), hist.max());
+        let timer = timer.map_or("unknown".into(), |t| format!("{:.0}", t as f64 / seconds));
+        println!(
+            "{name}: {slow} calls above 3x p50 ({:.0} per second); local timer interrupts \
+             {timer} per second",
+            slow as f64 / seconds
+        );
+    }
+}
+
+/// The "LOC" (local timer interrupt) counts of /proc/interrupts, one per CPU (Linux x86).
+fn local_timer_interrupts() -> Option<Vec<u64>> {
+    let text = std::fs::read_to_string("/proc/interrupts").ok()?;
+    let line = text.lines().find(|l| l.trim_start().starts_with("LOC:"))?;
+    let counts: Vec<u64> = line
+        .split_whitespace()
+        .skip(1)
+        .map_while(|w| w.parse().ok())
+        .collect();
+    (!counts.is_empty()).then_some(counts)
 }
 
 /// Every call of `steps` timed into a histogram (ns), along restarted rollouts.
