@@ -625,14 +625,24 @@ def write_summary(
             x = np.array([r["demos"] for r in rows])
             m = 1e3 * np.array([r["test_delta_mean"] for r in rows])
             sd = 1e3 * np.array([r["test_delta_std"] for r in rows])
-            ax.plot(x, m, marker="o", label=pol.upper())
-            ax.fill_between(x, m - sd, m + sd, alpha=0.2)
+            # error bars as well as the band: a cell on its own (one N) has no band to draw
+            line = ax.errorbar(x, m, yerr=sd, marker="o", capsize=3, label=pol.upper())
+            ax.fill_between(x, m - sd, m + sd, alpha=0.2, color=line[0].get_color())
         for name in ref_names:
             if name not in styles or not references:
                 continue  # "stand still" is far above the policies: it would squash the plot
             xs = [n for n in sizes if n in references and name in references[n]]
             ys = [1e3 * references[n][name] for n in xs]
-            ax.plot(xs, ys, color="grey", ls=styles[name], lw=1.2, label=f"ref: {name}")
+            ax.plot(
+                xs,
+                ys,
+                color="grey",
+                ls=styles[name],
+                lw=1.2,
+                marker="_",
+                markersize=16,
+                label=f"ref: {name}",
+            )  # the marker shows a reference at a single N too
         ax.set_xlabel("number of training demonstrations")
         ax.set_xticks(list(sizes))
         ax.set_title(title if panels == 1 else f"{title}\nnetwork size {size}", fontsize=9)
