@@ -138,8 +138,8 @@ impl Policy {
             }
             parts.push(here);
         }
-        // worker 0 runs in this thread (one thread start fewer: on this VM a start and join
-        // cost ~50 us, a sixth of a 64-state batch)
+        // worker 0 runs in this thread: one thread start fewer (a 64-state NGF batch on two
+        // threads, 317 -> 302 us on the project's 2-vCPU VM)
         let mut workers_here = d.workers[..workers].iter_mut().zip(parts);
         let (first, first_part) = workers_here.next().expect("two or more workers");
         let results: Vec<Result<(), BatchError>> = std::thread::scope(|s| {
