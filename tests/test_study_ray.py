@@ -297,7 +297,9 @@ def test_sizes_write_rows_per_size(pick_file, robot, tmp_path):
     md = (out / "summary.md").read_text()
     assert "Network size small: nn (128, 64); ndp hidden (128, 64), n_basis 5" in md
     assert "Network size large: nn (512, 256)" in md
-    assert md.count("| nn |") == 2 and "| *reference: noise floor* |" in md
+    # per size: a test table and a training table, each with an nn row
+    assert md.count("| nn |") == 4 and "| *reference: noise floor* |" in md
+    assert md.count("Training Delta (the final policy on its training demonstrations)") == 2
     summary = csv_rows(out / "summary.csv")
     assert {r["net_size"] for r in summary} == {"small", "large"}
     # resume keys include the size: the same command runs nothing; a new size runs only it

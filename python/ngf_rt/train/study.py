@@ -539,7 +539,8 @@ def write_summary(
     notes: Sequence[str] = (),
     task: str | None = None,
 ) -> dict[str, Path]:
-    """`summary.csv`, `summary.md` (test Delta in mm, mean +- std) and `delta_vs_demos.png`.
+    """`summary.csv`, `summary.md` (test and training Delta in mm, mean +- std) and
+    `delta_vs_demos.png`.
 
     `references`: per size N, Delta of policy-free references (`metrics.reference_deltas`,
     `metrics.noise_floor`), shown as extra table rows and dashed grey lines; `notes`: lines
@@ -601,6 +602,25 @@ def write_summary(
             if cands:
                 best.append(f"N = {n}: {min(cands)[1]}")
         lines += ["", "Lowest mean test Delta: " + ", ".join(best)]
+        # how well each cell fits its own demonstrations: a low training Delta beside a high
+        # test Delta is generalisation, not optimisation, that is missing
+        lines += [
+            "",
+            "Training Delta (the final policy on its training demonstrations), mm, mean +- std",
+            "",
+            "| policy | " + " | ".join(f"N = {n}" for n in sizes) + " |",
+            "|---|" + "---:|" * len(sizes),
+        ]
+        for pol in policies:
+            vals = []
+            for n in sizes:
+                r = cell[(size, pol, n)]
+                if r["seeds"] == 0:
+                    vals.append("-")
+                else:
+                    m, sd = 1e3 * r["train_delta_mean"], 1e3 * r["train_delta_std"]
+                    vals.append(f"{m:.1f} +- {sd:.1f}")
+            lines.append(f"| {pol} | " + " | ".join(vals) + " |")
     if ref_names:
         said = "; ".join(
             _REFERENCE_NOTES.get(n, f"*{n}*") for n in REFERENCE_ORDER if n in ref_names
