@@ -34,6 +34,11 @@ export PYTHONPATH="$PWD/$engine/python${PYTHONPATH:+:$PYTHONPATH}"
 # Provenance: the same engine gives the same bits on one machine (tested), not across CPUs or
 # torch builds (the tray NGF seed 0 row, made on an Intel Xeon, fails at epoch 874 instead of
 # 729 on an AMD EPYC with torch 2.16.0), so every start records where the rows that follow run.
+# One known cause is pinned: numpy's OpenBLAS picks its kernels by CPU, and the hand PCA's SVD
+# differs between its SkylakeX and Zen kernels (`python bench/bits_fingerprint.py`,
+# docs/results/fingerprint/); its Haswell kernels run on every AVX2 CPU and give the Zen bits,
+# i.e. those of every row made on the AMD machine.
+export OPENBLAS_CORETYPE=${OPENBLAS_CORETYPE:-Haswell}
 python3 -c "import ngf_rt, sys; sys.exit(0 if ngf_rt.__file__.startswith('$PWD/$engine/') else 'paper_study: ngf_rt does not come from the pinned engine: ' + ngf_rt.__file__)"
 # Each task's data set is pinned (docs/results/study_TASK_paper/TASK.h5.gz, its sha256 here):
 # the expert changes over time (the pick grasp's squeeze, issue 11), and every row of a study
@@ -74,9 +79,9 @@ commit_rows() {
   fi
 }
 {
-  printf '%s engine %s cpu "%s" torch %s rows' "$(date -u +%FT%TZ)" "$ENGINE_COMMIT" \
+  printf '%s engine %s cpu "%s" torch %s openblas %s rows' "$(date -u +%FT%TZ)" "$ENGINE_COMMIT" \
     "$(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | sed 's/^ *//')" \
-    "$(python3 -c 'import torch; print(torch.__version__)')"
+    "$(python3 -c 'import torch; print(torch.__version__)')" "$OPENBLAS_CORETYPE"
   for s in $studies; do
     rows=runs/study_$s/results.csv
     printf ' %s=%s' "$s" "$(if [ -f "$rows" ]; then echo $(($(wc -l < "$rows") - 1)); else echo 0; fi)"
