@@ -27,9 +27,12 @@ it happened are kept (`Trainer.lr_backoffs`, the checkpoint, the exported metada
 
 Reproducibility: the initial parameters are drawn from `seed` alone, the data order is fixed
 (longest first, then the file's order) and there is no sampling, so a run is a function of
-(data, config). A checkpoint holds the parameters, the optimiser state and the loss history;
-resuming from it continues the same sequence of updates as an uninterrupted run (tested to be
-bitwise equal on one machine with one thread count).
+(data, config) on one machine. Across machines it need not be: the hand PCA's SVD runs on
+numpy's OpenBLAS, which picks its kernels by CPU (`OPENBLAS_CORETYPE` pins them;
+`bench/bits_fingerprint.py` shows which layer of a run differs), and BPTT amplifies the
+last-bit difference into another policy. A checkpoint holds the parameters, the optimiser
+state and the loss history; resuming from it continues the same sequence of updates as an
+uninterrupted run (tested to be bitwise equal on one machine with one thread count).
 """
 
 from __future__ import annotations
