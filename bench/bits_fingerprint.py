@@ -29,8 +29,7 @@ import numpy as np
 import torch
 
 import ngf_rt
-from ngf_rt.demos import load_demos
-from ngf_rt.train.trainer import TrainConfig, Trainer, network_size
+from tray_run import tray_trainer
 
 
 def digest(values: np.ndarray | list[float]) -> str:
@@ -53,19 +52,7 @@ def main() -> None:
     ap.add_argument("--data", type=Path, default=Path("data/tray.h5"))
     ap.add_argument("-o", "--out", type=Path, default=None)
     args = ap.parse_args()
-    torch.set_num_threads(1)
-    robot = ngf_rt.Robot(ngf_rt.default_urdf())
-    ds = load_demos(args.data, robot)
-    cfg = TrainConfig(
-        policy="ngf",
-        task="tray",
-        epochs=2000,
-        lr=1e-3,
-        seed=0,
-        demos=6,
-        hidden=network_size("ngf", "tray"),
-    )
-    tr = Trainer(cfg, robot, ds, threads=1)
+    robot, ds, tr = tray_trainer(args.data)
     lines = [
         f"machine: {cpu_model()}; torch {torch.__version__} "
         f"({torch.backends.cpu.get_cpu_capability()}); numpy {np.__version__}",

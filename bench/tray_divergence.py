@@ -11,30 +11,17 @@ About two minutes on one core.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import torch
 
-import ngf_rt
-from ngf_rt.demos import load_demos
-from ngf_rt.train.trainer import TrainConfig, Trainer, network_size
+from tray_run import tray_trainer
 
 START, LAST, DEMO = 722, 729, 4
 
 
 def main() -> None:
-    torch.set_num_threads(1)
-    robot = ngf_rt.Robot(ngf_rt.default_urdf())
-    ds = load_demos("data/tray.h5", robot)
-    cfg = TrainConfig(
-        policy="ngf",
-        task="tray",
-        epochs=2000,
-        lr=1e-3,
-        seed=0,
-        demos=6,
-        hidden=network_size("ngf", "tray"),
-    )
-    tr = Trainer(cfg, robot, ds, threads=1)
+    _, ds, tr = tray_trainer(Path("data/tray.h5"))
     tr.run(START)
     demo = tr.demos[DEMO]
     dt = float(ds.dt)

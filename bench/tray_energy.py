@@ -27,10 +27,9 @@ from typing import cast
 
 import torch
 
-import ngf_rt
-from ngf_rt.demos import load_demos
 from ngf_rt.train.policies import NGFPolicy
-from ngf_rt.train.trainer import TrainConfig, Trainer, network_size
+from ngf_rt.train.trainer import Trainer
+from tray_run import tray_trainer
 
 DEMO = 4
 TERMS = ("P_g", "P_curv", "P_damp", "P_euler")
@@ -92,19 +91,7 @@ def main() -> None:
     ap.add_argument("--start", type=int, default=722)
     ap.add_argument("--last", type=int, default=730)
     args = ap.parse_args()
-    torch.set_num_threads(1)
-    robot = ngf_rt.Robot(ngf_rt.default_urdf())
-    ds = load_demos(args.data, robot)
-    cfg = TrainConfig(
-        policy="ngf",
-        task="tray",
-        epochs=2000,
-        lr=1e-3,
-        seed=0,
-        demos=6,
-        hidden=network_size("ngf", "tray"),
-    )
-    tr = Trainer(cfg, robot, ds, threads=1)
+    robot, ds, tr = tray_trainer(args.data)
     tr.run(args.start)
     dt = float(ds.dt)
     p_all = [torch.tensor(d.features, dtype=torch.float64) for d in tr.demos]
