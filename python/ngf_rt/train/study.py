@@ -565,14 +565,15 @@ def write_summary(
         "",
         "Test imitation error Delta (eq. 12), mm, mean +- std over seeds (n = seeds per cell)",
     ]
+    header = [
+        "| policy | " + " | ".join(f"N = {n}" for n in sizes) + " |",
+        "|---|" + "---:|" * len(sizes),
+    ]
     for size in net_sizes:
         lines.append("")
         if len(net_sizes) > 1 or size != DEFAULT_NET_SIZE:
             lines += [f"Network size {_size_label(size, policies, task)}", ""]
-        lines += [
-            "| policy | " + " | ".join(f"N = {n}" for n in sizes) + " |",
-            "|---|" + "---:|" * len(sizes),
-        ]
+        lines += header
         for pol in policies:
             vals = []
             for n in sizes:
@@ -608,8 +609,7 @@ def write_summary(
             "",
             "Training Delta (the final policy on its training demonstrations), mm, mean +- std",
             "",
-            "| policy | " + " | ".join(f"N = {n}" for n in sizes) + " |",
-            "|---|" + "---:|" * len(sizes),
+            *header,
         ]
         for pol in policies:
             vals = []
