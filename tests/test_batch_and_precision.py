@@ -3,6 +3,9 @@ networks (`Policy.load(..., precision="float32")`) from Python (issue 15)."""
 
 from __future__ import annotations
 
+import os
+import signal
+import time
 from pathlib import Path
 
 import numpy as np
@@ -43,6 +46,30 @@ def test_acceleration_batch_is_the_single_calls(
             got = pol.acceleration_batch(q, qd, feats, threads=threads)
             assert got.shape == (11, 23)
             assert got.tobytes() == want.tobytes(), (kind, precision, threads)
+
+
+def test_batch_workspaces_kept_across_calls_and_threads(
+    robot: ngf_rt.Robot, files: dict[str, Path]
+) -> None:
+    """The batch workspaces (and worker threads) a policy keeps between calls give the single
+    calls' bits for any sequence of batch sizes and thread counts, and from several Python
+    threads at once (one of them gets the kept set, the others a temporary one)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    pol = ngf_rt.Policy.load(files["ngf"], robot)
+    q, qd, p = states(robot, 21, seed=5)
+    want = np.stack([pol.acceleration(q[i], qd[i], p[i]) for i in range(21)])
+    for rows, threads in [(21, 2), (5, 2), (21, 2), (9, 3), (1, 1), (21, 0), (13, 2)]:
+        got = pol.acceleration_batch(q[:rows], qd[:rows], p[:rows], threads=threads)
+        assert got.tobytes() == want[:rows].tobytes(), (rows, threads)
+
+    def call(i: int) -> bytes:
+        rows = 4 + i % 17
+        return pol.acceleration_batch(q[:rows], qd[:rows], p[:rows], threads=2).tobytes()
+
+    with ThreadPoolExecutor(4) as ex:
+        for i, got_bytes in enumerate(ex.map(call, range(40))):
+            assert got_bytes == want[: 4 + i % 17].tobytes(), i
 
 
 @pytest.mark.parametrize("kind", ["ngf", "nn"])
@@ -100,3 +127,35 @@ def test_float32_tracks_float64(robot: ngf_rt.Robot, files: dict[str, Path]) -> 
     with pytest.raises(ValueError, match='precision must be "float64" or "float32"'):
         ngf_rt.Policy.load(files["ngf"], robot, precision="float16")
     assert N_FEATURES == p.shape[1]
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="os.fork is POSIX-only")
+def test_batch_after_fork(robot: ngf_rt.Robot, files: dict[str, Path]) -> None:
+    """A process forked after a batch call (multiprocessing's default on Linux) has none of the
+    parent's worker threads: its batch calls start their own and finish, with the same bits."""
+    pol = ngf_rt.Policy.load(files["ngf"], robot)
+    q, qd, p = states(robot, 16, seed=6)
+    want = pol.acceleration_batch(q, qd, p, threads=2)
+    r, w = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the child: one batch call, its bytes to the parent
+        os.close(r)
+        try:
+            os.write(w, pol.acceleration_batch(q, qd, p, threads=2).tobytes())
+        finally:
+            os._exit(0)
+    os.close(w)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        done, status = os.waitpid(pid, os.WNOHANG)
+        if done:
+            break
+        time.sleep(0.05)
+    else:
+        os.kill(pid, signal.SIGKILL)
+        os.waitpid(pid, 0)
+        pytest.fail("the forked child's batch call did not finish in 60 s")
+    with os.fdopen(r, "rb") as f:
+        got = f.read()
+    assert os.waitstatus_to_exitcode(status) == 0
+    assert got == want.tobytes()

@@ -2,7 +2,8 @@
 //! at once, for the evaluation of Delta over a test set, simulation of many episodes and
 //! data-set checks.
 //!
-//! Two levels. Each worker thread (scoped; its own workspaces) takes a contiguous range of
+//! Two levels. Each worker (its own workspaces; the first in the calling thread, the others on
+//! threads that [`Policy::batch_data`] starts once and keeps) takes a contiguous range of
 //! rows and evaluates them in groups of [`ROWS`]: the group's networks run together, each
 //! layer's weights read once for all of its rows ([`crate::lanes::accumulate_rows`]), which
 //! is where a single step spends most of its time (streaming the weights); every other part
@@ -11,8 +12,12 @@
 //! a time. The bits are those of the single calls (the multi-row kernel sums the same
 //! products in the same order; only the sign of an exact zero may differ), for any number
 //! of threads. Where a group fails, its rows are rerun one by one so that the error is the
-//! one the single calls in row order give. Not for a control loop: starting the workers
-//! allocates (a tick uses [`Policy::acceleration`]).
+//! one the single calls in row order give. Not for a control loop: a call with more than one
+//! worker allocates its small per-call lists and wakes threads (a tick uses
+//! [`Policy::acceleration`]).
+
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::Duration;
 
 use crate::error::EvalError;
 pub use crate::lanes::ROWS;
@@ -20,6 +25,9 @@ use crate::mlp::MlpRecord;
 use crate::policy::{finite, Policy, PolicyData, Precision};
 use crate::policy_file::{Input, Network, PolicyKind};
 use crate::rollout::{euler, rollout};
+
+/// How long the calling thread spins for the other workers after its own rows.
+const SPIN: Duration = Duration::from_micros(200);
 
 /// One worker's buffers: a workspace per row of a group, and the kernels' index lists.
 struct Worker {
@@ -31,6 +39,12 @@ struct Worker {
 /// Workspaces for batched evaluation, one set per worker thread.
 pub struct BatchData {
     workers: Vec<Worker>,
+    /// The process that started `pool`: a forked child has none of its threads (jobs sent
+    /// to them would wait for ever), so it starts its own.
+    pid: u32,
+    /// Threads for workers 1.. (none with one worker, or where the OS refused them: then
+    /// every row runs in the calling thread): started once, here, and kept.
+    pool: Option<rayon::ThreadPool>,
 }
 
 impl BatchData {
@@ -68,6 +82,19 @@ fn features(p: &[f64], m: usize, b: usize) -> &[f64] {
     }
 }
 
+/// Threads for workers 1.. of `threads`.
+fn start_pool(threads: usize) -> Option<rayon::ThreadPool> {
+    (threads > 1)
+        .then(|| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads - 1)
+                .thread_name(|i| format!("ngf-batch-{}", i + 1))
+                .build()
+                .ok()
+        })
+        .flatten()
+}
+
 impl Policy {
     /// Workspaces for `threads` workers (0: one per available core).
     pub fn batch_data(&self, threads: usize) -> BatchData {
@@ -77,8 +104,11 @@ impl Policy {
             threads
         };
         let widest = self.nets.iter().map(|m| m.widest()).max().unwrap_or(0);
+        let threads = threads.max(1);
         BatchData {
-            workers: (0..threads.max(1))
+            pool: start_pool(threads),
+            pid: std::process::id(),
+            workers: (0..threads)
                 .map(|_| Worker {
                     rows: std::array::from_fn(|_| self.data()),
                     active: vec![0; widest],
@@ -102,9 +132,9 @@ impl Policy {
     }
 
     /// Runs `f(worker, first row, row count, its rows of each output)` over contiguous row
-    /// ranges (whole groups of [`ROWS`] but the last), one per worker (the first in this
-    /// thread, the others on scoped threads). `outs[k]` holds `rows` rows of `row_len[k]` values.
-    /// The lowest failing row wins.
+    /// ranges (whole groups of [`ROWS`] but the last), one per worker: the first in this
+    /// thread, the others on the pool's threads. `outs[k]` holds `rows` rows of `row_len[k]`
+    /// values. The lowest failing row wins.
     fn split_rows<const K: usize, F>(
         &self,
         d: &mut BatchData,
@@ -117,9 +147,14 @@ impl Policy {
         F: Fn(&mut Worker, usize, usize, [&mut [f64]; K]) -> Result<(), BatchError> + Sync,
     {
         let workers = d.workers.len().min(rows.div_ceil(ROWS)).max(1);
-        if workers == 1 {
-            return f(&mut d.workers[0], 0, rows, outs);
+        if workers > 1 && d.pid != std::process::id() {
+            d.pool = start_pool(d.workers.len());
+            d.pid = std::process::id();
         }
+        let pool = match &d.pool {
+            Some(pool) if workers > 1 => pool,
+            _ => return f(&mut d.workers[0], 0, rows, outs),
+        };
         let per = rows.div_ceil(workers).next_multiple_of(ROWS);
         let range = |w: usize| {
             let start = (w * per).min(rows);
@@ -138,28 +173,35 @@ impl Policy {
             }
             parts.push(here);
         }
-        // worker 0 runs in this thread: one thread start fewer (a 64-state NGF batch on two
-        // threads, 317 -> 302 us on the project's 2-vCPU VM)
-        let mut workers_here = d.workers[..workers].iter_mut().zip(parts);
-        let (first, first_part) = workers_here.next().expect("two or more workers");
-        let results: Vec<Result<(), BatchError>> = std::thread::scope(|s| {
-            let handles: Vec<_> = workers_here
-                .enumerate()
-                .map(|(w, (worker, part))| {
-                    let f = &f;
-                    let (start, count) = range(w + 1);
-                    s.spawn(move || f(worker, start, count, part))
-                })
-                .collect();
+        let mut results: Vec<Result<(), BatchError>> = vec![Ok(()); workers];
+        let mut jobs = d.workers[..workers]
+            .iter_mut()
+            .zip(parts)
+            .zip(results.iter_mut())
+            .enumerate();
+        let (_, ((first, first_part), first_result)) = jobs.next().expect("two or more workers");
+        // the pool's threads live as long as the workspaces, so a call pays a wake-up, not a
+        // thread start; worker 0 runs in this thread (a 64-state NGF batch on two threads,
+        // criterion medians on the project's 2-vCPU VM: a scoped thread per call 244 us, kept
+        // threads 229 us, and with the spin below 185 us, against 364 us on one)
+        let pending = AtomicUsize::new(workers - 1);
+        pool.in_place_scope(|s| {
+            for (w, ((worker, part), result)) in jobs {
+                let (f, pending) = (&f, &pending);
+                let (start, count) = range(w);
+                s.spawn(move |_| {
+                    *result = f(worker, start, count, part);
+                    pending.fetch_sub(1, Ordering::Release);
+                });
+            }
             let (start, count) = range(0);
-            let mine = f(first, start, count, first_part);
-            std::iter::once(mine)
-                .chain(
-                    handles
-                        .into_iter()
-                        .map(|h| h.join().expect("a batch worker panicked")),
-                )
-                .collect()
+            *first_result = f(first, start, count, first_part);
+            // a short spin for the other workers before the scope's blocking wait: a thread
+            // put to sleep here costs a wake-up of its (virtual) CPU when they finish
+            let t0 = std::time::Instant::now();
+            while pending.load(Ordering::Acquire) > 0 && t0.elapsed() < SPIN {
+                std::hint::spin_loop();
+            }
         });
         // workers hold increasing row ranges: the first error is the lowest row
         results.into_iter().collect()

@@ -271,10 +271,11 @@ fn runtime_source_has_no_locks() {
     for path in files {
         // The offline training engine is no tick: its workers take demonstrations from a
         // shared counter and each locks its own result slot once per demonstration (EEF-GF's
-        // engine, eef_training.rs, likewise).
+        // engine, eef_training.rs, likewise). Batched evaluation (batch.rs) is no tick either:
+        // its calls wake a pool of worker threads and count them back with an atomic.
         if path
             .file_name()
-            .is_some_and(|f| f == "training.rs" || f == "eef_training.rs")
+            .is_some_and(|f| f == "training.rs" || f == "eef_training.rs" || f == "batch.rs")
         {
             continue;
         }

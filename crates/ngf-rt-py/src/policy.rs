@@ -2,7 +2,7 @@
 
 use std::sync::Mutex;
 
-use fabric_core::{self as fc, PolicyData};
+use fabric_core::{self as fc, BatchData, PolicyData};
 use numpy::{PyArray1, PyArray2, PyArrayMethods};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
@@ -40,6 +40,26 @@ fn same_rows(rows: usize, rows_qd: usize, rows_p: usize) -> PyResult<()> {
 pub struct Policy {
     pub(crate) policy: fc::Policy,
     data: Mutex<PolicyData>,
+    /// The batch calls' workspaces and worker threads, kept between calls (keyed by the
+    /// `threads` they were made for), so that a call does not start threads.
+    batch: Mutex<Option<(usize, BatchData)>>,
+}
+
+impl Policy {
+    /// Runs `f` on batch workspaces for `threads`: the kept ones, or new ones kept for the
+    /// next call; a temporary set while another thread holds the kept ones.
+    fn with_batch<T>(&self, threads: usize, f: impl FnOnce(&mut BatchData) -> T) -> T {
+        match self.batch.try_lock() {
+            Ok(mut kept) => {
+                if !matches!(&*kept, Some((t, _)) if *t == threads) {
+                    *kept = Some((threads, self.policy.batch_data(threads)));
+                }
+                let (_, d) = kept.as_mut().expect("just set");
+                f(d)
+            }
+            Err(_) => f(&mut self.policy.batch_data(threads)),
+        }
+    }
 }
 
 #[pymethods]
@@ -89,7 +109,16 @@ impl Policy {
             .map_err(policy_err)?
             .with_precision(precision);
         let data = Mutex::new(policy.data());
-        Ok(Py::new(py, Policy { policy, data })?.into_any())
+        let batch = Mutex::new(None);
+        Ok(Py::new(
+            py,
+            Policy {
+                policy,
+                data,
+                batch,
+            },
+        )?
+        .into_any())
     }
 
     /// "ngf", "rmp" or "nn".
@@ -244,8 +273,9 @@ impl Policy {
             let mut w = out.readwrite();
             let buf = w.as_slice_mut()?;
             py.detach(|| {
-                let mut d = self.policy.batch_data(threads);
-                self.policy.acceleration_batch(&mut d, q, qd, p, buf)
+                self.with_batch(threads, |d| {
+                    self.policy.acceleration_batch(d, q, qd, p, buf)
+                })
             })
             .map_err(batch_err)?;
         }
@@ -291,9 +321,9 @@ impl Policy {
             let (mut wq, mut wqd) = (qs.readwrite(), qds.readwrite());
             let (bq, bqd) = (wq.as_slice_mut()?, wqd.as_slice_mut()?);
             py.detach(|| {
-                let mut d = self.policy.batch_data(threads);
-                self.policy
-                    .rollout_batch(&mut d, q0, qd0, p, steps, dt, bq, bqd)
+                self.with_batch(threads, |d| {
+                    self.policy.rollout_batch(d, q0, qd0, p, steps, dt, bq, bqd)
+                })
             })
             .map_err(batch_err)?;
         }
