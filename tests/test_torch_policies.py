@@ -10,6 +10,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -284,6 +285,67 @@ def test_fit_hand_pca():
     bad[3, 2] = np.nan
     with pytest.raises(ValueError):
         fit_hand_pca([bad], hand_idx)
+
+
+_PCA_BITS = """
+import sys, numpy as np
+from ngf_rt.train.pca import fit_hand_pca
+data = np.load(sys.argv[1])
+demos = [data[:300], data[300:711], data[711:]]
+basis, mean = fit_hand_pca(demos, list(range(16)), k=5)
+vt = np.linalg.svd(data - mean, full_matrices=False)[2]
+sys.stdout.write(basis.tobytes().hex() + " " + mean.tobytes().hex() + " " + vt[:5].tobytes().hex())
+"""
+
+
+def test_fit_hand_pca_bits_do_not_depend_on_the_blas_kernels(tmp_path: Path) -> None:
+    """The hand PCA gives the same bits whichever kernels numpy's OpenBLAS picks for the CPU
+    (its SkylakeX kernels are what an AVX-512 Xeon gets; Haswell's run on any AVX2 CPU), where
+    a LAPACK SVD of the same data need not (the cause of study rows that differed between
+    machines: `docs/results/fingerprint/`). The data are made here and read by each child (a
+    matrix product of its own would itself depend on the kernels)."""
+    import os
+    import subprocess
+    import sys
+
+    cores = ["Haswell"]
+    flags = Path("/proc/cpuinfo").read_text() if Path("/proc/cpuinfo").exists() else ""
+    if "avx512f" in flags:
+        cores.append("SkylakeX")
+    if len(cores) < 2:
+        pytest.skip("this CPU runs one OpenBLAS kernel family only (no AVX-512)")
+    rng = np.random.default_rng(3)
+    mix = rng.normal(size=(16, 16)) * np.geomspace(3.0, 1e-3, 16)
+    np.save(tmp_path / "data.npy", rng.normal(size=(968, 16)) @ mix.T + 0.5)
+    out = {}
+    for core in cores:
+        env = {**os.environ, "OPENBLAS_CORETYPE": core}
+        run = subprocess.run(
+            [sys.executable, "-c", _PCA_BITS, str(tmp_path / "data.npy")],
+            env=env,
+            capture_output=True,
+            text=True,
+            check=True,
+        )
+        out[core] = run.stdout.split()
+    assert out["Haswell"][:2] == out["SkylakeX"][:2]  # basis and mean: the same bits
+    # and the basis agrees with LAPACK's to rounding
+    b = np.frombuffer(bytes.fromhex(out["Haswell"][0])).reshape(16, 5)
+    vt = np.frombuffer(bytes.fromhex(out["Haswell"][2])).reshape(5, 16)
+    assert np.allclose(np.abs(np.sum(b.T * vt, axis=1)), 1.0, atol=1e-12)
+    print(
+        "LAPACK's basis the same bits under both kernels:", out["Haswell"][2] == out["SkylakeX"][2]
+    )
+
+
+def test_fit_hand_pca_fewer_samples_than_k() -> None:
+    """Fewer samples than k: the basis is completed by directions of zero variance, still
+    orthonormal, and the directions the data has come first."""
+    demos = [np.array([[0.0, 0.0, 0.0, 0.0], [1.0, 2.0, 0.0, 0.0]])]
+    basis, mean = fit_hand_pca(demos, [0, 1, 2, 3], k=3)
+    assert np.allclose(mean, [0.5, 1.0, 0.0, 0.0])
+    assert np.allclose(basis.T @ basis, np.eye(3), atol=1e-14)
+    assert np.allclose(basis[:, 0], np.array([1.0, 2.0, 0.0, 0.0]) / np.sqrt(5.0), atol=1e-14)
 
 
 def test_no_hand_joints_means_k_0(robot: ngf_rt.Robot) -> None:

@@ -178,16 +178,25 @@ def test_batch_masks_unequal_lengths(robot):
 # -- training ------------------------------------------------------------------------------------
 
 
-def test_ngf_training_reduces_loss_and_test_delta(robot):
+def test_ngf_training_reduces_loss_and_training_delta(robot):
+    """Training fits the training set: the loss and the training Delta (the exported policy
+    rolled out by the Rust runtime) fall by far. Measured over seeds 0-3 of this set: loss
+    0.014-0.12x, training Delta 0.07-0.12x. The test Delta is not asserted to fall: on this
+    set a few demonstrations do not determine the map from 14 features to the motion (over
+    the same seeds it moved 0.25-1.17x, and seed 0's 0.62-0.68x hung on the direction the
+    hand PCA picks among zero-variance ones: 4 demonstrations span 4 of its 5); the
+    generalisation claim is the study's, on the real tasks."""
     ds = synthetic_set(robot, n_train=4, n_test=2, steps=(20, 24))
     tr = Trainer(config("ngf", lr=1e-2, epochs=40), robot, ds)
     untrained = copy.deepcopy(tr.policy)
     logs = tr.run()
     assert logs[-1].loss < 0.2 * logs[0].loss, [round(g.loss, 5) for g in logs[::5]]
-    before = evaluate(untrained, ds.test, dt=DT, robot=robot)
-    after = evaluate(tr.policy, ds.test, dt=DT, robot=robot)
+    before = evaluate(untrained, ds.train, dt=DT, robot=robot)
+    after = evaluate(tr.policy, ds.train, dt=DT, robot=robot)
     assert before.source == after.source == "rust runtime"
-    assert after.delta < 0.7 * before.delta, (before.delta, after.delta)
+    assert after.delta < 0.3 * before.delta, (before.delta, after.delta)
+    test = evaluate(tr.policy, ds.test, dt=DT, robot=robot)
+    assert test.source == "rust runtime" and np.isfinite(test.delta) and test.delta > 0
 
 
 def test_float32_is_for_the_torch_only_kinds(robot):
