@@ -24,7 +24,7 @@ from ngf_rt.train.export import save_policy
 from ngf_rt.train.trainer import TrainConfig, Trainer
 from test_training import synthetic_set
 
-KINDS = ("ngf", "rmp", "nn")
+KINDS = ("ngf", "rmp", "nn", "ngf_energy")
 
 
 @pytest.fixture(scope="module")

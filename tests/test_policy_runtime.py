@@ -13,7 +13,7 @@ import pytest
 import torch
 
 import ngf_rt
-from ngf_rt.train import NGFPolicy, NNPolicy, RMPPolicy, save_policy
+from ngf_rt.train import NGFEnergyPolicy, NGFPolicy, NNPolicy, RMPPolicy, save_policy
 from policy_files import mutate, read, write
 
 N_FEATURES = 14
@@ -38,7 +38,7 @@ def build(
     if kind == "nn":
         pol = NNPolicy(robot, N_FEATURES, hidden=(512, 256), seed=seed)
     else:
-        cls = NGFPolicy if kind == "ngf" else RMPPolicy
+        cls = {"ngf": NGFPolicy, "rmp": RMPPolicy, "ngf_energy": NGFEnergyPolicy}[kind]
         k = min(5, len(hand))
         basis, _ = np.linalg.qr(rng.normal(size=(len(hand), k)))
         pol = cls(
@@ -95,11 +95,12 @@ def robot() -> ngf_rt.Robot:
 def files(robot: ngf_rt.Robot, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     root = tmp_path_factory.mktemp("policies")
     return {
-        k: export(build(robot, k, seed=3), root / f"{k}.safetensors") for k in ("ngf", "rmp", "nn")
+        k: export(build(robot, k, seed=3), root / f"{k}.safetensors")
+        for k in ("ngf", "rmp", "nn", "ngf_energy")
     }
 
 
-@pytest.mark.parametrize("kind", ["ngf", "rmp", "nn"])
+@pytest.mark.parametrize("kind", ["ngf", "rmp", "nn", "ngf_energy"])
 def test_accelerations_match_torch(robot: ngf_rt.Robot, files: dict[str, Path], kind: str) -> None:
     pol = build(robot, kind, seed=3)
     rust = ngf_rt.Policy.load(files[kind], robot)
@@ -110,6 +111,31 @@ def test_accelerations_match_torch(robot: ngf_rt.Robot, files: dict[str, Path], 
     worst = max(rel(rust.acceleration(q[i], qd[i], p[i]), ref[i]) for i in range(len(q)))
     assert np.abs(ref).max() > 1e-3  # the comparison is not between two near-zero vectors
     assert worst <= 1e-10, worst
+
+
+def test_ngf_energy_is_stable_by_construction_and_ngf_is_not(robot: ngf_rt.Robot) -> None:
+    """`E = qd.qd / 2 + |h_task(x1, p)|_e`: along `ngf_energy`'s flow `dE/dt = qd.qdd + g.xd1`
+    equals `-b qd.qd` to rounding at any state (the energised geometry does no work and
+    `-J1^T g` cancels the potential's rate). The spec's complete form (`ngf`) misses it by
+    terms of either sign (the metric-weighted potential and the curvature in `ft_f`): the
+    reason tray's NGF runs gain energy and diverge (`docs/policy.md`, "Energy")."""
+    q, qd, p = states(robot, 32, seed=9)
+    worst = {}
+    for kind in ("ngf_energy", "ngf"):
+        pol = build(robot, kind, seed=5)
+        rel_err = []
+        for i in range(len(q)):
+            with torch.no_grad():
+                t = pol.terms(*(torch.from_numpy(a[i]) for a in (q, qd, p)))
+            qd_i = torch.from_numpy(qd[i])
+            xd1 = t["J1"] @ qd_i
+            rate = qd_i @ t["qdd"] + t["g"] @ xd1
+            damping = -t["b"] * (qd_i @ qd_i)
+            scale = (qd_i.abs() @ t["qdd"].abs() + t["g"].abs() @ xd1.abs()).item()
+            rel_err.append(abs((rate - damping).item()) / scale)
+        worst[kind] = max(rel_err)
+    assert worst["ngf_energy"] < 1e-12, worst
+    assert worst["ngf"] > 1e-3, worst  # not a property of the complete form
 
 
 def test_ngf_rollout_1000_steps_matches_torch(robot: ngf_rt.Robot, files: dict[str, Path]) -> None:

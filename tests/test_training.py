@@ -212,7 +212,10 @@ def test_float32_is_for_the_torch_only_kinds(robot):
 
 @pytest.mark.parametrize("kind", ["lstm", "ndp", "rmp"])
 def test_other_policies_train(robot, kind):
-    ds = synthetic_set(robot, n_train=3, n_test=1, steps=(15,))
+    # six demonstrations: with three (rank 3) two of the five hand PCA directions are ones of
+    # zero variance, whichever the fit picks, and rmp's loss ratio moved 0.09-0.65x over seeds
+    # 0-3; with six it is 0.13-0.46x
+    ds = synthetic_set(robot, n_train=6, n_test=1, steps=(15,))
     tr = Trainer(config(kind, lr=1e-2, epochs=15), robot, ds)
     logs = tr.run()
     assert logs[-1].loss < 0.6 * logs[0].loss, [round(g.loss, 5) for g in logs]

@@ -149,6 +149,8 @@ pub struct PolicyTape {
     pub(crate) mt_inv: Vec<f64>,
     /// The two right-hand sides [ft | ft_f], column-major n x 2; after, the solutions.
     pub(crate) rhs: Vec<f64>,
+    /// `ngf_energy`'s forcing `J1^T g` (n; zero for the other kinds).
+    pub(crate) forcing: Vec<f64>,
     /// Damping `b` (NGF; 0 otherwise).
     pub(crate) damping: f64,
 }
@@ -561,6 +563,7 @@ impl Policy {
             mt_t: vec![0.0; if fabric { n * padded(n) } else { 0 }],
             mt_inv: vec![0.0; if fabric { n } else { 0 }],
             rhs: vec![0.0; 2 * n],
+            forcing: vec![0.0; n],
             damping: 0.0,
         }
     }
@@ -592,7 +595,9 @@ impl Policy {
         self.begin(w, t, qdd, q, qd, p)?;
         match self.file.kind {
             PolicyKind::Nn => self.nn(w, t, qdd, q, qd, p),
-            PolicyKind::Ngf | PolicyKind::Rmp => self.fabric(w, t, qdd, q, qd, p)?,
+            PolicyKind::Ngf | PolicyKind::NgfEnergy | PolicyKind::Rmp => {
+                self.fabric(w, t, qdd, q, qd, p)?
+            }
         }
         finite(qdd)
     }
@@ -742,9 +747,9 @@ impl Policy {
     }
 
     /// Part (NGF): the potential's task acceleration `g + Jd1 qd`, `g = d |h_task|_e / d x1`,
-    /// into `t.grad`.
+    /// into `t.grad` (`ngf_energy`: `g` alone, its forcing has no curvature term).
     fn potential(&self, w: &mut PolicyWork, t: &mut PolicyTape) {
-        if self.file.kind != PolicyKind::Ngf {
+        if !self.file.kind.is_ngf() {
             return;
         }
         let slot = Network::HTask.slot();
@@ -757,8 +762,10 @@ impl Policy {
                 net.norm_gradient_t(&mut w.nn.nets32[slot], &mut w.nn.active, 0, &mut t.grad)
             }
         };
-        for r in 0..self.d1 {
-            t.grad[r] += t.jd1[r];
+        if self.file.kind == PolicyKind::Ngf {
+            for r in 0..self.d1 {
+                t.grad[r] += t.jd1[r];
+            }
         }
     }
 
@@ -766,7 +773,7 @@ impl Policy {
     /// and the configuration-space acceleration `a2`.
     fn metrics(&self, w: &mut PolicyWork, t: &mut PolicyTape, qd: &[f64]) {
         let (n, d1) = (self.n, self.d1);
-        let ngf = self.file.kind == PolicyKind::Ngf;
+        let ngf = self.file.kind.is_ngf();
         let s1 = padded(d1);
         let (task, config) = (Network::MetricTask.slot(), Network::MetricConfig.slot());
         metric_from_raw(t.nets[task].output(), d1, &mut t.l1, &mut t.m1);
@@ -781,7 +788,9 @@ impl Policy {
                 .zip(t.net(Network::HConfig).output())
                 .for_each(|(a, h)| *a = h * qq);
             matvec(&t.m1, s1, &w.v, &mut t.w);
-            matvec(&t.m1, s1, &t.grad, &mut t.wf);
+            if self.file.kind == PolicyKind::Ngf {
+                matvec(&t.m1, s1, &t.grad, &mut t.wf);
+            }
         } else {
             for r in 0..d1 {
                 t.grad[r] = t.net(Network::ATask).output()[r] + t.jd1[r];
@@ -795,7 +804,9 @@ impl Policy {
     /// right-hand sides `ft = M2 a2 + J1^T w`, `ft_f = J1^T wf` ([`dense::pullback`]: only
     /// J1's non-zero entries and chunks are visited).
     fn pullback(&self, w: &mut PolicyWork, t: &mut PolicyTape) {
-        let ngf = self.file.kind == PolicyKind::Ngf;
+        let ngf = self.file.kind.is_ngf();
+        // ft_f (ngf only; zero for ngf_energy, whose forcing is not solved for)
+        let weighted = self.file.kind == PolicyKind::Ngf;
         let [f0, f1] = &mut w.f;
         dense::pullback(
             &w.m2,
@@ -804,7 +815,7 @@ impl Policy {
             &self.j1_chunks,
             &w.a2,
             &t.w,
-            ngf.then_some(&t.wf[..]),
+            weighted.then_some(&t.wf[..]),
             if ngf { 2.0 } else { 1.0 },
             self.n,
             &mut w.m1j1,
@@ -837,15 +848,27 @@ impl Policy {
     /// Part: the acceleration from the solutions (NGF: energised, plus potential and damping).
     fn energise(&self, t: &mut PolicyTape, qdd: &mut [f64], qd: &[f64]) {
         let n = self.n;
-        if self.file.kind != PolicyKind::Ngf {
+        if !self.file.kind.is_ngf() {
             for i in 0..n {
                 qdd[i] = -t.rhs[i];
             }
             return;
         }
+        // the potential's forcing: Mt^-1 ft_f (ngf) or J1^T g (ngf_energy)
+        let forcing = if self.file.kind == PolicyKind::NgfEnergy {
+            for i in 0..n {
+                let mut f = 0.0;
+                for r in 0..self.d1 {
+                    f += t.j1[r * n + i] * t.grad[r];
+                }
+                t.forcing[i] = f;
+            }
+            &t.forcing[..]
+        } else {
+            &t.rhs[n..]
+        };
         // Energize (Euclidean energy qd^T qd / 2), then potential and damping.
         let b = softplus(t.net(Network::Damping).output()[0]);
-        t.damping = b;
         let qq = dot(qd, qd);
         let proj = if qq > 1e-12 {
             dot(qd, &t.rhs[..n]) / qq
@@ -854,8 +877,9 @@ impl Policy {
         };
         for i in 0..n {
             let a_geo = t.rhs[i] - qd[i] * proj;
-            qdd[i] = -a_geo - t.rhs[n + i] - b * qd[i];
+            qdd[i] = -a_geo - forcing[i] - b * qd[i];
         }
+        t.damping = b;
     }
 }
 

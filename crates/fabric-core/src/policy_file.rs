@@ -29,12 +29,20 @@ pub const VERSION: u64 = 1;
 /// `E^T E = I` within this, per entry: the hand PCA basis's columns are orthonormal.
 pub const ORTHONORMAL_TOLERANCE: f64 = 1e-8;
 
-/// The three policy kinds of format version 1.
+/// The policy kinds of format version 1 (the spec's three, and `ngf_energy`, an extension by
+/// the spec's rule for new kinds: see [`PolicyKind::NgfEnergy`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum PolicyKind {
     /// Neural geometric fabric (Algorithm 1, complete form).
     Ngf,
+    /// Neural geometric fabric whose potential forcing is the plain gradient pulled back,
+    /// `qdd = -P_e Mt^-1 ft - J1^T g - b qd` (the same networks, metrics, geometries and
+    /// energisation as `ngf`; no metric weighting of the potential, no curvature term in
+    /// it). Then `E = qd.qd / 2 + |h_task(x1, p)|_e` obeys `dE/dt = -b qd.qd` exactly in
+    /// continuous time, which the complete form does not (`docs/policy.md`, "Energy").
+    #[serde(rename = "ngf_energy")]
+    NgfEnergy,
     /// Riemannian motion policy baseline.
     Rmp,
     /// Plain network acceleration baseline.
@@ -43,12 +51,18 @@ pub enum PolicyKind {
 
 impl PolicyKind {
     /// Every kind, in the format's order.
-    pub const ALL: [PolicyKind; 3] = [PolicyKind::Ngf, PolicyKind::Rmp, PolicyKind::Nn];
+    pub const ALL: [PolicyKind; 4] = [
+        PolicyKind::Ngf,
+        PolicyKind::Rmp,
+        PolicyKind::Nn,
+        PolicyKind::NgfEnergy,
+    ];
 
     /// The `policy` string of the file.
     pub fn as_str(self) -> &'static str {
         match self {
             PolicyKind::Ngf => "ngf",
+            PolicyKind::NgfEnergy => "ngf_energy",
             PolicyKind::Rmp => "rmp",
             PolicyKind::Nn => "nn",
         }
@@ -64,13 +78,21 @@ impl PolicyKind {
         self != PolicyKind::Nn
     }
 
+    /// Whether the kind is a neural geometric fabric (geometries, potential, damping,
+    /// energised): `ngf` or `ngf_energy`.
+    pub fn is_ngf(self) -> bool {
+        matches!(self, PolicyKind::Ngf | PolicyKind::NgfEnergy)
+    }
+
     /// The kind's networks in the format's order: the order of the file's table, of the
     /// runtime's network slots ([`Network::slot`]), of the tape and of the training engine's
     /// flat parameter vector.
     pub fn networks(self) -> &'static [Network] {
         use Network::*;
         match self {
-            PolicyKind::Ngf => &[HTask, HConfig, MetricTask, MetricConfig, Damping],
+            PolicyKind::Ngf | PolicyKind::NgfEnergy => {
+                &[HTask, HConfig, MetricTask, MetricConfig, Damping]
+            }
             PolicyKind::Rmp => &[ATask, AConfig, MetricTask, MetricConfig],
             PolicyKind::Nn => &[Accel],
         }

@@ -212,7 +212,9 @@ impl Policy {
     ) {
         let _ = q;
         let (n, d1, k) = (self.n, self.d1, self.k);
-        let ngf = self.file.kind == PolicyKind::Ngf;
+        let ngf = self.file.kind.is_ngf();
+        // ngf_energy: the forcing is J1^T g (below), not Mt^-1 ft_f, whose branch is zero
+        let plain_forcing = self.file.kind == PolicyKind::NgfEnergy;
         let (x0, x1) = d.rhs.split_at(n);
         let qq = dot(qd, qd);
 
@@ -223,7 +225,7 @@ impl Policy {
             let b = d.damping;
             for i in 0..n {
                 s.f_bar[i] = -a_bar[i] + if moving { qd[i] * c / qq } else { 0.0 };
-                s.f_bar[n + i] = -a_bar[i];
+                s.f_bar[n + i] = if plain_forcing { 0.0 } else { -a_bar[i] };
                 qd_bar[i] -= b * a_bar[i];
             }
             if moving {
@@ -379,6 +381,24 @@ impl Policy {
             for i in 0..n {
                 q_bar[i] += u[i];
                 qd_bar[i] += u[n + i];
+            }
+        }
+
+        // ngf_energy's forcing f = J1^T g: g_bar = J1 f_bar, J1_bar += g f_bar^T with
+        // f_bar = -a_bar; g_bar goes where ngf's (M1 w_f_bar, zero here) goes: to h_task
+        if plain_forcing {
+            let g = &d.grad;
+            for r in 0..d1 {
+                let row = &j1[r * n..(r + 1) * n];
+                let mut gb = 0.0;
+                for i in 0..n {
+                    gb -= row[i] * a_bar[i];
+                }
+                s.vf_bar[r] = gb;
+                let jb = &mut s.j1_bar[r * n..(r + 1) * n];
+                for i in 0..n {
+                    jb[i] -= g[r] * a_bar[i];
+                }
             }
         }
 

@@ -89,7 +89,7 @@ fn evaluations_do_not_allocate() {
 fn policy_steps_do_not_allocate() {
     let model = common::kuka_allegro();
     let mut rng = common::Rng(2);
-    for kind in ["ngf", "rmp", "nn"] {
+    for kind in ["ngf", "rmp", "nn", "ngf_energy"] {
         for precision in [fabric_core::Precision::F64, fabric_core::Precision::F32] {
             let bytes = common::random_policy(&model, kind, &[128, 64], 4, 1.0);
             let policy = fabric_core::Policy::from_bytes(&bytes, &model, None)
@@ -143,7 +143,7 @@ fn policy_steps_do_not_allocate() {
 fn training_evaluations_do_not_allocate() {
     let model = common::kuka_allegro();
     let mut rng = common::Rng(6);
-    for kind in ["ngf", "rmp", "nn"] {
+    for kind in ["ngf", "rmp", "nn", "ngf_energy"] {
         let bytes = common::random_policy(&model, kind, &[32, 16], 4, 1.0);
         let policy = fabric_core::Policy::from_bytes(&bytes, &model, None).unwrap();
         let demos: Vec<Vec<f64>> = [9usize, 5, 7]

@@ -8,7 +8,7 @@ use fabric_core::{rollout, Policy, PolicyError};
 fn all_kinds_evaluate_finite_and_deterministic() {
     let model = common::kuka_allegro();
     let mut rng = common::Rng(5);
-    for kind in ["ngf", "rmp", "nn"] {
+    for kind in ["ngf", "rmp", "nn", "ngf_energy"] {
         let bytes = common::random_policy(&model, kind, &[128, 64], 11, 1.0);
         let policy = Policy::from_bytes(&bytes, &model, None).unwrap();
         let (q, qd, p) = (
@@ -92,7 +92,7 @@ fn the_feature_cache_gives_the_bits_of_a_fresh_workspace() {
     use fabric_core::Precision;
     let model = common::kuka_allegro();
     let mut rng = common::Rng(21);
-    for kind in ["ngf", "rmp", "nn"] {
+    for kind in ["ngf", "rmp", "nn", "ngf_energy"] {
         for precision in [Precision::F64, Precision::F32] {
             let bytes = common::random_policy(&model, kind, &[64, 32], 12, 1.0);
             let policy = Policy::from_bytes(&bytes, &model, None)
@@ -139,7 +139,7 @@ fn float32_networks_track_float64() {
     use fabric_core::Precision;
     let model = common::kuka_allegro();
     let mut rng = common::Rng(22);
-    for kind in ["ngf", "rmp", "nn"] {
+    for kind in ["ngf", "rmp", "nn", "ngf_energy"] {
         let bytes = common::random_policy(&model, kind, &[128, 64], 14, 1.0);
         let f64p = Policy::from_bytes(&bytes, &model, None).unwrap();
         let f32p = f64p.clone().with_precision(Precision::F32);
@@ -189,6 +189,7 @@ fn batches_equal_single_calls() {
     let mut rng = common::Rng(31);
     for (kind, precision) in [
         ("ngf", Precision::F64),
+        ("ngf_energy", Precision::F64),
         ("ngf", Precision::F32),
         ("rmp", Precision::F64),
         ("nn", Precision::F64),

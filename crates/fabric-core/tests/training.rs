@@ -171,7 +171,7 @@ fn check_gradient(kind: &str, b: &mut TrainingBatch) {
 
 #[test]
 fn batch_gradient_matches_finite_differences() {
-    for kind in ["nn", "rmp", "ngf"] {
+    for kind in ["nn", "rmp", "ngf", "ngf_energy"] {
         check_gradient(kind, &mut batch(kind, 1));
     }
 }
@@ -183,7 +183,7 @@ fn batch_gradient_matches_finite_differences_without_hand_joints() {
     let (qs, ps) = demos(model.dof(), &[7, 4, 6], 3);
     let qr: Vec<&[f64]> = qs.iter().map(|v| v.as_slice()).collect();
     let pr: Vec<&[f64]> = ps.iter().map(|v| v.as_slice()).collect();
-    for kind in ["rmp", "ngf"] {
+    for kind in ["rmp", "ngf", "ngf_energy"] {
         let bytes = common::random_policy_on(&model, kind, &[16, 8], 22, 1.0, &[], 0, "palm");
         let policy = Policy::from_bytes(&bytes, &model, None).unwrap();
         let mut b = TrainingBatch::new(
@@ -202,7 +202,7 @@ fn batch_gradient_matches_finite_differences_without_hand_joints() {
 
 #[test]
 fn gradient_is_bitwise_equal_for_one_and_two_threads() {
-    for kind in ["ngf", "rmp", "nn"] {
+    for kind in ["ngf", "rmp", "nn", "ngf_energy"] {
         let mut b1 = batch(kind, 1);
         let mut b2 = batch(kind, 2);
         let len = b1.parameter_count();

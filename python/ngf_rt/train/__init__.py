@@ -32,6 +32,7 @@ if TYPE_CHECKING:
     from ngf_rt.train.pca import fit_hand_pca
     from ngf_rt.train.policies import (
         HandPCA,
+        NGFEnergyPolicy,
         NGFPolicy,
         NNPolicy,
         Policy,
@@ -54,6 +55,7 @@ _WHERE = {
     "fit_hand_pca": "pca",
     "HandPCA": "policies",
     "NGFPolicy": "policies",
+    "NGFEnergyPolicy": "policies",
     "NNPolicy": "policies",
     "Policy": "policies",
     "RMPPolicy": "policies",
@@ -75,6 +77,7 @@ __all__ = [
     "LSTMPolicy",
     "MLP",
     "NDPPolicy",
+    "NGFEnergyPolicy",
     "NGFPolicy",
     "NNPolicy",
     "Policy",

@@ -17,6 +17,7 @@ from ngf_rt.train.data import statistics
 from ngf_rt.train.nets import MLP
 from ngf_rt.train.pca import fit_hand_pca
 from ngf_rt.train.policies import (
+    NGFEnergyPolicy,
     NGFPolicy,
     NNPolicy,
     Policy,
@@ -191,6 +192,7 @@ POLICY_BUILDERS: dict[
     str, Callable[[TrainConfig, ngf_rt.Robot, Sequence[Any], float, int], nn.Module]
 ] = {
     "ngf": _build_task_space(NGFPolicy),
+    "ngf_energy": _build_task_space(NGFEnergyPolicy),
     "rmp": _build_task_space(RMPPolicy),
     "nn": _build_nn,
     "lstm": _build_lstm,

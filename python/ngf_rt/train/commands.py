@@ -38,9 +38,10 @@ __all__ = [
 ]
 
 POLICY_KINDS = KINDS
-#: `ngf study`'s default: every kind but eef_gf, which is asked for by name (`--policies ...
-#: eef_gf`): a study resumed with its old command line gets no new, long runs.
-STUDY_DEFAULT_KINDS = tuple(k for k in KINDS if k != "eef_gf")
+#: `ngf study`'s default: the paper's kinds but eef_gf, which is asked for by name
+#: (`--policies ... eef_gf`): a study resumed with its old command line gets no new, long runs;
+#: and ngf_energy (not the paper's) is asked for by name too.
+STUDY_DEFAULT_KINDS = tuple(k for k in KINDS if k not in ("eef_gf", "ngf_energy"))
 
 
 def _load(data: Path, task: str | None, robot_profile: str | None) -> tuple[Any, Any, Any]:
@@ -436,7 +437,7 @@ def eval_command(
     multiple=True,
     default=STUDY_DEFAULT_KINDS,
     show_default=True,
-    help="Policy kinds (several values after one flag); eef_gf only when named.",
+    help="Policy kinds (several values after one flag); eef_gf and ngf_energy only when named.",
 )
 @config_option("epochs", type=int)
 @config_option("lr", type=float)

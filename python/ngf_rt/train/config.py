@@ -27,13 +27,14 @@ __all__ = [
     "network_size",
 ]
 
-#: Every policy kind the trainer builds.
-KINDS = ("ngf", "rmp", "nn", "lstm", "ndp", "eef_gf")
+#: Every policy kind the trainer builds. `ngf_energy`: NGF with the potential's plain gradient
+#: as its forcing (`ngf_rt.train.policies.NGFEnergyPolicy`; outside the paper, see there).
+KINDS = ("ngf", "rmp", "nn", "lstm", "ndp", "eef_gf", "ngf_energy")
 #: How a rollout's qd_0 is chosen (see `ngf_rt.train.data.initial_velocity`).
 INITIAL_VELOCITIES = ("difference", "zero")
 LAMBDA = 0.1
 #: Kinds exported to a policy file (run by the Rust runtime, trained by the rust engine).
-EXPORTABLE = ("ngf", "rmp", "nn", "eef_gf")
+EXPORTABLE = ("ngf", "rmp", "nn", "eef_gf", "ngf_energy")
 #: Kinds with no torch engine: EEF-GF's fabric is Rust's only (no second fabric in torch).
 RUST_ONLY = ("eef_gf",)
 FK_FRAMES = tuple(ngf_rt.KUKA_ALLEGRO_FRAMES)
@@ -48,6 +49,7 @@ _TABLE2: dict[str, dict[str, Any]] = {
     "ndp": {"large": (256, 128), "small": (128, 64)},
     "eef_gf": {"large": (512, 256), "small": (256, 128)},
 }
+_TABLE2["ngf_energy"] = _TABLE2["ngf"]
 
 
 def default_hidden(kind: str, task: str) -> Any:
@@ -77,6 +79,7 @@ _TABLE4: dict[str, dict[str, Any]] = {
     },
     "eef_gf": {"small": (128, 64), "median": (256, 128), "large": (512, 256)},
 }
+_TABLE4["ngf_energy"] = _TABLE4["ngf"]
 
 
 def network_size(kind: str, task: str, size: str = "table2") -> Any:

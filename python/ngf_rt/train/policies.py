@@ -5,6 +5,8 @@ Each policy maps a state and task features to a joint acceleration, batched:
 result, and a 1-D `p` with batched states is shared by the whole batch.
 
 * `NGFPolicy` (`kind = "ngf"`): spec "NGF acceleration", steps 1-6.
+* `NGFEnergyPolicy` (`kind = "ngf_energy"`): the same with the potential's plain gradient as
+  its forcing (stable by construction with the Euclidean energy; outside the paper).
 * `RMPPolicy` (`kind = "rmp"`): `qdd = -(Mt_1 + Mt_2)^{-1} (ft_1 + ft_2)`.
 * `NNPolicy` (`kind = "nn"`): `qdd = accel([q, qd, p])`.
 
@@ -40,6 +42,7 @@ from ngf_rt.train.nets import MLP, metric_from_raw, softplus
 
 __all__ = [
     "NGFPolicy",
+    "NGFEnergyPolicy",
     "Policy",
     "TaskSpacePolicy",
     "NNPolicy",
@@ -329,7 +332,7 @@ class NGFPolicy(TaskSpacePolicy):
         mt1, ft1 = _pullback(j1, m1, pi1 + jd1)
         mt2, ft2 = m2, (m2 @ pi2.unsqueeze(-1)).squeeze(-1)
         # 3. potential: Mt_f = Mt_1
-        _, ft_f = _pullback(j1, m1, g + jd1)
+        ft_f = self._forcing_rhs(j1, m1, g, jd1)
         # 4. combine
         mt = mt1 + mt2 + mt1
         ft = ft1 + ft2
@@ -343,7 +346,7 @@ class NGFPolicy(TaskSpacePolicy):
         # 6. acceleration
         b = softplus(self.damping(torch.cat([q, qd, p], -1)))
         energized = -projected
-        potential = -_solve(chol, ft_f)
+        potential = self._potential(chol, ft_f)
         damping_term = -b * qd
         qdd = energized + potential + damping_term
         return {
@@ -371,6 +374,39 @@ class NGFPolicy(TaskSpacePolicy):
             "damping_term": damping_term,
             "qdd": qdd,
         }
+
+    def _forcing_rhs(self, j1: Tensor, m1: Tensor, g: Tensor, jd1: Tensor) -> Tensor:
+        """`ft_f = J1^T M1 (g + Jd1 qd)` (spec step 3)."""
+        return _pullback(j1, m1, g + jd1)[1]
+
+    def _potential(self, chol: Tensor, ft_f: Tensor) -> Tensor:
+        """The potential's term of qdd, `-Mt^-1 ft_f` (spec step 6)."""
+        return -_solve(chol, ft_f)
+
+
+class NGFEnergyPolicy(NGFPolicy):
+    """NGF whose potential forcing is the plain gradient pulled back (`kind = "ngf_energy"`,
+    an extension of the format by its rule for new kinds; not the paper's form):
+
+        qdd = -P_e Mt^-1 ft - J1^T g - b qd
+
+    with the same networks, metrics (Mt = 2 Mt_1 + Mt_2), geometries and energisation as
+    `ngf`. Then `E = qd.qd / 2 + |h_task(x1, p)|_e` has `dE/dt = -b qd.qd` exactly (the
+    energised geometry does no work, `qd.P_e a = 0`, and `-qd.J1^T g = -g.xd1` cancels the
+    potential's rate), so every rollout's energy can only fall in continuous time. The
+    complete form's `-Mt^-1 J1^T M1 (g + Jd1 qd)` does work of either sign (the metric
+    weighting, and the un-energised curvature `Jd1 qd`): what `bench/tray_energy.py`
+    measured in the tray runs that diverge. `terms()["ft_f"]` is `J1^T g` here.
+    """
+
+    kind = "ngf_energy"
+    network_names = tuple(network_inputs(kind))
+
+    def _forcing_rhs(self, j1: Tensor, m1: Tensor, g: Tensor, jd1: Tensor) -> Tensor:
+        return (j1.transpose(-1, -2) @ g.unsqueeze(-1)).squeeze(-1)
+
+    def _potential(self, chol: Tensor, ft_f: Tensor) -> Tensor:
+        return -ft_f
 
 
 class RMPPolicy(TaskSpacePolicy):
@@ -435,7 +471,12 @@ class NNPolicy(Policy):
         return {"qdd": self.accel(torch.cat([q, qd, p], -1))}
 
 
-POLICY_KINDS: dict[str, type[Policy]] = {"ngf": NGFPolicy, "rmp": RMPPolicy, "nn": NNPolicy}
+POLICY_KINDS: dict[str, type[Policy]] = {
+    "ngf": NGFPolicy,
+    "rmp": RMPPolicy,
+    "nn": NNPolicy,
+    "ngf_energy": NGFEnergyPolicy,
+}
 
 
 def rollout(

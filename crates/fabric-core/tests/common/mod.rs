@@ -102,7 +102,7 @@ pub fn random_policy_on(
     let d1 = 3 + k;
     let tril = |d: usize| d * (d + 1) / 2;
     let nets: Vec<(&str, usize, usize)> = match kind {
-        "ngf" => vec![
+        "ngf" | "ngf_energy" => vec![
             ("h_task", d1 + np, d1),
             ("h_config", n + np, n),
             ("metric_task", 2 * d1 + np, tril(d1)),
