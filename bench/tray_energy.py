@@ -16,7 +16,13 @@ then epoch by epoch rolls every training demonstration out and prints, for demon
 for any that diverges, each term integrated over the rollout and over its last 20 steps, and
 the largest `|P_curv| / b |qd|^2`.
 
+With `--policy ngf_energy` (the kind whose forcing is `-J1^T g`, for which
+`E = |qd|^2 / 2 + |h_task|_e` obeys `dE/dt = -b |qd|^2` exactly in continuous time) it prints
+instead, per rollout, the total energy's change along the Euler steps, the damper's share of
+it (`sum -b |qd|^2 dt`), and the rest: what explicit Euler itself adds.
+
     python bench/tray_energy.py [--data data/tray.h5] [--start 722] [--last 730]
+    python bench/tray_energy.py --policy ngf_energy --start 360 --last 385
 """
 
 from __future__ import annotations
@@ -70,6 +76,39 @@ def budget(
     return rows, False
 
 
+def energy_budget(
+    tr: Trainer, q: torch.Tensor, qd: torch.Tensor, p: torch.Tensor, steps: int, dt: float
+) -> tuple[dict[str, float], int, bool]:
+    """ngf_energy: along one torch rollout, E = |qd|^2 / 2 + |h_task|_e at every state; the
+    change of E over the rollout, the damper's `sum -b |qd|^2 dt`, and the rest (Euler's)."""
+    policy = cast(NGFPolicy, tr.policy)
+    energy: list[float] = []
+    damp = euler = 0.0
+    with torch.no_grad():
+        for k in range(steps + 1):
+            try:
+                t = policy.terms(q, qd, p)
+            except torch.linalg.LinAlgError:
+                break
+            if not all(bool(torch.isfinite(v).all()) for v in t.values()):
+                break
+            energy.append(float(qd @ qd) / 2 + float(torch.sqrt(t["h1"] @ t["h1"] + 1e-12)))
+            if k == steps:
+                break
+            damp -= float(t["b"]) * float(qd @ qd) * dt
+            euler += float(t["qdd"] @ t["qdd"]) * dt * dt / 2
+            q, qd = q + qd * dt, qd + t["qdd"] * dt
+            if not bool(torch.isfinite(qd).all()):
+                break
+    diverged = len(energy) < steps + 1
+    change = energy[-1] - energy[0] if energy else 0.0
+    return (
+        {"dE": change, "damper": damp, "rest (Euler)": change - damp, "|qdd|^2 dt^2/2": euler},
+        len(energy),
+        diverged,
+    )
+
+
 def report(epoch: int, demo: int, rows: list[dict[str, float]], diverged: bool, dt: float) -> None:
     """One line: each term integrated over the rollout and over its last 20 steps."""
     fmt = lambda d: " ".join(f"{k} {v:+.3g}" for k, v in d.items())  # noqa: E731
@@ -90,8 +129,9 @@ def main() -> None:
     ap.add_argument("--data", type=Path, default=Path("data/tray.h5"))
     ap.add_argument("--start", type=int, default=722)
     ap.add_argument("--last", type=int, default=730)
+    ap.add_argument("--policy", choices=["ngf", "ngf_energy"], default="ngf")
     args = ap.parse_args()
-    robot, ds, tr = tray_trainer(args.data)
+    robot, ds, tr = tray_trainer(args.data, args.policy)
     tr.run(args.start)
     dt = float(ds.dt)
     p_all = [torch.tensor(d.features, dtype=torch.float64) for d in tr.demos]
@@ -99,6 +139,13 @@ def main() -> None:
         for i, demo in enumerate(tr.demos):
             q0 = torch.tensor(demo.q[0], dtype=torch.float64)
             qd0 = torch.tensor((demo.q[1] - demo.q[0]) / dt, dtype=torch.float64)
+            if args.policy == "ngf_energy":
+                terms, done, diverged = energy_budget(tr, q0, qd0, p_all[i], len(demo.q) - 1, dt)
+                if diverged or i == DEMO:
+                    where = f"diverges after step {done}" if diverged else f"{done} steps"
+                    line = " ".join(f"{k} {v:+.3g}" for k, v in terms.items())
+                    print(f"epoch {epoch}, demo {i}: {where}; {line}", flush=True)
+                continue
             steps, diverged = budget(tr, q0, qd0, p_all[i], len(demo.q) - 1, dt)
             if diverged or i == DEMO:
                 report(epoch, i, steps, diverged, dt)
