@@ -21,6 +21,7 @@ from safetensors.numpy import save_file  # noqa: E402
 import ngf_rt
 from ngf_rt.train import (  # noqa: E402
     MLP,
+    NGFEnergyPolicy,
     NGFPolicy,
     NNPolicy,
     RMPPolicy,
@@ -81,7 +82,7 @@ def make_policy(robot, kind, seed=0, gain=2.0):
     else:
         rng = np.random.default_rng(seed)
         basis, _ = np.linalg.qr(rng.normal(size=(len(HAND_JOINTS), 5)))
-        cls = NGFPolicy if kind == "ngf" else RMPPolicy
+        cls = {"ngf": NGFPolicy, "rmp": RMPPolicy, "ngf_energy": NGFEnergyPolicy}[kind]
         pol = cls(
             robot,
             n_features=N_FEATURES,
@@ -648,7 +649,7 @@ def test_one_network_table(robot):
         network_inputs("lqr")
 
 
-@pytest.mark.parametrize("kind", ["ngf", "rmp", "nn"])
+@pytest.mark.parametrize("kind", ["ngf", "rmp", "nn", "ngf_energy"])
 def test_save_load_round_trip(robot, tmp_path, kind):
     pol = make_policy(robot, kind)
     path = tmp_path / f"{kind}.safetensors"
@@ -771,7 +772,7 @@ def test_save_refuses_bad_arguments(robot, tmp_path):
         save_policy(pol, tmp_path / "x.safetensors", dt=0.0, feature_names=["a"] * N_FEATURES)
 
 
-@pytest.mark.parametrize("kind", ["ngf", "rmp", "nn"])
+@pytest.mark.parametrize("kind", ["ngf", "rmp", "nn", "ngf_energy"])
 def test_file_runs_the_same_in_rust(robot, tmp_path, kind):
     """A file written here gives the torch accelerations and rollouts in the Rust runtime."""
     pol = make_policy(robot, kind, gain=1.0)
