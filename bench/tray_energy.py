@@ -19,7 +19,9 @@ the largest `|P_curv| / b |qd|^2`.
 With `--policy ngf_energy` (the kind whose forcing is `-J1^T g`, for which
 `E = |qd|^2 / 2 + |h_task|_e` obeys `dE/dt = -b |qd|^2` exactly in continuous time) it prints
 instead, per rollout, the total energy's change along the Euler steps, the damper's share of
-it (`sum -b |qd|^2 dt`), and the rest: what explicit Euler itself adds.
+it (`sum -b |qd|^2 dt`), and the rest: what explicit Euler itself adds; and the same for a
+semi-implicit (symplectic) Euler rollout of the same policy (not the spec's Algorithm 2: a
+comparison of integrators, the policy trained with Algorithm 2).
 
     python bench/tray_energy.py [--data data/tray.h5] [--start 722] [--last 730]
     python bench/tray_energy.py --policy ngf_energy --start 360 --last 385
@@ -77,10 +79,18 @@ def budget(
 
 
 def energy_budget(
-    tr: Trainer, q: torch.Tensor, qd: torch.Tensor, p: torch.Tensor, steps: int, dt: float
+    tr: Trainer,
+    q: torch.Tensor,
+    qd: torch.Tensor,
+    p: torch.Tensor,
+    steps: int,
+    dt: float,
+    symplectic: bool = False,
 ) -> tuple[dict[str, float], int, bool]:
     """ngf_energy: along one torch rollout, E = |qd|^2 / 2 + |h_task|_e at every state; the
-    change of E over the rollout, the damper's `sum -b |qd|^2 dt`, and the rest (Euler's)."""
+    change of E over the rollout, the damper's `sum -b |qd|^2 dt`, and the rest (the
+    integrator's). Algorithm 2's explicit Euler, or (`symplectic`) semi-implicit Euler, whose
+    new position takes the new velocity: not the spec's, for comparison only."""
     policy = cast(NGFPolicy, tr.policy)
     energy: list[float] = []
     damp = euler = 0.0
@@ -97,7 +107,11 @@ def energy_budget(
                 break
             damp -= float(t["b"]) * float(qd @ qd) * dt
             euler += float(t["qdd"] @ t["qdd"]) * dt * dt / 2
-            q, qd = q + qd * dt, qd + t["qdd"] * dt
+            if symplectic:
+                qd = qd + t["qdd"] * dt
+                q = q + qd * dt
+            else:
+                q, qd = q + qd * dt, qd + t["qdd"] * dt
             if not bool(torch.isfinite(qd).all()):
                 break
     diverged = len(energy) < steps + 1
@@ -140,11 +154,15 @@ def main() -> None:
             q0 = torch.tensor(demo.q[0], dtype=torch.float64)
             qd0 = torch.tensor((demo.q[1] - demo.q[0]) / dt, dtype=torch.float64)
             if args.policy == "ngf_energy":
-                terms, done, diverged = energy_budget(tr, q0, qd0, p_all[i], len(demo.q) - 1, dt)
-                if diverged or i == DEMO:
-                    where = f"diverges after step {done}" if diverged else f"{done} steps"
-                    line = " ".join(f"{k} {v:+.3g}" for k, v in terms.items())
-                    print(f"epoch {epoch}, demo {i}: {where}; {line}", flush=True)
+                for symplectic in (False, True):
+                    terms, done, diverged = energy_budget(
+                        tr, q0, qd0, p_all[i], len(demo.q) - 1, dt, symplectic
+                    )
+                    if diverged or i == DEMO:
+                        where = f"diverges after step {done}" if diverged else f"{done} steps"
+                        line = " ".join(f"{k} {v:+.3g}" for k, v in terms.items())
+                        how = "symplectic Euler" if symplectic else "Algorithm 2"
+                        print(f"epoch {epoch}, demo {i}, {how}: {where}; {line}", flush=True)
                 continue
             steps, diverged = budget(tr, q0, qd0, p_all[i], len(demo.q) - 1, dt)
             if diverged or i == DEMO:
