@@ -102,7 +102,7 @@ def loss_and_gradient(
     """Loss (eqs. 4 and 9) of the policy file on the demonstrations, and its gradient.
 
     Args:
-        policy_path: an ngf / rmp / nn policy file.
+        policy_path: an ngf / rmp / nn / ngf_energy policy file.
         demos_q: per demonstration, its positions, a (T_i + 1, n) array (T_i >= 1).
         features: (N, n_p), one row of task features per demonstration.
         lam: weight of the joint-space term (Appendix D: 0.1).

@@ -33,7 +33,7 @@ fn same_rows(rows: usize, rows_qd: usize, rows_p: usize) -> PyResult<()> {
 
 /// A trained policy loaded from its file, evaluated without torch.
 ///
-/// `acceleration` is Algorithm 1 (for `ngf`; the baselines `rmp` and `nn` share the format),
+/// `acceleration` is Algorithm 1 (for `ngf`; `ngf_energy` and the baselines `rmp` and `nn` share the format),
 /// `rollout` is Algorithm 2. Deterministic: the same inputs give the same bits. The GIL is
 /// released while computing.
 #[pyclass(module = "ngf_rt", frozen)]
@@ -121,7 +121,7 @@ impl Policy {
         .into_any())
     }
 
-    /// "ngf", "rmp" or "nn".
+    /// "ngf", "rmp", "nn" or "ngf_energy".
     #[getter]
     fn kind(&self) -> &'static str {
         self.policy.kind().as_str()

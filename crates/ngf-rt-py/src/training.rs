@@ -247,7 +247,7 @@ enum Loaded {
     Eef(EefGf),
 }
 
-/// The engine of the file's kind: ngf / rmp / nn ([`fc::TrainingBatch`]) or eef_gf
+/// The engine of the file's kind: ngf / rmp / nn / ngf_energy ([`fc::TrainingBatch`]) or eef_gf
 /// ([`EefGfBatch`]); the same interface.
 #[allow(clippy::large_enum_variant)] // made once per batch
 enum Engine {
