@@ -100,6 +100,31 @@ def test_engine_equals_torch_autograd(kind, initial, robot, demo_set, tmp_path):
         assert terms["b"].item() > 0.1
 
 
+@pytest.mark.parametrize("kind", ["ngf_energy", "nn"])
+def test_engine_equals_torch_autograd_semi_implicit_euler(kind, robot, demo_set, tmp_path):
+    """`integrator="semi_implicit_euler"` (written to the file, read by the engine): the
+    engine's loss and gradient are autograd's through the torch rollout of that integrator,
+    and differ from the explicit Euler ones."""
+    tr = reference_trainer(kind, robot, demo_set, integrator="semi_implicit_euler")
+    assert tr.policy.integrator == "semi_implicit_euler"
+    path = tmp_path / "p.safetensors"
+    assert_engine_equals_autograd(tr, path, "difference")
+    assert ngf_rt.Policy.load(path, robot).metadata["integrator"] == "semi_implicit_euler"
+    qs, ps = demo_arrays(tr)
+    semi = ngf_rt.loss_and_gradient(path, qs, ps)[0]
+    tr.policy.integrator = "explicit_euler"
+    explicit = ngf_rt.loss_and_gradient(policy_file(tr, tmp_path / "e.safetensors"), qs, ps)[0]
+    assert "integrator" not in ngf_rt.Policy.load(tmp_path / "e.safetensors", robot).metadata
+    assert abs(semi - explicit) > 1e-9 * explicit
+
+
+def test_integrator_is_checked():
+    with pytest.raises(ValueError, match="integrator must be"):
+        TrainConfig(policy="ngf", integrator="rk4")
+    with pytest.raises(ValueError, match="lstm rolls out its own way"):
+        TrainConfig(policy="lstm", integrator="semi_implicit_euler")
+
+
 @pytest.mark.parametrize("kind", ["ngf", "rmp"])
 def test_engine_equals_torch_autograd_without_hand_joints(kind, robot, demo_set, tmp_path):
     """No hand joints (k = 0: the task space is the palm alone, an empty hand PCA)."""

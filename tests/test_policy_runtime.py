@@ -14,6 +14,7 @@ import torch
 
 import ngf_rt
 from ngf_rt.train import NGFEnergyPolicy, NGFPolicy, NNPolicy, RMPPolicy, save_policy
+from ngf_rt.train.policies import rollout
 from policy_files import mutate, read, write
 
 N_FEATURES = 14
@@ -136,6 +137,28 @@ def test_ngf_energy_is_stable_by_construction_and_ngf_is_not(robot: ngf_rt.Robot
         worst[kind] = max(rel_err)
     assert worst["ngf_energy"] < 1e-12, worst
     assert worst["ngf"] > 1e-3, worst  # not a property of the complete form
+
+
+def test_semi_implicit_euler_rollout_matches_torch(robot: ngf_rt.Robot, tmp_path: Path) -> None:
+    """A file exported with `integrator = "semi_implicit_euler"`: the Rust runtime's rollout
+    (and batched rollout) is the torch reference's semi-implicit Euler rollout, and not the
+    explicit one."""
+    pol = build(robot, "ngf_energy", seed=3)
+    pol.integrator = "semi_implicit_euler"
+    path = export(pol, tmp_path / "semi.safetensors")
+    rust = ngf_rt.Policy.load(path, robot)
+    assert rust.metadata["integrator"] == "semi_implicit_euler"
+    q, qd, p = states(robot, 2, seed=4)
+    steps, dt = 300, 0.01
+    rq, rqd = rust.rollout(q[0], qd[0], p[0], steps=steps, dt=dt)
+    with torch.no_grad():
+        tq, tqd = pol.rollout(*(torch.from_numpy(a[0]) for a in (q, qd, p)), steps, dt)
+        eq, _ = rollout(pol, *(torch.from_numpy(a[0]) for a in (q, qd, p)), steps, dt)
+    assert np.abs(rq - rq[0]).max() > 1e-2  # it moved
+    assert rel(rq, tq.numpy()) <= 1e-8 and rel(rqd, tqd.numpy()) <= 1e-8
+    assert rel(rq, eq.numpy()) > 1e-6  # explicit Euler is another rollout
+    bq, _ = rust.rollout_batch(q, qd, p, steps=steps, dt=dt)
+    assert np.array_equal(bq[0], rq)
 
 
 def test_ngf_rollout_1000_steps_matches_torch(robot: ngf_rt.Robot, files: dict[str, Path]) -> None:

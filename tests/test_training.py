@@ -576,6 +576,34 @@ def test_study_processes_can_share_a_folder(tmp_path, monkeypatch):
     assert sorted((r.seed, r.test_delta) for r in rows) == [(0, 0.9), (1, 0.2)]  # first row wins
 
 
+def test_a_study_folder_holds_one_integrator(tmp_path):
+    """Rows do not name the integrator, so a folder holds one: a semi-implicit study records
+    it and its runs get it; a study with another integrator is refused there, and a folder of
+    the spec's rows refuses a semi-implicit one."""
+    from ngf_rt.train import study
+
+    seen = []
+
+    def fake(spec):
+        seen.append(spec.integrator)
+        return study.StudyRow(spec.policy, 10, spec.seed, 5, 1e-3, 0.1, 0.1, 0.1, 1.0, "x", "t")
+
+    args = dict(data="u.h5", task="pick", policies=["ngf"], sizes=[10], epochs=5, lr=1e-3)
+    semi = tmp_path / "semi"
+    study.run_study(**args, seeds=1, out=semi, runner=fake, integrator="semi_implicit_euler")
+    assert seen == ["semi_implicit_euler"]
+    assert (semi / "integrator.txt").read_text().strip() == "semi_implicit_euler"
+    with pytest.raises(ValueError, match="holds a study with integrator 'semi_implicit_euler'"):
+        study.run_study(**args, seeds=2, out=semi, runner=fake)
+    study.run_study(**args, seeds=2, out=semi, runner=fake, integrator="semi_implicit_euler")
+    assert seen == ["semi_implicit_euler"] * 2  # resumed: seed 1 only
+    spec = tmp_path / "spec"
+    study.run_study(**args, seeds=1, out=spec, runner=fake)
+    assert not (spec / "integrator.txt").exists()
+    with pytest.raises(ValueError, match="holds a study with integrator 'explicit_euler'"):
+        study.run_study(**args, seeds=1, out=spec, runner=fake, integrator="semi_implicit_euler")
+
+
 def test_reference_deltas(robot):
     from ngf_rt.train.metrics import delta_from_rollouts, reference_deltas
 
@@ -626,6 +654,13 @@ def test_cli_options_are_the_config_fields() -> None:
         "lr",
         "dtype",
         "initial_velocity",
+        "integrator",
         "engine",
     }
-    assert {n for c, n in checked if c == "study"} >= {"epochs", "lr", "dtype", "engine"}
+    assert {n for c, n in checked if c == "study"} >= {
+        "epochs",
+        "lr",
+        "dtype",
+        "engine",
+        "integrator",
+    }

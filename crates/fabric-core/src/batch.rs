@@ -24,7 +24,7 @@ pub use crate::lanes::ROWS;
 use crate::mlp::MlpRecord;
 use crate::policy::{finite, Policy, PolicyData, Precision};
 use crate::policy_file::{Input, Network, PolicyKind};
-use crate::rollout::{euler, rollout};
+use crate::rollout::{advance, rollout};
 
 /// How long the calling thread spins for the other workers after its own rows.
 const SPIN: Duration = Duration::from_micros(200);
@@ -359,7 +359,8 @@ impl Policy {
             for r in 0..ROWS {
                 let (done_q, next_q) = tq[r].split_at_mut((s + 1) * n);
                 let (done_qd, next_qd) = tqd[r].split_at_mut((s + 1) * n);
-                euler(
+                advance(
+                    self.file.integrator,
                     &done_q[s * n..],
                     &done_qd[s * n..],
                     &wk.rows[r].qdd,

@@ -32,6 +32,7 @@ use crate::fabric::{Fabric, FabricData};
 use crate::model::Model;
 use crate::policy::{Policy, PolicyData};
 use crate::rnea::gravity_torques;
+use crate::rollout::{advance, Integrator};
 
 /// How the desired state advances.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -333,6 +334,8 @@ pub struct Controller {
     model: Model,
     /// The policy's dt (s); 0 without a policy.
     policy_dt: f64,
+    /// The policy file's Algorithm 2 update (explicit Euler for the other kinds).
+    integrator: Integrator,
     /// The last accepted policy acceleration.
     qdd: Vec<f64>,
     kin: Data,
@@ -469,6 +472,9 @@ impl Controller {
             kin: Data::new(&model),
             p: vec![0.0; policy.as_ref().map_or(0, Policy::n_features)],
             policy_dt: policy.as_ref().map_or(0.0, |p| p.file.dt),
+            integrator: policy
+                .as_ref()
+                .map_or(Integrator::ExplicitEuler, |p| p.file.integrator),
             qdd: z(),
             model,
             q_d: z(),
@@ -601,11 +607,10 @@ impl Controller {
         match self.policy_accel(EvalPoint::SegmentStart, replan) {
             Ok(()) => {
                 let dt = self.policy_dt;
-                for i in 0..self.q_d.len() {
-                    self.seg_q[1][i] = self.seg_q[0][i] + self.seg_qd[0][i] * dt;
-                    self.seg_qd[1][i] = self.seg_qd[0][i] + self.qdd[i] * dt;
-                    self.seg_qdd[i] = self.qdd[i];
-                }
+                let [q0, q1] = &mut self.seg_q;
+                let [qd0, qd1] = &mut self.seg_qd;
+                advance(self.integrator, q0, qd0, &self.qdd, dt, q1, qd1);
+                self.seg_qdd.copy_from_slice(&self.qdd);
             }
             Err(f) => self.fault |= f,
         }
@@ -617,9 +622,16 @@ impl Controller {
             Integration::ControlPeriod => match self.policy_accel(EvalPoint::Desired, false) {
                 Ok(()) => {
                     let t = self.cfg.period;
+                    // Algorithm 2's update at the control period, in place
+                    let semi = self.integrator == Integrator::SemiImplicitEuler;
                     for i in 0..n {
-                        self.q_d[i] += self.qd_d[i] * t;
-                        self.qd_d[i] += self.qdd[i] * t;
+                        if semi {
+                            self.qd_d[i] += self.qdd[i] * t;
+                            self.q_d[i] += self.qd_d[i] * t;
+                        } else {
+                            self.q_d[i] += self.qd_d[i] * t;
+                            self.qd_d[i] += self.qdd[i] * t;
+                        }
                         self.cmd.qdd[i] = self.qdd[i];
                     }
                 }

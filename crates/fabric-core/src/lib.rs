@@ -56,5 +56,5 @@ pub use plant::{Plant, SimulatedPlant};
 pub use policy::{Part, Policy, PolicyData, Precision};
 pub use policy_file::{Input, Network, PolicyFile, PolicyKind};
 pub use rnea::{gravity_torques, rnea};
-pub use rollout::rollout;
+pub use rollout::{rollout, Integrator};
 pub use training::{InitialVelocity, LossValue, TrainError, TrainingBatch};

@@ -238,6 +238,34 @@ pub struct Metadata {
     /// SHA-256 of the URDF trained with.
     #[serde(default)]
     pub urdf_sha256: Option<String>,
+    /// Algorithm 2's update (absent: the spec's explicit Euler; see [`Integrator`]).
+    #[serde(default)]
+    pub integrator: Integrator,
+}
+
+/// How a rollout (Algorithm 2) advances a state with the policy's acceleration: the key
+/// `integrator` of the metadata, ngf_rt's extension. Absent, the spec's explicit Euler.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Integrator {
+    /// The spec's: `q' = q + qd dt`, `qd' = qd + qdd dt` (the new position uses the old
+    /// velocity).
+    #[default]
+    ExplicitEuler,
+    /// Semi-implicit (symplectic) Euler: `qd' = qd + qdd dt`, `q' = q + qd' dt`. It does not
+    /// gain energy from an energy-conserving acceleration the way explicit Euler does
+    /// (`docs/training.md`, tray); not the spec's, so files that use it say so.
+    SemiImplicitEuler,
+}
+
+impl Integrator {
+    /// The metadata value.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Integrator::ExplicitEuler => "explicit_euler",
+            Integrator::SemiImplicitEuler => "semi_implicit_euler",
+        }
+    }
 }
 
 /// One network's entry in [`Metadata::networks`].
@@ -286,6 +314,8 @@ pub struct PolicyFile {
     pub pca_mean: Vec<f64>,
     /// Eigenspace dimension k (0 for nn, and for ngf / rmp with no hand joints).
     pub k: usize,
+    /// Algorithm 2's update.
+    pub integrator: Integrator,
     /// The whole metadata JSON object, as text.
     pub metadata_json: String,
 }
@@ -664,6 +694,7 @@ impl Validated<'_> {
             pca_basis,
             pca_mean,
             k: self.k,
+            integrator: meta.integrator,
             metadata_json,
         }
     }

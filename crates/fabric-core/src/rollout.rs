@@ -1,7 +1,9 @@
-//! Algorithm 2: motion generation by explicit Euler (spec "Motion generation").
+//! Algorithm 2: motion generation by explicit Euler (spec "Motion generation"), or by the
+//! semi-implicit Euler step a file may ask for ([`Integrator`]).
 
 use crate::error::EvalError;
 use crate::policy::{Policy, PolicyData};
+pub use crate::policy_file::Integrator;
 
 /// A `steps`-step rollout from `(q0, qd0)`: rows of `q_out` / `qd_out` (row-major,
 /// `(steps + 1) x n`) are the states, the first the initial one. Allocation-free.
@@ -29,15 +31,26 @@ pub fn rollout(
         let (done_qd, next_qd) = qd_out.split_at_mut((s + 1) * n);
         let (q, qd) = (&done_q[s * n..], &done_qd[s * n..]);
         policy.acceleration(data, q, qd, p)?;
-        euler(q, qd, &data.qdd, dt, &mut next_q[..n], &mut next_qd[..n]);
+        let integrator = policy.file.integrator;
+        advance(
+            integrator,
+            q,
+            qd,
+            &data.qdd,
+            dt,
+            &mut next_q[..n],
+            &mut next_qd[..n],
+        );
     }
     Ok(())
 }
 
-/// Algorithm 2's update from `(q, qd)` with acceleration `qdd`: `q' = q + qd dt`,
-/// `qd' = qd + qdd dt` (the new position uses the old velocity).
+/// Algorithm 2's update from `(q, qd)` with acceleration `qdd`: explicit Euler `q' = q + qd
+/// dt`, `qd' = qd + qdd dt` (the new position uses the old velocity), or semi-implicit Euler
+/// `qd' = qd + qdd dt`, `q' = q + qd' dt`.
 #[inline]
-pub(crate) fn euler(
+pub(crate) fn advance(
+    integrator: Integrator,
     q: &[f64],
     qd: &[f64],
     qdd: &[f64],
@@ -45,8 +58,18 @@ pub(crate) fn euler(
     next_q: &mut [f64],
     next_qd: &mut [f64],
 ) {
-    for i in 0..next_q.len() {
-        next_q[i] = q[i] + qd[i] * dt;
-        next_qd[i] = qd[i] + qdd[i] * dt;
+    match integrator {
+        Integrator::ExplicitEuler => {
+            for i in 0..next_q.len() {
+                next_q[i] = q[i] + qd[i] * dt;
+                next_qd[i] = qd[i] + qdd[i] * dt;
+            }
+        }
+        Integrator::SemiImplicitEuler => {
+            for i in 0..next_q.len() {
+                next_qd[i] = qd[i] + qdd[i] * dt;
+                next_q[i] = q[i] + next_qd[i] * dt;
+            }
+        }
     }
 }

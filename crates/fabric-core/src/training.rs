@@ -32,6 +32,7 @@ use crate::mlp_grad::gradient_to_torch_layout;
 use crate::model::FrameId;
 use crate::policy::{Policy, PolicyTape, PolicyWork};
 use crate::policy_grad::{ParameterLayout, PolicyGradScratch};
+use crate::rollout::Integrator;
 
 /// How a rollout's initial velocity is chosen (the trainer's `initial_velocity`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -237,9 +238,9 @@ impl TrainingBatch {
             .map(|_| {
                 Ok(Mutex::new(Worker {
                     work: policy.work(),
-                    tapes: (0..t_max.saturating_sub(1))
-                        .map(|_| policy.tape())
-                        .collect(),
+                    // one per evaluated step: T - 1 for explicit Euler (qd_T is never used),
+                    // T for semi-implicit Euler (q_T needs qd_T)
+                    tapes: (0..t_max).map(|_| policy.tape()).collect(),
                     qdd: vec![0.0; n],
                     q: vec![0.0; (t_max + 1) * n],
                     qd: vec![0.0; (t_max + 1) * n],
@@ -431,13 +432,18 @@ impl TrainingBatch {
         r.error = None;
         w.q[..n].copy_from_slice(&d.q[..n]);
         w.qd[..n].copy_from_slice(&d.qd0);
-        // Forward: q_{t+1} = q_t + qd_t dt; qd_{t+1} = qd_t + qdd_t dt, needed up to t + 1 = T - 1.
+        // Forward, explicit Euler (the spec's): q_{t+1} = q_t + qd_t dt; qd_{t+1} = qd_t + qdd_t dt,
+        // needed up to t + 1 = T - 1. Semi-implicit Euler: qd_{t+1} = qd_t + qdd_t dt, then
+        // q_{t+1} = q_t + qd_{t+1} dt, for every t < T.
+        let semi = policy.file.integrator == Integrator::SemiImplicitEuler;
         for t in 0..steps {
-            let (done, next) = w.q.split_at_mut((t + 1) * n);
-            for j in 0..n {
-                next[j] = done[t * n + j] + w.qd[t * n + j] * dt;
+            if !semi {
+                let (done, next) = w.q.split_at_mut((t + 1) * n);
+                for j in 0..n {
+                    next[j] = done[t * n + j] + w.qd[t * n + j] * dt;
+                }
             }
-            if t + 1 < steps {
+            if semi || t + 1 < steps {
                 let tape = &mut w.tapes[t];
                 let (q, qd) = (&w.q[t * n..(t + 1) * n], &w.qd[t * n..(t + 1) * n]);
                 if let Err(e) = policy.evaluate(&mut w.work, tape, &mut w.qdd, q, qd, &d.p) {
@@ -451,6 +457,12 @@ impl TrainingBatch {
                 let (done, next) = w.qd.split_at_mut((t + 1) * n);
                 for j in 0..n {
                     next[j] = done[t * n + j] + w.qdd[j] * dt;
+                }
+            }
+            if semi {
+                let (done, next) = w.q.split_at_mut((t + 1) * n);
+                for j in 0..n {
+                    next[j] = done[t * n + j] + w.qd[(t + 1) * n + j] * dt;
                 }
             }
         }
@@ -479,8 +491,16 @@ impl TrainingBatch {
                     w.lam_q[j] += jt / s;
                 }
             }
-            // q_t = q_{t-1} + qd_{t-1} dt, qd_t = qd_{t-1} + f_{t-1} dt (f evaluated iff t < T)
-            if t < steps {
+            // semi-implicit: q_t = q_{t-1} + qd_t dt, so qd_t's adjoint takes dt lam_q first, and
+            // qd_t = qd_{t-1} + f_{t-1} dt then goes back as below (lam_qd untouched by dt lam_q)
+            if semi {
+                for j in 0..n {
+                    w.lam_qd[j] += dt * w.lam_q[j];
+                }
+            }
+            // explicit: q_t = q_{t-1} + qd_{t-1} dt, qd_t = qd_{t-1} + f_{t-1} dt (f evaluated
+            // iff t < T)
+            if semi || t < steps {
                 for j in 0..n {
                     w.a_bar[j] = dt * w.lam_qd[j];
                 }
@@ -498,7 +518,7 @@ impl TrainingBatch {
                 );
                 for j in 0..n {
                     let lq = w.lam_q[j];
-                    w.lam_qd[j] += dt * lq + w.qd_bar[j];
+                    w.lam_qd[j] += if semi { 0.0 } else { dt * lq } + w.qd_bar[j];
                     w.lam_q[j] = lq + w.q_bar[j];
                 }
             } else {

@@ -556,3 +556,45 @@ fn the_brake_gain_follows_kd_by_one_rule() {
         .iter()
         .all(|&g| g == 60.0));
 }
+
+/// A policy file whose `integrator` is "semi_implicit_euler" is integrated that way by the
+/// controller. From rest under a constant acceleration `a`: at the control period `t`, one
+/// tick gives `q0 + a t^2` (explicit Euler: `q0`); at the policy's dt, semi-implicit Euler's
+/// segments run `a dt^2 (1 + s)` ahead of explicit Euler's a fraction `s` into the second.
+#[test]
+fn the_controller_integrates_as_the_file_says() {
+    let model = common::kuka_allegro();
+    let bias = 0.5;
+    let q0 = home(23);
+    let run = |name: &str, integration: Integration, ticks: usize| -> (f64, f64, f64) {
+        let bytes = common::with_metadata(&constant_policy(bias), "integrator", name.into());
+        let policy = Policy::from_bytes(&bytes, &model, None).unwrap();
+        let dt = policy.file.dt;
+        let mut cfg = ControllerConfig::defaults(&model);
+        cfg.integration = integration;
+        let period = cfg.period;
+        let mut c = Controller::new(policy, cfg).unwrap();
+        c.reset(&q0, &[0.0; 23], &[0.0; 14]).unwrap();
+        let mut q = 0.0;
+        for _ in 0..ticks {
+            let cmd = c.step(&q0, &[0.0; 23], None);
+            assert_eq!(cmd.fault, 0, "{name} {integration:?}");
+            q = cmd.q[0];
+        }
+        (q - q0[0], period, dt)
+    };
+    let (explicit, _, _) = run("explicit_euler", Integration::ControlPeriod, 1);
+    let (semi, t, _) = run("semi_implicit_euler", Integration::ControlPeriod, 1);
+    assert_eq!(explicit, 0.0);
+    assert!((semi - bias * t * t).abs() < 1e-15, "{semi}");
+    let ticks = 17; // the policy's dt is 1/60 s: the second segment, s = 0.02 in
+    let (explicit, t, dt) = run("explicit_euler", Integration::PolicyDt, ticks);
+    let (semi, _, _) = run("semi_implicit_euler", Integration::PolicyDt, ticks);
+    let s = (ticks as f64 * t - dt) / dt;
+    let want = bias * dt * dt * (1.0 + s);
+    assert!(
+        (semi - explicit - want).abs() < 1e-12,
+        "{} vs {want}",
+        semi - explicit
+    );
+}

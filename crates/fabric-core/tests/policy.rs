@@ -36,6 +36,50 @@ fn all_kinds_evaluate_finite_and_deterministic() {
     }
 }
 
+/// A file's `integrator` "semi_implicit_euler": `rollout` and `rollout_batch` step
+/// `qd' = qd + qdd dt`, `q' = q + qd' dt`; an unknown value is refused, naming the field.
+#[test]
+fn rollout_is_semi_implicit_euler_where_the_file_says_so() {
+    let model = common::kuka_allegro();
+    let plain = common::random_policy(&model, "ngf", &[32, 16], 3, 1.0);
+    let bytes = common::with_metadata(&plain, "integrator", "semi_implicit_euler".into());
+    let policy = Policy::from_bytes(&bytes, &model, None).unwrap();
+    let mut rng = common::Rng(8);
+    let q0 = common::inside_limits(&model, rng.vec(23, -0.5, 0.5));
+    let (qd0, p) = (rng.vec(23, -0.5, 0.5), rng.vec(14, -1.0, 1.0));
+    let steps = 12;
+    let (mut qs, mut qds) = (vec![0.0; (steps + 1) * 23], vec![0.0; (steps + 1) * 23]);
+    let mut d = policy.data();
+    rollout(
+        &policy, &mut d, &q0, &qd0, &p, steps, 0.01, &mut qs, &mut qds,
+    )
+    .unwrap();
+    let (mut q, mut qd) = (q0.clone(), qd0.clone());
+    let mut single = policy.data();
+    for s in 1..=steps {
+        policy.acceleration(&mut single, &q, &qd, &p).unwrap();
+        for i in 0..23 {
+            qd[i] += single.qdd[i] * 0.01;
+            q[i] += qd[i] * 0.01;
+        }
+        assert_eq!(&qs[s * 23..(s + 1) * 23], &q[..], "step {s}");
+        assert_eq!(&qds[s * 23..(s + 1) * 23], &qd[..], "step {s}");
+    }
+    let (q4, qd4) = (q0.repeat(4), qd0.repeat(4));
+    let len = (steps + 1) * 23;
+    let (mut bq, mut bqd) = (vec![0.0; 4 * len], vec![0.0; 4 * len]);
+    let mut bd = policy.batch_data(1);
+    policy
+        .rollout_batch(&mut bd, &q4, &qd4, &p, steps, 0.01, &mut bq, &mut bqd)
+        .unwrap();
+    assert_eq!(&bq[3 * len..], &qs[..]);
+    let bad = common::with_metadata(&plain, "integrator", "rk4".into());
+    let e = Policy::from_bytes(&bad, &model, None)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("integrator") && e.contains("rk4"), "{e}");
+}
+
 #[test]
 fn rollout_is_explicit_euler() {
     let model = common::kuka_allegro();

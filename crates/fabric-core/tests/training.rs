@@ -115,8 +115,16 @@ fn demos(n: usize, lengths: &[usize], seed: u64) -> (Vec<Vec<f64>>, Vec<Vec<f64>
 }
 
 fn batch(kind: &str, threads: usize) -> TrainingBatch {
+    batch_with(kind, threads, None)
+}
+
+/// [`batch`] of a file whose metadata `integrator` is `integrator` (None: absent).
+fn batch_with(kind: &str, threads: usize, integrator: Option<&str>) -> TrainingBatch {
     let model = common::kuka_allegro();
-    let bytes = common::random_policy(&model, kind, &[16, 8], 21, 1.0);
+    let mut bytes = common::random_policy(&model, kind, &[16, 8], 21, 1.0);
+    if let Some(name) = integrator {
+        bytes = common::with_metadata(&bytes, "integrator", name.into());
+    }
     let policy = Policy::from_bytes(&bytes, &model, None).unwrap();
     let (qs, ps) = demos(model.dof(), &[7, 4, 6], 2);
     let qr: Vec<&[f64]> = qs.iter().map(|v| v.as_slice()).collect();
@@ -167,6 +175,32 @@ fn check_gradient(kind: &str, b: &mut TrainingBatch) {
     }
     assert!(checked > 10);
     assert!(grad.iter().any(|g| *g != 0.0));
+}
+
+/// Semi-implicit Euler (the file's `integrator`): the reverse sweep is that of its forward
+/// (finite differences), it is a different rollout from explicit Euler's, and "explicit_euler"
+/// named is the key's absence, bit for bit.
+#[test]
+fn semi_implicit_euler_gradient_matches_finite_differences() {
+    for kind in ["nn", "ngf", "ngf_energy"] {
+        let mut semi = batch_with(kind, 1, Some("semi_implicit_euler"));
+        check_gradient(kind, &mut semi);
+        let mut plain = batch(kind, 1);
+        let mut named = batch_with(kind, 1, Some("explicit_euler"));
+        let len = plain.parameter_count();
+        let mut params = vec![0.0; len];
+        plain.parameters(&mut params);
+        let (mut g1, mut g2, mut g3) = (vec![0.0; len], vec![0.0; len], vec![0.0; len]);
+        let a = plain.evaluate(&params, &mut g1).unwrap();
+        let b = named.evaluate(&params, &mut g2).unwrap();
+        let c = semi.evaluate(&params, &mut g3).unwrap();
+        assert_eq!(a.loss.to_bits(), b.loss.to_bits(), "{kind}");
+        assert_eq!(g1, g2, "{kind}");
+        assert!(
+            (a.loss - c.loss).abs() > 1e-9 * a.loss,
+            "{kind}: the same rollout?"
+        );
+    }
 }
 
 #[test]

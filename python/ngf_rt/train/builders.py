@@ -122,6 +122,7 @@ def _build_task_space(
         stats = statistics(demos, dt)
         stats.update(_task_space_stats(policy, demos, dt))
         _fit_normalisation(policy, stats)
+        policy.integrator = config.integrator
         return policy
 
     return build
@@ -132,6 +133,7 @@ def _build_nn(
 ) -> nn.Module:
     policy = NNPolicy(robot, n_p, hidden=tuple(config.hidden), seed=config.seed)
     _fit_normalisation(policy, statistics(demos, dt))
+    policy.integrator = config.integrator
     return policy
 
 

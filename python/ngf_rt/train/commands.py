@@ -135,6 +135,7 @@ def _latest_checkpoint(path: Path) -> Path:
 )
 @config_option("dtype", type=click.Choice(["float64", "float32"]))
 @config_option("initial_velocity", type=click.Choice(["difference", "zero"]))
+@config_option("integrator", type=click.Choice(["explicit_euler", "semi_implicit_euler"]))
 @_ENGINE_OPTION
 @click.option(
     "--threads",
@@ -164,6 +165,7 @@ def train_command(
     resume: Path | None,
     dtype: str,
     initial_velocity: str,
+    integrator: str,
     engine: str | None,
     threads: int | None,
     out: Path,
@@ -199,6 +201,7 @@ def train_command(
                 demos=demos,
                 dtype=dtype,
                 initial_velocity=initial_velocity,
+                integrator=integrator,
                 engine=engine,
                 **profile.train_settings(),
             )
@@ -473,6 +476,7 @@ def eval_command(
     help="With --ray: reruns of a run whose worker was lost (default 2).",
 )
 @config_option("dtype", type=click.Choice(["float64", "float32"]))
+@config_option("integrator", type=click.Choice(["explicit_euler", "semi_implicit_euler"]))
 @_ENGINE_OPTION
 @click.option(
     "--threads",
@@ -507,6 +511,7 @@ def study_command(
     ray_mode: str | None,
     retries: int | None,
     dtype: str,
+    integrator: str,
     engine: str | None,
     threads: int | None,
     sim: bool,
@@ -587,9 +592,12 @@ def study_command(
             retries=retries,
             progress=on_progress,
             robot=None if profile.path is None or robot_profile is None else str(profile.path),
+            integrator=integrator,
         )
     except StudyRunsFailed as e:  # summarise what finished, then say what did not
         failed = e
+    except ValueError as e:  # e.g. a folder made with another integrator
+        raise click.UsageError(str(e)) from None
     except ConnectionError as e:  # --ray auto without a cluster
         raise click.ClickException(str(e)) from None
     from ngf_rt.train.study import _read_rows

@@ -138,6 +138,13 @@ class TrainConfig:
             "torch: autograd through the readable torch policies (every kind; lstm / ndp always)."
         },
     )
+    integrator: str = field(
+        default="explicit_euler",
+        metadata={
+            "help": "Algorithm 2's update for ngf / rmp / nn / ngf_energy: explicit_euler (the "
+            "spec's) or semi_implicit_euler (ngf_rt's extension; the file says so)."
+        },
+    )
     hand_joints: list[str] | None = None  # None: the joints after the arm (bundled robot: 16)
     palm_frame: str = "palm"
     fk_frames: list[str] = field(default_factory=lambda: list(FK_FRAMES))
@@ -153,6 +160,13 @@ class TrainConfig:
             raise ValueError(f"dtype must be 'float64' or 'float32', got {self.dtype!r}")
         if self.epochs < 0 or self.lr <= 0 or self.clip_norm <= 0 or self.weight_decay < 0:
             raise ValueError("epochs >= 0, lr > 0, clip_norm > 0 and weight_decay >= 0 required")
+        if self.integrator not in ("explicit_euler", "semi_implicit_euler"):
+            raise ValueError(
+                "integrator must be 'explicit_euler' or 'semi_implicit_euler', "
+                f"got {self.integrator!r}"
+            )
+        if self.integrator != "explicit_euler" and self.policy in ("lstm", "ndp", "eef_gf"):
+            raise ValueError(f"{self.policy} rolls out its own way: integrator must be the default")
         if self.demos is not None and self.demos < 1:
             raise ValueError(f"demos must be >= 1, got {self.demos}")
         if self.hidden is None:

@@ -133,6 +133,8 @@ def save_policy(
         meta["hand_joints"] = []
     meta["feature_names"] = features
     meta["dt"] = float(dt)
+    if policy.integrator != "explicit_euler":  # the spec's is the key's absence
+        meta["integrator"] = policy.integrator
     meta["networks"] = {
         name: {
             "hidden": list(net.hidden),
@@ -216,4 +218,5 @@ def load_policy(path: PathLike, robot: ngf_rt.Robot, *, check_urdf: bool = True)
     state = {name: torch.from_numpy(np.array(t, dtype=np.float64)) for name, t in tensors.items()}
     policy.load_state_dict(state, strict=True)
     policy.metadata = meta
+    policy.integrator = str(meta.get("integrator", "explicit_euler"))
     return policy.eval()

@@ -40,7 +40,11 @@ from ngf_rt._core import policy_networks
 from ngf_rt.train.kinematics import TorchKinematics
 from ngf_rt.train.nets import MLP, metric_from_raw, softplus
 
+#: Algorithm 2's updates: the spec's explicit Euler and ngf_rt's semi-implicit Euler.
+INTEGRATORS = ("explicit_euler", "semi_implicit_euler")
+
 __all__ = [
+    "INTEGRATORS",
     "NGFPolicy",
     "NGFEnergyPolicy",
     "Policy",
@@ -128,11 +132,15 @@ class HandPCA(nn.Module):
 class Policy(nn.Module):
     """Base of the policy modules: joint order, feature count, networks, (un)batched calls.
 
-    Subclasses set `kind` (the file's `policy` value) and `network_names`.
+    Subclasses set `kind` (the file's `policy` value) and `network_names`. `integrator` is
+    Algorithm 2's update the policy is rolled out (and trained, and exported) with:
+    "explicit_euler" (the spec's) or "semi_implicit_euler" (ngf_rt's extension, written to
+    the file's `integrator` key; `docs/policy-file.md`).
     """
 
     kind: ClassVar[str]
     network_names: ClassVar[tuple[str, ...]]
+    integrator: str = "explicit_euler"
 
     def __init__(
         self,
@@ -205,8 +213,8 @@ class Policy(nn.Module):
     def rollout(
         self, q0: ArrayLike, qd0: ArrayLike, p: ArrayLike, steps: int, dt: float
     ) -> tuple[Tensor, Tensor]:
-        """`rollout(self, ...)`: explicit-Euler motion generation (spec, Algorithm 2)."""
-        return rollout(self, q0, qd0, p, steps, dt)
+        """`rollout(self, ...)`: motion generation (Algorithm 2) with `self.integrator`."""
+        return rollout(self, q0, qd0, p, steps, dt, integrator=self.integrator)
 
 
 class TaskSpacePolicy(Policy):
@@ -486,8 +494,11 @@ def rollout(
     p: ArrayLike,
     steps: int,
     dt: float,
+    integrator: str = "explicit_euler",
 ) -> tuple[Tensor, Tensor]:
-    """Explicit Euler (spec, Algorithm 2): `q_{i+1} = q_i + qd_i dt`, `qd_{i+1} = qd_i + qdd_i dt`.
+    """Explicit Euler (spec, Algorithm 2): `q_{i+1} = q_i + qd_i dt`, `qd_{i+1} = qd_i + qdd_i dt`;
+    or `integrator="semi_implicit_euler"`: `qd_{i+1} = qd_i + qdd_i dt`, `q_{i+1} = q_i +
+    qd_{i+1} dt`.
 
     Returns `q`, `qd` of shape (steps + 1, ...) (the initial state first), each row shaped
     like `q0`. Differentiable (back-propagation through time).
@@ -496,9 +507,15 @@ def rollout(
         raise ValueError(f"steps must be >= 0, got {steps}")
     q, qd, p_t = _as_f64(q0), _as_f64(qd0), _as_f64(p)
     qs, qds = [q], [qd]
+    if integrator not in INTEGRATORS:
+        raise ValueError(f"integrator must be one of {INTEGRATORS}, got {integrator!r}")
     for _ in range(int(steps)):
         qdd = policy(q, qd, p_t)
-        q, qd = q + qd * dt, qd + qdd * dt
+        if integrator == "semi_implicit_euler":
+            qd = qd + qdd * dt
+            q = q + qd * dt
+        else:
+            q, qd = q + qd * dt, qd + qdd * dt
         qs.append(q)
         qds.append(qd)
     return torch.stack(qs), torch.stack(qds)

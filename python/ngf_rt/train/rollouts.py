@@ -54,6 +54,14 @@ def simulate(policy: nn.Module, batch: Batch) -> Tensor:
         return torch.cat(out, 0)
     if not isinstance(policy, Policy):
         raise TypeError(f"cannot roll out a {type(policy).__name__}")
+    if policy.integrator == "semi_implicit_euler":
+        # qd_{t+1} = qd_t + qdd_t dt, q_{t+1} = q_t + qd_{t+1} dt: the rows still running at t + 1
+        for t in range(horizon):
+            m1 = active[t + 1]
+            qd = qd[:m1] + policy(q[:m1], qd[:m1], p[:m1]) * dt
+            q = q[:m1] + qd * dt
+            out.append(q)
+        return torch.cat(out, 0)
     for t in range(horizon):
         m1 = active[t + 1]
         m2 = active[t + 2] if t + 2 <= horizon else 0

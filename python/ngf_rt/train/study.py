@@ -89,6 +89,7 @@ class RunSpec:
     engine_threads: int | None = None  # rust engine workers (None: every core)
     net_size: str = DEFAULT_NET_SIZE  # "table2", or Table 4's "small" / "median" / "large"
     robot: str | None = None  # a robot profile file (None: the bundled kuka_allegro)
+    integrator: str = "explicit_euler"  # Algorithm 2's update (TrainConfig.integrator)
 
 
 @dataclass
@@ -133,6 +134,7 @@ def run_one(spec: RunSpec) -> StudyRow:
         hidden=network_size(spec.policy, spec.task, spec.net_size),
         dtype="float64" if spec.policy in EXPORTABLE else spec.dtype,
         engine=spec.engine if spec.policy in EXPORTABLE and spec.policy not in RUST_ONLY else None,
+        integrator=spec.integrator,
         **profile.train_settings(),
     )
     from ngf_rt.train.run import train_export_evaluate
@@ -180,6 +182,23 @@ def run_one(spec: RunSpec) -> StudyRow:
     )
     write_text(out / "result.json", json.dumps(asdict(row), indent=1))
     return row
+
+
+def _check_integrator(out: Path, integrator: str) -> None:
+    """One integrator per study folder (rows do not name it): a non-default one is written to
+    `out/integrator.txt` when the folder has no rows yet; a study with another is refused."""
+    marker = out / "integrator.txt"
+    recorded = marker.read_text().strip() if marker.exists() else None
+    has_rows = (out / "results.csv").exists()
+    if recorded is None and has_rows:
+        recorded = "explicit_euler"  # a folder from before the option: the spec's
+    if recorded is not None and recorded != integrator:
+        raise ValueError(
+            f"{out} holds a study with integrator {recorded!r}; this one asks for "
+            f"{integrator!r}: use another folder"
+        )
+    if recorded is None and integrator != "explicit_euler":
+        write_text(marker, integrator + "\n")
 
 
 def ok_status(lr_backoffs: Sequence[int]) -> str:
@@ -366,6 +385,7 @@ def run_study(
     progress: Callable[[str], None] | None = None,
     runner: Callable[[RunSpec], StudyRow] | None = None,
     robot: str | None = None,
+    integrator: str = "explicit_euler",
 ) -> list[StudyRow]:
     """Run every (net size, policy, N, seed) not already in `out/results.csv`; return all rows.
 
@@ -373,7 +393,9 @@ def run_study(
     (`study_ray`; with "local", `jobs` is Ray's number of CPUs, default every core);
     `retries`: how often Ray reruns a run whose worker was lost (default
     `study_ray.DEFAULT_RETRIES`). `progress` receives a `StudyProgress` line after each new
-    row; `runner` replaces `run_one` (tests).
+    row; `runner` replaces `run_one` (tests). `integrator`: Algorithm 2's update of every run;
+    rows do not name it, so a folder holds one: a non-default one is recorded in
+    `out/integrator.txt`, and a study refuses a folder made with another.
     Raises `StudyRunsFailed` at the end if a run produced no row.
     """
     from ngf_rt.train.trainer import NET_SIZES
@@ -385,6 +407,7 @@ def run_study(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     results = out / "results.csv"
+    _check_integrator(out, integrator)
     if threads is not None:
         engine_threads: int | None = threads
     else:  # one thread per run when runs share the machine; every core for a lone run
@@ -404,6 +427,7 @@ def run_study(
             engine_threads=engine_threads,
             net_size=size,
             robot=None if robot is None else str(robot),
+            integrator=integrator,
         )
         for size in net_sizes
         for n in sizes

@@ -204,3 +204,22 @@ pub fn random_policy_on(
     let info = HashMap::from([("ngf_rt".to_string(), meta.to_string())]);
     safetensors::serialize(views, Some(info)).unwrap()
 }
+
+/// `bytes` (a policy file) with the `ngf_rt` metadata's `key` set to `value`, tensors kept.
+pub fn with_metadata(bytes: &[u8], key: &str, value: serde_json::Value) -> Vec<u8> {
+    let st = safetensors::SafeTensors::deserialize(bytes).unwrap();
+    let (_, header) = safetensors::SafeTensors::read_metadata(bytes).unwrap();
+    let text = header.metadata().as_ref().unwrap()["ngf_rt"].clone();
+    let mut meta: serde_json::Value = serde_json::from_str(&text).unwrap();
+    meta[key] = value;
+    let views: Vec<(String, TensorView<'_>)> = st
+        .tensors()
+        .into_iter()
+        .map(|(name, t)| {
+            let view = TensorView::new(t.dtype(), t.shape().to_vec(), t.data()).unwrap();
+            (name, view)
+        })
+        .collect();
+    let info = HashMap::from([("ngf_rt".to_string(), meta.to_string())]);
+    safetensors::serialize(views, Some(info)).unwrap()
+}
