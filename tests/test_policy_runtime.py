@@ -147,7 +147,9 @@ def test_semi_implicit_euler_rollout_matches_torch(robot: ngf_rt.Robot, tmp_path
     pol.integrator = "semi_implicit_euler"
     path = export(pol, tmp_path / "semi.safetensors")
     rust = ngf_rt.Policy.load(path, robot)
-    assert rust.metadata["integrator"] == "semi_implicit_euler"
+    assert rust.metadata["integrator"] == rust.integrator == "semi_implicit_euler"
+    plain = export(build(robot, "ngf_energy", seed=3), tmp_path / "e.safetensors")
+    assert ngf_rt.Policy.load(plain, robot).integrator == "explicit_euler"
     q, qd, p = states(robot, 2, seed=4)
     steps, dt = 300, 0.01
     rq, rqd = rust.rollout(q[0], qd[0], p[0], steps=steps, dt=dt)

@@ -169,6 +169,13 @@ impl Policy {
         self.policy.file.dt
     }
 
+    /// Algorithm 2's update: "explicit_euler" (the spec's) or "semi_implicit_euler" (the
+    /// file's `integrator` key).
+    #[getter]
+    fn integrator(&self) -> &'static str {
+        self.policy.file.integrator.as_str()
+    }
+
     /// The file's whole metadata object (training information included), as a dict.
     #[getter]
     fn metadata<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
@@ -206,7 +213,8 @@ impl Policy {
     }
 
     /// Algorithm 2 from (q0, qd0): returns (q, qd), each (steps + 1, n), the first row the
-    /// initial state. `dt` defaults to the policy's training step.
+    /// initial state. `dt` defaults to the policy's training step; the update is explicit
+    /// Euler, or semi-implicit Euler where the file's `integrator` says so (`integrator`).
     #[pyo3(signature = (q0, qd0, p, steps, dt=None))]
     fn rollout<'py>(
         &self,
