@@ -13,8 +13,8 @@ import pytest
 import torch
 
 import ngf_rt
-from ngf_rt.train import NGFEnergyPolicy, NGFPolicy, NNPolicy, RMPPolicy, save_policy
-from ngf_rt.train.policies import rollout
+from ngf_rt.train import NNPolicy, save_policy
+from ngf_rt.train.policies import POLICY_KINDS, rollout
 from policy_files import mutate, read, write
 
 N_FEATURES = 14
@@ -39,7 +39,7 @@ def build(
     if kind == "nn":
         pol = NNPolicy(robot, N_FEATURES, hidden=(512, 256), seed=seed)
     else:
-        cls = {"ngf": NGFPolicy, "rmp": RMPPolicy, "ngf_energy": NGFEnergyPolicy}[kind]
+        cls = POLICY_KINDS[kind]
         k = min(5, len(hand))
         basis, _ = np.linalg.qr(rng.normal(size=(len(hand), k)))
         pol = cls(

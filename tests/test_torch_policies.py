@@ -21,7 +21,6 @@ from safetensors.numpy import save_file  # noqa: E402
 import ngf_rt
 from ngf_rt.train import (  # noqa: E402
     MLP,
-    NGFEnergyPolicy,
     NGFPolicy,
     NNPolicy,
     RMPPolicy,
@@ -34,6 +33,7 @@ from ngf_rt.train import (  # noqa: E402
     smooth_norm,
     softplus,
 )
+from ngf_rt.train.policies import POLICY_KINDS
 
 FRAMES = list(ngf_rt.KUKA_ALLEGRO_FRAMES)
 N_FEATURES = 4
@@ -82,7 +82,7 @@ def make_policy(robot, kind, seed=0, gain=2.0):
     else:
         rng = np.random.default_rng(seed)
         basis, _ = np.linalg.qr(rng.normal(size=(len(HAND_JOINTS), 5)))
-        cls = {"ngf": NGFPolicy, "rmp": RMPPolicy, "ngf_energy": NGFEnergyPolicy}[kind]
+        cls = POLICY_KINDS[kind]
         pol = cls(
             robot,
             n_features=N_FEATURES,
