@@ -118,6 +118,60 @@ def test_engine_equals_torch_autograd_semi_implicit_euler(kind, robot, demo_set,
     assert abs(semi - explicit) > 1e-9 * explicit
 
 
+@pytest.mark.parametrize(
+    ("kind", "integrator"),
+    [("ngf", "explicit_euler"), ("nn", "explicit_euler"), ("ngf_energy", "semi_implicit_euler")],
+)
+def test_acceleration_penalty_engine_equals_torch_autograd(kind, integrator, robot, demo_set):
+    """`accel_weight` (the loss gains mu / (2 S) sum |qdd|^2): the Rust engine's loss and
+    gradient equal autograd's through the torch rollout, and the penalty is not negligible."""
+    import dataclasses
+
+    torch_tr = reference_trainer(kind, robot, demo_set, integrator=integrator, accel_weight=1e-3)
+    rust_tr = Trainer(dataclasses.replace(torch_tr.config, engine="rust"), robot, demo_set)
+    plain_tr = Trainer(
+        dataclasses.replace(torch_tr.config, engine="rust", accel_weight=0.0), robot, demo_set
+    )
+    grads = []
+    losses = []
+    for tr in (torch_tr, rust_tr, plain_tr):
+        loss, _ = tr.evaluate_loss()
+        loss.backward()
+        losses.append(loss.item())
+        grads.append({n: p.grad.numpy().copy() for n, p in tr.policy.named_parameters()})
+    assert losses[1] == pytest.approx(losses[0], rel=1e-12)
+    assert losses[1] > losses[2] * (1 + 1e-3), "the penalty adds (almost) nothing"
+    moved = 0.0
+    for name, g in grads[0].items():
+        scale = np.abs(g).max()
+        assert scale > 0, name
+        err = np.abs(grads[1][name] - g).max() / scale
+        assert err < 1e-9, f"{kind} {name}: relative error {err:.2e}"
+        moved = max(moved, np.abs(grads[2][name] - g).max() / scale)
+    assert moved > 1e-3, "the penalty does not change the gradient"
+
+
+def test_acceleration_penalty_is_checked(tmp_path):
+    with pytest.raises(ValueError, match="accel_weight must be"):
+        TrainConfig(policy="ngf", accel_weight=-1.0)
+    with pytest.raises(ValueError, match="accel_weight is for the acceleration policies"):
+        TrainConfig(policy="lstm", accel_weight=1e-4)
+    from ngf_rt.train.study import run_study
+
+    with pytest.raises(ValueError, match="ndp"):
+        run_study(
+            data=tmp_path / "none.h5",
+            task="pick",
+            policies=["ngf", "ndp"],
+            sizes=[1],
+            seeds=1,
+            epochs=1,
+            lr=1e-3,
+            out=tmp_path / "s",
+            accel_weight=1e-4,
+        )
+
+
 def test_integrator_is_checked():
     with pytest.raises(ValueError, match="integrator must be"):
         TrainConfig(policy="ngf", integrator="rk4")

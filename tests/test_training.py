@@ -604,6 +604,33 @@ def test_a_study_folder_holds_one_integrator(tmp_path):
         study.run_study(**args, seeds=1, out=spec, runner=fake, integrator="semi_implicit_euler")
 
 
+def test_a_study_folder_holds_one_acceleration_penalty(tmp_path):
+    """The same rule for `accel_weight`: recorded in `accel_weight.txt`, handed to every run,
+    and a folder made with another weight (or the default) is refused."""
+    from ngf_rt.train import study
+
+    seen = []
+
+    def fake(spec):
+        seen.append(spec.accel_weight)
+        return study.StudyRow(spec.policy, 10, spec.seed, 5, 1e-3, 0.1, 0.1, 0.1, 1.0, "x", "t")
+
+    args = dict(data="u.h5", task="pick", policies=["ngf"], sizes=[10], epochs=5, lr=1e-3)
+    pen = tmp_path / "pen"
+    study.run_study(**args, seeds=1, out=pen, runner=fake, accel_weight=1e-4)
+    assert seen == [1e-4]
+    assert (pen / "accel_weight.txt").read_text().strip() == "0.0001"
+    with pytest.raises(ValueError, match="holds a study with accel_weight '0.0001'"):
+        study.run_study(**args, seeds=2, out=pen, runner=fake)
+    study.run_study(**args, seeds=2, out=pen, runner=fake, accel_weight=1e-4)
+    assert seen == [1e-4, 1e-4]
+    plain = tmp_path / "plain"
+    study.run_study(**args, seeds=1, out=plain, runner=fake)
+    assert not (plain / "accel_weight.txt").exists()
+    with pytest.raises(ValueError, match="holds a study with accel_weight '0.0'"):
+        study.run_study(**args, seeds=1, out=plain, runner=fake, accel_weight=1e-3)
+
+
 def test_reference_deltas(robot):
     from ngf_rt.train.metrics import delta_from_rollouts, reference_deltas
 

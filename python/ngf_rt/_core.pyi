@@ -139,6 +139,7 @@ class TrainingBatch:
         urdf: Robot | _Path | None = None,
         check_urdf: bool = True,
         threads: int | None = None,
+        accel_weight: float = 0.0,
     ) -> None: ...
     @property
     def parameter_names(self) -> list[str]: ...

@@ -60,8 +60,10 @@ def make_batch(
     urdf: Any = None,
     check_urdf: bool = True,
     threads: int | None = None,
+    accel_weight: float = 0.0,
 ) -> TrainingBatch:
-    """A `TrainingBatch` from array-likes (converted to contiguous float64, checked)."""
+    """A `TrainingBatch` from array-likes (converted to contiguous float64, checked);
+    `accel_weight`: the acceleration penalty's weight (0: the paper's loss)."""
     qs = _demos(demos_q)
     return TrainingBatch(
         policy_path,
@@ -73,6 +75,7 @@ def make_batch(
         urdf=urdf,
         check_urdf=check_urdf,
         threads=threads,
+        accel_weight=float(accel_weight),
     )
 
 

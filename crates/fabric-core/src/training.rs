@@ -6,7 +6,12 @@
 //! from `q_0 = q^_0` with `qd_0` by the initial-velocity rule, and
 //!
 //! `L = 1 / (2 S) sum_i sum_{t=1}^{T_i} lambda |q_t - q^_t|^2 + |fk(q_t) - fk(q^_t)|^2`,
-//! `S = sum_i T_i`, with `fk` the positions of the given frames. The training imitation error
+//! `S = sum_i T_i`, with `fk` the positions of the given frames, plus, where
+//! [`TrainingBatch::with_acceleration_penalty`] set a weight `mu > 0`, the acceleration
+//! penalty `mu / (2 S) sum_i sum_t |qdd_t|^2` over every evaluated step (a training option,
+//! not the paper's loss: it keeps gradient descent away from stiff regions of the fabric,
+//! where a fixed-step rollout breaks; 0, the default, leaves the loss and its bits as they
+//! were). The training imitation error
 //! `Delta = sqrt(sum |fk(q_t) - fk(q^_t)|^2 / S)` (eq. 12) comes with it. The policy is not
 //! evaluated at a demonstration's last two states (nothing depends on their acceleration).
 //!
@@ -89,6 +94,8 @@ struct DemoResult {
     grad: Vec<f64>,
     sq_q: f64,
     sq_fk: f64,
+    /// `sum_t |qdd_t|^2` (only where the acceleration penalty is on)
+    sq_qdd: f64,
     error: Option<(usize, EvalError)>,
 }
 
@@ -97,6 +104,8 @@ struct Worker {
     work: PolicyWork,
     tapes: Vec<PolicyTape>,
     qdd: Vec<f64>,
+    /// every evaluated step's acceleration, row-major (for the acceleration penalty)
+    qdd_taped: Vec<f64>,
     q: Vec<f64>,
     qd: Vec<f64>,
     lam_q: Vec<f64>,
@@ -126,6 +135,7 @@ pub struct TrainingBatch {
     order: Vec<usize>,
     frames: Vec<FrameId>,
     lam: f64,
+    accel_weight: f64,
     total_steps: usize,
     workers: Vec<Mutex<Worker>>,
     results: Vec<Mutex<DemoResult>>,
@@ -242,6 +252,7 @@ impl TrainingBatch {
                     // T for semi-implicit Euler (q_T needs qd_T)
                     tapes: (0..t_max).map(|_| policy.tape()).collect(),
                     qdd: vec![0.0; n],
+                    qdd_taped: vec![0.0; t_max * n],
                     q: vec![0.0; (t_max + 1) * n],
                     qd: vec![0.0; (t_max + 1) * n],
                     lam_q: vec![0.0; n],
@@ -262,6 +273,7 @@ impl TrainingBatch {
                     grad: vec![0.0; layout.len],
                     sq_q: 0.0,
                     sq_fk: 0.0,
+                    sq_qdd: 0.0,
                     error: None,
                 })
             })
@@ -275,10 +287,28 @@ impl TrainingBatch {
             order,
             frames: frame_ids,
             lam,
+            accel_weight: 0.0,
             total_steps,
             workers,
             results,
         })
+    }
+
+    /// The same batch with the acceleration penalty's weight `mu` (>= 0, finite; 0: off):
+    /// the loss gains `mu / (2 S) sum |qdd_t|^2` over every step the policy is evaluated at.
+    pub fn with_acceleration_penalty(mut self, mu: f64) -> Result<Self, TrainError> {
+        if !(mu.is_finite() && mu >= 0.0) {
+            return Err(TrainError::Input(format!(
+                "the acceleration penalty's weight must be a finite number >= 0, got {mu}"
+            )));
+        }
+        self.accel_weight = mu;
+        Ok(self)
+    }
+
+    /// The acceleration penalty's weight (0: off).
+    pub fn acceleration_penalty(&self) -> f64 {
+        self.accel_weight
     }
 
     /// The policy (its parameters are those of the last evaluation).
@@ -387,7 +417,7 @@ impl TrainingBatch {
                 }
             });
         }
-        let (mut sq_q, mut sq_fk) = (0.0, 0.0);
+        let (mut sq_q, mut sq_fk, mut sq_qdd) = (0.0, 0.0, 0.0);
         self.total.fill(0.0);
         for (i, r) in self.results.iter().enumerate() {
             let r = r.lock().unwrap_or_else(|e| e.into_inner());
@@ -400,6 +430,7 @@ impl TrainingBatch {
             }
             sq_q += r.sq_q;
             sq_fk += r.sq_fk;
+            sq_qdd += r.sq_qdd;
             for (t, g) in self.total.iter_mut().zip(&r.grad) {
                 *t += g;
             }
@@ -413,8 +444,13 @@ impl TrainingBatch {
             );
         }
         let s = self.total_steps as f64;
+        let penalty = if self.accel_weight > 0.0 {
+            self.accel_weight * sq_qdd
+        } else {
+            0.0
+        };
         Ok(LossValue {
-            loss: (self.lam * sq_q + sq_fk) / (2.0 * s),
+            loss: (self.lam * sq_q + sq_fk + penalty) / (2.0 * s),
             delta: (sq_fk / s).sqrt(),
         })
     }
@@ -429,7 +465,9 @@ impl TrainingBatch {
         r.grad.fill(0.0);
         r.sq_q = 0.0;
         r.sq_fk = 0.0;
+        r.sq_qdd = 0.0;
         r.error = None;
+        let penalised = self.accel_weight > 0.0;
         w.q[..n].copy_from_slice(&d.q[..n]);
         w.qd[..n].copy_from_slice(&d.qd0);
         // Forward, explicit Euler (the spec's): q_{t+1} = q_t + qd_t dt; qd_{t+1} = qd_t + qdd_t dt,
@@ -457,6 +495,10 @@ impl TrainingBatch {
                 let (done, next) = w.qd.split_at_mut((t + 1) * n);
                 for j in 0..n {
                     next[j] = done[t * n + j] + w.qdd[j] * dt;
+                }
+                if penalised {
+                    w.qdd_taped[t * n..(t + 1) * n].copy_from_slice(&w.qdd);
+                    r.sq_qdd += w.qdd.iter().map(|a| a * a).sum::<f64>();
                 }
             }
             if semi {
@@ -503,6 +545,12 @@ impl TrainingBatch {
             if semi || t < steps {
                 for j in 0..n {
                     w.a_bar[j] = dt * w.lam_qd[j];
+                }
+                if penalised {
+                    let taped = &w.qdd_taped[(t - 1) * n..t * n];
+                    for j in 0..n {
+                        w.a_bar[j] += self.accel_weight * taped[j] / s;
+                    }
                 }
                 let (q0, qd0) = (&w.q[(t - 1) * n..t * n], &w.qd[(t - 1) * n..t * n]);
                 policy.acceleration_backward(

@@ -203,6 +203,61 @@ fn semi_implicit_euler_gradient_matches_finite_differences() {
     }
 }
 
+/// The acceleration penalty: its gradient is that of the loss it adds (finite differences, over
+/// both integrators), it adds exactly `mu / (2 S) sum |qdd|^2` (linear in `mu`), and a weight of
+/// 0 is the plain loss bit for bit; a negative or non-finite weight is refused by name.
+#[test]
+fn acceleration_penalty_gradient_matches_finite_differences() {
+    for kind in ["nn", "rmp", "ngf", "ngf_energy"] {
+        for integrator in [None, Some("semi_implicit_euler")] {
+            let mut b = batch_with(kind, 1, integrator)
+                .with_acceleration_penalty(1e-3)
+                .unwrap();
+            check_gradient(kind, &mut b);
+        }
+        let len = batch(kind, 1).parameter_count();
+        let mut params = vec![0.0; len];
+        batch(kind, 1).parameters(&mut params);
+        let mut g = vec![0.0; len];
+        let plain = batch(kind, 1).evaluate(&params, &mut g).unwrap();
+        let mut g0 = vec![0.0; len];
+        let zero = batch(kind, 1)
+            .with_acceleration_penalty(0.0)
+            .unwrap()
+            .evaluate(&params, &mut g0)
+            .unwrap();
+        assert_eq!(plain.loss.to_bits(), zero.loss.to_bits(), "{kind}");
+        assert_eq!(g, g0, "{kind}");
+        let one = |mu: f64| {
+            let mut g = vec![0.0; len];
+            batch(kind, 1)
+                .with_acceleration_penalty(mu)
+                .unwrap()
+                .evaluate(&params, &mut g)
+                .unwrap()
+        };
+        let (a, b) = (one(1e-3), one(2e-3));
+        assert_eq!(
+            a.delta.to_bits(),
+            plain.delta.to_bits(),
+            "{kind}: Delta moved"
+        );
+        let (da, db) = (a.loss - plain.loss, b.loss - plain.loss);
+        assert!(da > 0.0, "{kind}: the penalty added nothing");
+        assert!(
+            (db - 2.0 * da).abs() < 1e-9 * db,
+            "{kind}: {da} {db} not linear in mu"
+        );
+    }
+    for bad in [-1.0, f64::NAN, f64::INFINITY] {
+        let err = batch("ngf", 1)
+            .with_acceleration_penalty(bad)
+            .err()
+            .unwrap();
+        assert!(err.to_string().contains("acceleration penalty"), "{err}");
+    }
+}
+
 #[test]
 fn batch_gradient_matches_finite_differences() {
     for kind in ["nn", "rmp", "ngf", "ngf_energy"] {

@@ -29,10 +29,11 @@ impl TrainingBatch {
     /// `policy_path`: a policy file (its networks' structure, normalisation and hand PCA;
     /// its weights are the starting parameters). `demos_q`: (T_i + 1, n) float64 arrays,
     /// `features`: (N, n_p). `frames`: the fk frames of the loss. `threads`: workers
-    /// (None: every core). Raises ValueError naming bad input, PolicyFileError for a bad or
-    /// mismatched file.
+    /// (None: every core). `accel_weight`: the acceleration penalty's weight `mu` (the loss
+    /// gains `mu / (2 S) sum |qdd_t|^2`; 0, the default, is the paper's loss; not for eef_gf).
+    /// Raises ValueError naming bad input, PolicyFileError for a bad or mismatched file.
     #[new]
-    #[pyo3(signature = (policy_path, demos_q, features, *, lam=0.1, initial_velocity="difference", frames=None, urdf=None, check_urdf=true, threads=None))]
+    #[pyo3(signature = (policy_path, demos_q, features, *, lam=0.1, initial_velocity="difference", frames=None, urdf=None, check_urdf=true, threads=None, accel_weight=0.0))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         py: Python<'_>,
@@ -45,6 +46,7 @@ impl TrainingBatch {
         urdf: Option<&Bound<'_, PyAny>>,
         check_urdf: bool,
         threads: Option<usize>,
+        accel_weight: f64,
     ) -> PyResult<Self> {
         let model = model_arg(py, urdf)?;
         let sha = check_urdf.then(|| model.urdf_sha256.clone());
@@ -111,8 +113,13 @@ impl TrainingBatch {
             .detach(|| match policy {
                 Loaded::Policy(p) => {
                     fc::TrainingBatch::new(p, &qs, &ps, lam, init, &frame_refs, threads)
+                        .and_then(|b| b.with_acceleration_penalty(accel_weight))
                         .map(Engine::Policy)
                 }
+                Loaded::Eef(_) if accel_weight != 0.0 => Err(TrainError::Input(format!(
+                    "the acceleration penalty (accel_weight={accel_weight}) is not implemented \
+                     for eef_gf policies; use 0"
+                ))),
                 Loaded::Eef(p) => {
                     EefGfBatch::new(p, &qs, &ps, lam, init, &frame_refs, threads).map(Engine::Eef)
                 }

@@ -136,6 +136,7 @@ def _latest_checkpoint(path: Path) -> Path:
 @config_option("dtype", type=click.Choice(["float64", "float32"]))
 @config_option("initial_velocity", type=click.Choice(["difference", "zero"]))
 @config_option("integrator", type=click.Choice(["explicit_euler", "semi_implicit_euler"]))
+@config_option("accel_weight", type=click.FloatRange(min=0.0))
 @_ENGINE_OPTION
 @click.option(
     "--threads",
@@ -166,6 +167,7 @@ def train_command(
     dtype: str,
     initial_velocity: str,
     integrator: str,
+    accel_weight: float,
     engine: str | None,
     threads: int | None,
     out: Path,
@@ -202,6 +204,7 @@ def train_command(
                 dtype=dtype,
                 initial_velocity=initial_velocity,
                 integrator=integrator,
+                accel_weight=accel_weight,
                 engine=engine,
                 **profile.train_settings(),
             )
@@ -477,6 +480,7 @@ def eval_command(
 )
 @config_option("dtype", type=click.Choice(["float64", "float32"]))
 @config_option("integrator", type=click.Choice(["explicit_euler", "semi_implicit_euler"]))
+@config_option("accel_weight", type=click.FloatRange(min=0.0))
 @_ENGINE_OPTION
 @click.option(
     "--threads",
@@ -512,6 +516,7 @@ def study_command(
     retries: int | None,
     dtype: str,
     integrator: str,
+    accel_weight: float,
     engine: str | None,
     threads: int | None,
     sim: bool,
@@ -593,6 +598,7 @@ def study_command(
             progress=on_progress,
             robot=None if profile.path is None or robot_profile is None else str(profile.path),
             integrator=integrator,
+            accel_weight=accel_weight,
         )
     except StudyRunsFailed as e:  # summarise what finished, then say what did not
         failed = e

@@ -8,6 +8,7 @@ must not import torch.
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
@@ -145,6 +146,13 @@ class TrainConfig:
             "spec's) or semi_implicit_euler (ngf_rt's extension; the file says so)."
         },
     )
+    accel_weight: float = field(
+        default=0.0,
+        metadata={
+            "help": "Weight mu of an acceleration penalty mu/(2S) sum |qdd_t|^2 added to the "
+            "loss (ngf_rt's extension, ngf / rmp / nn / ngf_energy; 0: the paper's loss)."
+        },
+    )
     hand_joints: list[str] | None = None  # None: the joints after the arm (bundled robot: 16)
     palm_frame: str = "palm"
     fk_frames: list[str] = field(default_factory=lambda: list(FK_FRAMES))
@@ -167,6 +175,13 @@ class TrainConfig:
             )
         if self.integrator != "explicit_euler" and self.policy in ("lstm", "ndp", "eef_gf"):
             raise ValueError(f"{self.policy} rolls out its own way: integrator must be the default")
+        if not (math.isfinite(self.accel_weight) and self.accel_weight >= 0):
+            raise ValueError(f"accel_weight must be a finite number >= 0, got {self.accel_weight}")
+        if self.accel_weight != 0 and self.policy in ("lstm", "ndp", "eef_gf"):
+            raise ValueError(
+                f"accel_weight is for the acceleration policies (ngf, rmp, nn, ngf_energy); "
+                f"{self.policy} must leave it at 0"
+            )
         if self.demos is not None and self.demos < 1:
             raise ValueError(f"demos must be >= 1, got {self.demos}")
         if self.hidden is None:

@@ -130,6 +130,7 @@ def _rust_batch(trainer: Trainer, policy: Any) -> ngf_rt.TrainingBatch:
             frames=cfg.fk_frames,
             urdf=trainer.robot,
             threads=trainer.threads,
+            accel_weight=cfg.accel_weight,
         )
 
 

@@ -32,13 +32,15 @@ __all__ = ["TrainablePolicy", "rollout_demos", "simulate", "unflatten"]
 TrainablePolicy = Union[Policy, SequencePolicy]
 
 
-def simulate(policy: nn.Module, batch: Batch) -> Tensor:
+def simulate(policy: nn.Module, batch: Batch, accelerations: list[Tensor] | None = None) -> Tensor:
     """Rollout positions `q_t`, t = 1..T_max, flattened like `Batch.targets()` (sum T_i, n).
 
     Args:
         policy: an acceleration `Policy` (evaluated as `policy(q, qd, p)`, the readable
             reference; the Rust engine is the fast path) or a `SequencePolicy`.
         batch: the demonstrations (initial states, features, lengths).
+        accelerations: where given (acceleration policies only), every evaluated step's
+            `qdd` (rows still running) is appended to it: the acceleration penalty's terms.
     """
     dt = batch.dt
     active = batch.active
@@ -46,6 +48,8 @@ def simulate(policy: nn.Module, batch: Batch) -> Tensor:
     q, qd, p = batch.q[:, 0], batch.qd0, batch.p
     out: list[Tensor] = []
     if isinstance(policy, SequencePolicy):
+        if accelerations is not None:
+            raise ValueError(f"{type(policy).__name__} has no accelerations to penalise")
         state = policy.start(q, qd, p)
         for t in range(horizon):
             m = active[t + 1]
@@ -58,7 +62,10 @@ def simulate(policy: nn.Module, batch: Batch) -> Tensor:
         # qd_{t+1} = qd_t + qdd_t dt, q_{t+1} = q_t + qd_{t+1} dt: the rows still running at t + 1
         for t in range(horizon):
             m1 = active[t + 1]
-            qd = qd[:m1] + policy(q[:m1], qd[:m1], p[:m1]) * dt
+            qdd = policy(q[:m1], qd[:m1], p[:m1])
+            if accelerations is not None:
+                accelerations.append(qdd)
+            qd = qd[:m1] + qdd * dt
             q = q[:m1] + qd * dt
             out.append(q)
         return torch.cat(out, 0)
@@ -67,7 +74,10 @@ def simulate(policy: nn.Module, batch: Batch) -> Tensor:
         m2 = active[t + 2] if t + 2 <= horizon else 0
         q_next = q[:m1] + qd[:m1] * dt
         if m2 > 0:
-            qd = qd[:m2] + policy(q[:m2], qd[:m2], p[:m2]) * dt
+            qdd = policy(q[:m2], qd[:m2], p[:m2])
+            if accelerations is not None:
+                accelerations.append(qdd)
+            qd = qd[:m2] + qdd * dt
         q = q_next
         out.append(q)
     return torch.cat(out, 0)

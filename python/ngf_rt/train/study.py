@@ -90,6 +90,7 @@ class RunSpec:
     net_size: str = DEFAULT_NET_SIZE  # "table2", or Table 4's "small" / "median" / "large"
     robot: str | None = None  # a robot profile file (None: the bundled kuka_allegro)
     integrator: str = "explicit_euler"  # Algorithm 2's update (TrainConfig.integrator)
+    accel_weight: float = 0.0  # the acceleration penalty's weight (TrainConfig.accel_weight)
 
 
 @dataclass
@@ -135,6 +136,7 @@ def run_one(spec: RunSpec) -> StudyRow:
         dtype="float64" if spec.policy in EXPORTABLE else spec.dtype,
         engine=spec.engine if spec.policy in EXPORTABLE and spec.policy not in RUST_ONLY else None,
         integrator=spec.integrator,
+        accel_weight=spec.accel_weight,
         **profile.train_settings(),
     )
     from ngf_rt.train.run import train_export_evaluate
@@ -184,21 +186,22 @@ def run_one(spec: RunSpec) -> StudyRow:
     return row
 
 
-def _check_integrator(out: Path, integrator: str) -> None:
-    """One integrator per study folder (rows do not name it): a non-default one is written to
-    `out/integrator.txt` when the folder has no rows yet; a study with another is refused."""
-    marker = out / "integrator.txt"
+def _check_setting(out: Path, name: str, value: str, default: str) -> None:
+    """One value of a training setting the rows do not name (`integrator`, `accel_weight`) per
+    study folder: a non-default one is written to `out/NAME.txt` when the folder has no rows
+    yet; a study asking for another is refused."""
+    marker = out / f"{name}.txt"
     recorded = marker.read_text().strip() if marker.exists() else None
     has_rows = (out / "results.csv").exists()
     if recorded is None and has_rows:
-        recorded = "explicit_euler"  # a folder from before the option: the spec's
-    if recorded is not None and recorded != integrator:
+        recorded = default  # a folder from before the option: the default
+    if recorded is not None and recorded != value:
         raise ValueError(
-            f"{out} holds a study with integrator {recorded!r}; this one asks for "
-            f"{integrator!r}: use another folder"
+            f"{out} holds a study with {name} {recorded!r}; this one asks for "
+            f"{value!r}: use another folder"
         )
-    if recorded is None and integrator != "explicit_euler":
-        write_text(marker, integrator + "\n")
+    if recorded is None and value != default:
+        write_text(marker, value + "\n")
 
 
 def ok_status(lr_backoffs: Sequence[int]) -> str:
@@ -386,6 +389,7 @@ def run_study(
     runner: Callable[[RunSpec], StudyRow] | None = None,
     robot: str | None = None,
     integrator: str = "explicit_euler",
+    accel_weight: float = 0.0,
 ) -> list[StudyRow]:
     """Run every (net size, policy, N, seed) not already in `out/results.csv`; return all rows.
 
@@ -395,7 +399,9 @@ def run_study(
     `study_ray.DEFAULT_RETRIES`). `progress` receives a `StudyProgress` line after each new
     row; `runner` replaces `run_one` (tests). `integrator`: Algorithm 2's update of every run;
     rows do not name it, so a folder holds one: a non-default one is recorded in
-    `out/integrator.txt`, and a study refuses a folder made with another.
+    `out/integrator.txt`, and a study refuses a folder made with another. `accel_weight`: the
+    acceleration penalty of every run (ngf, rmp, nn, ngf_energy only), recorded the same way
+    in `out/accel_weight.txt`.
     Raises `StudyRunsFailed` at the end if a run produced no row.
     """
     from ngf_rt.train.trainer import NET_SIZES
@@ -407,7 +413,16 @@ def run_study(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     results = out / "results.csv"
-    _check_integrator(out, integrator)
+    accel_weight = float(accel_weight)
+    if accel_weight != 0:
+        other = [p for p in policies if p in ("lstm", "ndp", "eef_gf")]
+        if other:
+            raise ValueError(
+                f"accel_weight={accel_weight} penalises the acceleration policies' rollouts; "
+                f"{other} have none: study them in a folder without it"
+            )
+    _check_setting(out, "integrator", integrator, "explicit_euler")
+    _check_setting(out, "accel_weight", repr(accel_weight), repr(0.0))
     if threads is not None:
         engine_threads: int | None = threads
     else:  # one thread per run when runs share the machine; every core for a lone run
@@ -428,6 +443,7 @@ def run_study(
             net_size=size,
             robot=None if robot is None else str(robot),
             integrator=integrator,
+            accel_weight=accel_weight,
         )
         for size in net_sizes
         for n in sizes

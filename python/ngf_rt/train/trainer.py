@@ -18,6 +18,10 @@ sizes follow Table 2 (`default_hidden`). Before training: the input normalisatio
 network is fitted on the training demonstrations (per-quantity mean and std, std floored at
 `STD_FLOOR`) and so is the hand PCA (k = 5).
 
+Acceleration penalty (`accel_weight` mu > 0; ngf_rt's extension, off by default): the loss gains
+`mu / (2 S) sum |qdd_t|^2` over every step the policy is evaluated at, which keeps gradient
+descent out of the stiff regions where a fixed-step rollout breaks (tray: docs/training.md).
+
 Divergence: where an epoch's rollouts diverge (a non-finite acceleration or loss: an Adam step
 took the parameters where the explicit-Euler rollout is unstable), the trainer rewinds one
 epoch (the parameters and Adam's state before the previous update), halves the learning rate
@@ -201,8 +205,14 @@ class Trainer:
             batch = self.engine_batch()
             loss, delta = _EngineLoss.apply(batch, *self._engine_params)
             return loss, delta
-        rollout_q = simulate(self.policy, self.batch)
-        return multi_step_loss(rollout_q, self.targets, self.fk, self.config.lam)
+        mu = self.config.accel_weight
+        accelerations: list[Tensor] | None = [] if mu > 0 else None
+        rollout_q = simulate(self.policy, self.batch, accelerations)
+        loss, delta = multi_step_loss(rollout_q, self.targets, self.fk, self.config.lam)
+        if accelerations:
+            sq = sum((a * a).sum() for a in accelerations)
+            loss = loss + mu * sq / (2.0 * self.targets.total_steps)
+        return loss, delta
 
     def step(self) -> EpochLog:
         """One epoch: rollout, loss, BPTT, clip, Adam step. Where the rollouts diverge, one
