@@ -105,7 +105,11 @@ four=(--demos 10 30 60 80)
 # The order puts the central comparison first: the policies of the Rust engine (minutes to
 # half an hour per run) on pick, EEF-GF (the paper's strongest baseline, ~1.2x an NGF run),
 # the same on push, tray (6 demonstrations: short runs), the size ablation, and last the
-# torch-only recurrent policies (hours per run at N = 80).
+# torch-only recurrent policies (hours per run at N = 80). Those two train in float32, torch's
+# default (as the paper's baselines presumably did; the fabric policies are float64 by the
+# spec): 1.8x faster for the LSTM (3.6 -> 2.0 s per epoch at N = 80, its time goes to float64
+# matrix products), ~20 of the study's CPU-hours. The one float64 lstm row made before this
+# (pick N = 10 seed 0) is kept apart in docs/results/study_pick_paper/lstm_float64.csv.
 study pick_paper --task pick --data data/pick.h5 "${four[@]}" --policies ngf rmp nn
 study pick_paper --task pick --data data/pick.h5 "${four[@]}" --policies eef_gf
 study push_paper --task push --data data/push.h5 "${four[@]}" --policies ngf rmp nn
@@ -115,6 +119,6 @@ study tray_paper --task tray --data data/tray.h5 --demos 6 --policies ngf rmp nn
 study pick_sizes --task pick --data data/pick.h5 --demos 30 --policies ngf rmp --sizes small large
 study pick_sizes --task pick --data data/pick.h5 --demos 30 --policies nn --sizes small median
 study push_paper --task push --data data/push.h5 "${four[@]}" --policies eef_gf
-study tray_paper --task tray --data data/tray.h5 --demos 6 --policies lstm ndp
-study pick_paper --task pick --data data/pick.h5 "${four[@]}" --policies lstm ndp
-study push_paper --task push --data data/push.h5 "${four[@]}" --policies lstm ndp
+study tray_paper --task tray --data data/tray.h5 --demos 6 --policies lstm ndp --dtype float32
+study pick_paper --task pick --data data/pick.h5 "${four[@]}" --policies lstm ndp --dtype float32
+study push_paper --task push --data data/push.h5 "${four[@]}" --policies lstm ndp --dtype float32
