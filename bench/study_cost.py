@@ -16,8 +16,11 @@ Estimates for cells without rows, each stated where it is used:
     the push rows so far are 0.7-1.3x pick's);
   * eef_gf: 1.2x the same cell's ngf (its fabric pass is ~1.2x the NGF's; the tray rows
     give 1.9x, but there NGF diverged early and stopped);
-  * lstm, ndp (torch): 20x the reduced study's 100-epoch rows (`study_pick_e100`), times the
-    one measured ratio of a 2000-epoch run to that (lstm N = 10: 1666 s vs 20 x 143 s);
+  * lstm, ndp (torch): 20x the reduced study's 100-epoch rows (`study_pick_e100`, float64),
+    times the one measured ratio of a 2000-epoch run to that (lstm N = 10: 1666 s vs 20 x 143
+    s, the float64 row kept in `study_pick_paper/lstm_float64.csv`); the lstm's then times
+    FLOAT32_LSTM, the measured float32 / float64 epoch time (the study trains lstm and ndp in
+    float32; ndp's estimate is left at float64's: it is small either way);
   * tray cells without rows: the pick N = 10 estimate times 6 / 10;
   * the size ablation (pick, N = 30): the median cell times 0.5 (small) or 2.5 (large), about
     the ratio of their multiply-adds (Table 4).
@@ -36,11 +39,13 @@ SEEDS = 5
 SIZES = (10, 30, 60, 80)
 ENGINE = ("ngf", "rmp", "nn")
 ALL = ("ngf", "rmp", "nn", "eef_gf", "lstm", "ndp")
+#: LSTM epoch time float32 / float64, pick N = 80, one thread (2.0 s / 3.64 s, 2026-12-24)
+FLOAT32_LSTM = 2.0 / 3.64
 
 
-def rows_of(study: str) -> dict[tuple[str, int, str], list[float]]:
+def rows_of(study: str, name: str = "results.csv") -> dict[tuple[str, int, str], list[float]]:
     """(policy, N, net_size) -> seconds of the committed rows."""
-    path = RESULTS / f"study_{study}" / "results.csv"
+    path = RESULTS / f"study_{study}" / name
     out: dict[tuple[str, int, str], list[float]] = defaultdict(list)
     if path.exists():
         for r in csv.DictReader(path.open()):
@@ -57,7 +62,8 @@ def main() -> None:
     pick, push, tray = rows_of("pick_paper"), rows_of("push_paper"), rows_of("tray_paper")
     sizes_rows, e100 = rows_of("pick_sizes"), rows_of("pick_e100")
     mean = lambda v: sum(v) / len(v)  # noqa: E731
-    lstm_ratio = mean(pick[("lstm", 10, "")]) / (20 * mean(e100[("lstm", 10, "")]))
+    lstm64 = rows_of("pick_paper", "lstm_float64.csv")
+    lstm_ratio = mean(lstm64[("lstm", 10, "")]) / (20 * mean(e100[("lstm", 10, "")]))
 
     def pick_est(pol: str, n: int) -> float:
         if pick.get((pol, n, "")):
@@ -66,7 +72,8 @@ def main() -> None:
             return pick_est(pol, 60) * 80 / 60
         if pol == "eef_gf":
             return 1.2 * pick_est("ngf", n)
-        return 20 * mean(e100[(pol, n, "")]) * lstm_ratio
+        est = 20 * mean(e100[(pol, n, "")]) * lstm_ratio
+        return est * FLOAT32_LSTM if pol == "lstm" else est
 
     cells: list[tuple[str, str, int, str, list[float], float]] = []
     for pol in ALL:
