@@ -324,7 +324,9 @@ def test_divergence_with_nothing_to_rewind_or_too_often_fails_with_the_reason(ro
     monkeypatch.setattr(trainer_module, "LR_BACKOFFS", 1)
     often = Trainer(config("ngf", epochs=6, lr=1e-2), robot, ds)
     _failing_at(often, {3, 5})  # the second divergence is one too many
-    with pytest.raises(FloatingPointError, match="halving the learning rate 1 times"):
+    with pytest.raises(
+        FloatingPointError, match="halving the learning rate 1 times.*--accel-weight 1e-3"
+    ):
         often.run()
     assert often.lr_backoffs == [3]
 

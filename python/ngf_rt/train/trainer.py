@@ -227,7 +227,19 @@ class Trainer:
                         if self.lr_backoffs
                         else ""
                     )
-                    raise FloatingPointError(f"{tried}{e}") from e
+                    hint = ""
+                    if (
+                        self.lr_backoffs
+                        and self.config.accel_weight == 0
+                        and (self.config.policy in EXPORTABLE and self.config.policy != "eef_gf")
+                    ):
+                        # what cured tray, where no learning rate did (docs/training.md)
+                        hint = (
+                            "; a smaller learning rate did not help: an acceleration penalty "
+                            "(accel_weight, `--accel-weight 1e-3`) keeps training out of the "
+                            "stiff regions where rollouts diverge"
+                        )
+                    raise FloatingPointError(f"{tried}{e}{hint}") from e
                 self._rewind(self.epoch + 1)
 
     def _rewind(self, failed_epoch: int) -> None:
