@@ -684,6 +684,7 @@ def test_cli_options_are_the_config_fields() -> None:
         "dtype",
         "initial_velocity",
         "integrator",
+        "accel_weight",
         "engine",
     }
     assert {n for c, n in checked if c == "study"} >= {
@@ -692,4 +693,5 @@ def test_cli_options_are_the_config_fields() -> None:
         "dtype",
         "engine",
         "integrator",
+        "accel_weight",
     }
