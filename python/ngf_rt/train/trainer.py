@@ -239,7 +239,8 @@ class Trainer:
                             "(accel_weight, `--accel-weight 1e-3`) keeps training out of the "
                             "stiff regions where rollouts diverge"
                         )
-                    raise FloatingPointError(f"{tried}{e}{hint}") from e
+                    reason = str(e).replace("; try a smaller learning rate", "") if hint else e
+                    raise FloatingPointError(f"{tried}{reason}{hint}") from e
                 self._rewind(self.epoch + 1)
 
     def _rewind(self, failed_epoch: int) -> None:
