@@ -109,6 +109,25 @@ def test_engine_and_runtime_roll_out_the_same_trajectory(trained, robot):
     assert abs(ev.delta - delta) <= 1e-8 * delta
 
 
+def test_acceleration_penalty_reaches_the_eef_gf_engine(trained, robot):
+    """`accel_weight` in an eef_gf run's config reaches its engine: the same parameters cost
+    more with it, by an amount linear in the weight, and the training Delta is unchanged."""
+    import dataclasses
+
+    tr, ds, _ = trained
+    named = dict(tr.policy.named_parameters())
+    out = {}
+    for mu in (0.0, 1e-3, 2e-3):
+        t = Trainer(dataclasses.replace(tr.config, accel_weight=mu), robot, ds, threads=1)
+        t.policy.load_state_dict(tr.policy.state_dict())
+        batch = t.engine_batch()
+        params = np.concatenate([named[n].detach().numpy().ravel() for n in batch.parameter_names])
+        out[mu] = batch.evaluate(params)[:2]
+    (l0, d0), (l1, d1), (l2, d2) = out[0.0], out[1e-3], out[2e-3]
+    assert d1 == d0 == d2
+    assert l1 > l0 and (l2 - l0) == pytest.approx(2 * (l1 - l0), rel=1e-9)
+
+
 def test_stateful_api_and_controller(trained, robot):
     _, ds, path = trained
     rt = ngf_rt.Policy.load(path, urdf=robot)

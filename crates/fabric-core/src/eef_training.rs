@@ -45,6 +45,8 @@ struct DemoResult {
     grad: Vec<f64>,
     sq_q: f64,
     sq_fk: f64,
+    /// `sum_t |qdd_t|^2` (only where the acceleration penalty is on)
+    sq_qdd: f64,
     error: Option<(usize, EvalError)>,
 }
 
@@ -62,6 +64,8 @@ struct Worker {
     prev: Vec<f64>,
     q: Vec<f64>,
     qd: Vec<f64>,
+    /// every evaluated step's acceleration, row-major (for the acceleration penalty)
+    qdd_taped: Vec<f64>,
     lam_q: Vec<f64>,
     lam_qd: Vec<f64>,
     lam_c: Vec<f64>,
@@ -84,6 +88,7 @@ pub struct EefGfBatch {
     order: Vec<usize>,
     frames: Vec<FrameId>,
     lam: f64,
+    accel_weight: f64,
     total_steps: usize,
     workers: Vec<Mutex<Worker>>,
     results: Vec<Mutex<DemoResult>>,
@@ -202,6 +207,7 @@ impl EefGfBatch {
                     prev: vec![0.0; n],
                     q: vec![0.0; (t_max + 1) * n],
                     qd: vec![0.0; (t_max + 1) * n],
+                    qdd_taped: vec![0.0; t_max * n],
                     lam_q: vec![0.0; n],
                     lam_qd: vec![0.0; n],
                     lam_c: vec![0.0; nc],
@@ -226,6 +232,7 @@ impl EefGfBatch {
                     grad: vec![0.0; len],
                     sq_q: 0.0,
                     sq_fk: 0.0,
+                    sq_qdd: 0.0,
                     error: None,
                 })
             })
@@ -238,10 +245,24 @@ impl EefGfBatch {
             order,
             frames: frame_ids,
             lam,
+            accel_weight: 0.0,
             total_steps,
             workers,
             results,
         })
+    }
+
+    /// The same batch with the acceleration penalty's weight `mu` (>= 0, finite; 0: off), as
+    /// [`crate::TrainingBatch::with_acceleration_penalty`]: the loss gains
+    /// `mu / (2 S) sum |qdd_t|^2` over every step the fabric is evaluated at.
+    pub fn with_acceleration_penalty(mut self, mu: f64) -> Result<Self, TrainError> {
+        if !(mu.is_finite() && mu >= 0.0) {
+            return Err(TrainError::Input(format!(
+                "the acceleration penalty's weight must be a finite number >= 0, got {mu}"
+            )));
+        }
+        self.accel_weight = mu;
+        Ok(self)
     }
 
     /// The policy (its parameters are those of the last evaluation).
@@ -331,7 +352,7 @@ impl EefGfBatch {
                 }
             });
         }
-        let (mut sq_q, mut sq_fk) = (0.0, 0.0);
+        let (mut sq_q, mut sq_fk, mut sq_qdd) = (0.0, 0.0, 0.0);
         self.total.fill(0.0);
         for (i, r) in self.results.iter().enumerate() {
             let r = r.lock().unwrap_or_else(|e| e.into_inner());
@@ -344,14 +365,20 @@ impl EefGfBatch {
             }
             sq_q += r.sq_q;
             sq_fk += r.sq_fk;
+            sq_qdd += r.sq_qdd;
             for (t, g) in self.total.iter_mut().zip(&r.grad) {
                 *t += g;
             }
         }
         gradient_to_torch_layout(&self.policy.file.net, &self.total, grad);
         let s = self.total_steps as f64;
+        let penalty = if self.accel_weight > 0.0 {
+            self.accel_weight * sq_qdd
+        } else {
+            0.0
+        };
         Ok(LossValue {
-            loss: (self.lam * sq_q + sq_fk) / (2.0 * s),
+            loss: (self.lam * sq_q + sq_fk + penalty) / (2.0 * s),
             delta: (sq_fk / s).sqrt(),
         })
     }
@@ -398,6 +425,7 @@ impl EefGfBatch {
             prev,
             q: wq,
             qd: wqd,
+            qdd_taped,
             ..
         } = w;
         pol.initial_targets(kin, &d.q[..n], &mut carry[..nc]);
@@ -425,6 +453,7 @@ impl EefGfBatch {
                 for j in 0..n {
                     next[j] = done[t * n + j] + fd.qdd[j] * dt;
                 }
+                qdd_taped[t * n..(t + 1) * n].copy_from_slice(&fd.qdd);
             }
         }
         Ok(())
@@ -435,6 +464,7 @@ impl EefGfBatch {
         r.grad.fill(0.0);
         r.sq_q = 0.0;
         r.sq_fk = 0.0;
+        r.sq_qdd = 0.0;
         r.error = None;
         if let Err(e) = self.forward(w, demo) {
             r.error = Some(e);
@@ -444,6 +474,12 @@ impl EefGfBatch {
         let pol = &self.policy;
         let model = pol.model();
         let (n, nc, steps, dt) = (pol.dof(), pol.n_targets(), d.steps, pol.file.dt);
+        let penalised = self.accel_weight > 0.0;
+        if penalised {
+            // the accelerations of steps 0 .. T - 2 (the last state's is never evaluated)
+            let evaluated = steps.saturating_sub(1) * n;
+            r.sq_qdd = w.qdd_taped[..evaluated].iter().map(|a| a * a).sum();
+        }
         let nh = nc - 7;
         let net = &pol.file.net;
         let palm = pol.palm.0;
@@ -484,6 +520,12 @@ impl EefGfBatch {
             let k = t - 1;
             for j in 0..n {
                 w.a_bar[j] = dt * w.lam_qd[j];
+            }
+            if penalised {
+                let taped = &w.qdd_taped[k * n..(k + 1) * n];
+                for j in 0..n {
+                    w.a_bar[j] += self.accel_weight * taped[j] / s;
+                }
             }
             let Worker {
                 fd,

@@ -181,7 +181,49 @@ fn gradient_matches_finite_differences() {
     let model = common::kuka_allegro();
     let pol = policy(&model, &[16, 8], 1);
     let (qs, ps) = demos(&model, 3, 14, 2);
-    let mut b = batch(&model, pol, &qs, &ps, 1);
+    check_gradient(&mut batch(&model, pol, &qs, &ps, 1));
+}
+
+/// The acceleration penalty (`with_acceleration_penalty`): its gradient is that of the loss it
+/// adds, it adds a positive amount linear in the weight, and 0 is the plain loss bit for bit.
+#[test]
+fn acceleration_penalty_gradient_matches_finite_differences() {
+    let model = common::kuka_allegro();
+    let pol = policy(&model, &[16, 8], 1);
+    let (qs, ps) = demos(&model, 3, 14, 2);
+    let make = |mu: f64| {
+        batch(&model, pol.clone(), &qs, &ps, 1)
+            .with_acceleration_penalty(mu)
+            .unwrap()
+    };
+    check_gradient(&mut make(1e-2));
+    let len = make(0.0).parameter_count();
+    let mut params = vec![0.0; len];
+    make(0.0).parameters(&mut params);
+    let mut g = vec![0.0; len];
+    let mut at = |mu: f64| make(mu).evaluate(&params, &mut g).unwrap();
+    let (plain, zero, a, b) = (
+        batch(&model, pol.clone(), &qs, &ps, 1)
+            .evaluate(&params, &mut vec![0.0; len])
+            .unwrap(),
+        at(0.0),
+        at(1e-2),
+        at(2e-2),
+    );
+    assert_eq!(plain.loss.to_bits(), zero.loss.to_bits());
+    assert_eq!(a.delta.to_bits(), plain.delta.to_bits());
+    let (da, db) = (a.loss - plain.loss, b.loss - plain.loss);
+    assert!(da > 0.0, "the penalty added nothing");
+    assert!(
+        (db - 2.0 * da).abs() < 1e-9 * db,
+        "{da} {db}: not linear in mu"
+    );
+    assert!(make(0.0).with_acceleration_penalty(-1.0).is_err());
+}
+
+/// The engine's gradient of `b`'s loss against central finite differences: every parameter
+/// of the last layer, a sample of the others, and one random direction of all at once.
+fn check_gradient(b: &mut EefGfBatch) {
     let len = b.parameter_count();
     let mut params = vec![0.0; len];
     b.parameters(&mut params);

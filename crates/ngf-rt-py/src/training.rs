@@ -30,7 +30,7 @@ impl TrainingBatch {
     /// its weights are the starting parameters). `demos_q`: (T_i + 1, n) float64 arrays,
     /// `features`: (N, n_p). `frames`: the fk frames of the loss. `threads`: workers
     /// (None: every core). `accel_weight`: the acceleration penalty's weight `mu` (the loss
-    /// gains `mu / (2 S) sum |qdd_t|^2`; 0, the default, is the paper's loss; not for eef_gf).
+    /// gains `mu / (2 S) sum |qdd_t|^2`; 0, the default, is the paper's loss).
     /// Raises ValueError naming bad input, PolicyFileError for a bad or mismatched file.
     #[new]
     #[pyo3(signature = (policy_path, demos_q, features, *, lam=0.1, initial_velocity="difference", frames=None, urdf=None, check_urdf=true, threads=None, accel_weight=0.0))]
@@ -116,13 +116,9 @@ impl TrainingBatch {
                         .and_then(|b| b.with_acceleration_penalty(accel_weight))
                         .map(Engine::Policy)
                 }
-                Loaded::Eef(_) if accel_weight != 0.0 => Err(TrainError::Input(format!(
-                    "the acceleration penalty (accel_weight={accel_weight}) is not implemented \
-                     for eef_gf policies; use 0"
-                ))),
-                Loaded::Eef(p) => {
-                    EefGfBatch::new(p, &qs, &ps, lam, init, &frame_refs, threads).map(Engine::Eef)
-                }
+                Loaded::Eef(p) => EefGfBatch::new(p, &qs, &ps, lam, init, &frame_refs, threads)
+                    .and_then(|b| b.with_acceleration_penalty(accel_weight))
+                    .map(Engine::Eef),
             })
             .map_err(train_err)?;
         let names = batch.parameter_names();

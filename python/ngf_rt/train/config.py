@@ -150,7 +150,7 @@ class TrainConfig:
         default=0.0,
         metadata={
             "help": "Weight mu of an acceleration penalty mu/(2S) sum |qdd_t|^2 added to the "
-            "loss (ngf_rt's extension, ngf / rmp / nn / ngf_energy; 0: the paper's loss)."
+            "loss (ngf_rt's extension; not for lstm / ndp; 0: the paper's loss)."
         },
     )
     hand_joints: list[str] | None = None  # None: the joints after the arm (bundled robot: 16)
@@ -177,10 +177,10 @@ class TrainConfig:
             raise ValueError(f"{self.policy} rolls out its own way: integrator must be the default")
         if not (math.isfinite(self.accel_weight) and self.accel_weight >= 0):
             raise ValueError(f"accel_weight must be a finite number >= 0, got {self.accel_weight}")
-        if self.accel_weight != 0 and self.policy in ("lstm", "ndp", "eef_gf"):
+        if self.accel_weight != 0 and self.policy in ("lstm", "ndp"):
             raise ValueError(
-                f"accel_weight is for the acceleration policies (ngf, rmp, nn, ngf_energy); "
-                f"{self.policy} must leave it at 0"
+                "accel_weight is for the acceleration policies (ngf, rmp, nn, ngf_energy, "
+                f"eef_gf); {self.policy} must leave it at 0"
             )
         if self.demos is not None and self.demos < 1:
             raise ValueError(f"demos must be >= 1, got {self.demos}")

@@ -400,7 +400,7 @@ def run_study(
     row; `runner` replaces `run_one` (tests). `integrator`: Algorithm 2's update of every run;
     rows do not name it, so a folder holds one: a non-default one is recorded in
     `out/integrator.txt`, and a study refuses a folder made with another. `accel_weight`: the
-    acceleration penalty of every run (ngf, rmp, nn, ngf_energy only), recorded the same way
+    acceleration penalty of every run (not for lstm / ndp), recorded the same way
     in `out/accel_weight.txt`.
     Raises `StudyRunsFailed` at the end if a run produced no row.
     """
@@ -415,7 +415,7 @@ def run_study(
     results = out / "results.csv"
     accel_weight = float(accel_weight)
     if accel_weight != 0:
-        other = [p for p in policies if p in ("lstm", "ndp", "eef_gf")]
+        other = [p for p in policies if p in ("lstm", "ndp")]
         if other:
             raise ValueError(
                 f"accel_weight={accel_weight} penalises the acceleration policies' rollouts; "

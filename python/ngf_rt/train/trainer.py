@@ -231,7 +231,7 @@ class Trainer:
                     if (
                         self.lr_backoffs
                         and self.config.accel_weight == 0
-                        and (self.config.policy in EXPORTABLE and self.config.policy != "eef_gf")
+                        and self.config.policy in EXPORTABLE
                     ):
                         # what cured tray, where no learning rate did (docs/training.md)
                         hint = (
