@@ -31,7 +31,7 @@ use crate::kinematics::forward_kinematics;
 use crate::mlp::MlpRecord;
 use crate::mlp_grad::{gradient_to_torch_layout, MlpGradScratch};
 use crate::model::FrameId;
-use crate::training::{InitialVelocity, LossValue, TrainError};
+use crate::training::{acceleration_weight, InitialVelocity, LossValue, TrainError};
 
 struct Demo {
     steps: usize,
@@ -256,12 +256,7 @@ impl EefGfBatch {
     /// [`crate::TrainingBatch::with_acceleration_penalty`]: the loss gains
     /// `mu / (2 S) sum |qdd_t|^2` over every step the fabric is evaluated at.
     pub fn with_acceleration_penalty(mut self, mu: f64) -> Result<Self, TrainError> {
-        if !(mu.is_finite() && mu >= 0.0) {
-            return Err(TrainError::Input(format!(
-                "the acceleration penalty's weight must be a finite number >= 0, got {mu}"
-            )));
-        }
-        self.accel_weight = mu;
+        self.accel_weight = acceleration_weight(mu)?;
         Ok(self)
     }
 

@@ -78,6 +78,17 @@ pub enum TrainError {
     },
 }
 
+/// The acceleration penalty's weight, checked (finite, >= 0): both engines' rule.
+pub(crate) fn acceleration_weight(mu: f64) -> Result<f64, TrainError> {
+    if mu.is_finite() && mu >= 0.0 {
+        Ok(mu)
+    } else {
+        Err(TrainError::Input(format!(
+            "the acceleration penalty's weight must be a finite number >= 0, got {mu}"
+        )))
+    }
+}
+
 /// One demonstration, as the engine keeps it.
 struct Demo {
     steps: usize,
@@ -297,12 +308,7 @@ impl TrainingBatch {
     /// The same batch with the acceleration penalty's weight `mu` (>= 0, finite; 0: off):
     /// the loss gains `mu / (2 S) sum |qdd_t|^2` over every step the policy is evaluated at.
     pub fn with_acceleration_penalty(mut self, mu: f64) -> Result<Self, TrainError> {
-        if !(mu.is_finite() && mu >= 0.0) {
-            return Err(TrainError::Input(format!(
-                "the acceleration penalty's weight must be a finite number >= 0, got {mu}"
-            )));
-        }
-        self.accel_weight = mu;
+        self.accel_weight = acceleration_weight(mu)?;
         Ok(self)
     }
 

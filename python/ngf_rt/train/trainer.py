@@ -227,21 +227,19 @@ class Trainer:
                         if self.lr_backoffs
                         else ""
                     )
-                    hint = ""
-                    if (
-                        self.lr_backoffs
-                        and self.config.accel_weight == 0
-                        and self.config.policy in EXPORTABLE
-                    ):
-                        # what cured tray, where no learning rate did (docs/training.md)
-                        hint = (
-                            "; a smaller learning rate did not help: an acceleration penalty "
-                            "(accel_weight, `--accel-weight 1e-3`) keeps training out of the "
-                            "stiff regions where rollouts diverge"
-                        )
-                    reason = str(e).replace("; try a smaller learning rate", "") if hint else e
-                    raise FloatingPointError(f"{tried}{reason}{hint}") from e
+                    raise FloatingPointError(f"{tried}{e}; {self._divergence_advice()}") from e
                 self._rewind(self.epoch + 1)
+
+    def _divergence_advice(self) -> str:
+        """What to try when the rollouts diverged and the run cannot go on."""
+        if self.lr_backoffs and self.config.accel_weight == 0 and self.config.policy in EXPORTABLE:
+            # what cured tray, where no learning rate did (docs/training.md)
+            return (
+                "a smaller learning rate did not help: an acceleration penalty (accel_weight, "
+                "`--accel-weight 1e-3`) keeps training out of the stiff regions where rollouts "
+                "diverge"
+            )
+        return "try a smaller learning rate"
 
     def _rewind(self, failed_epoch: int) -> None:
         """Back to before the last update, with half the learning rate."""
@@ -262,13 +260,10 @@ class Trainer:
         try:
             loss, delta = self.evaluate_loss()
         except FloatingPointError as e:
-            raise FloatingPointError(
-                f"epoch {self.epoch + 1}: {e}; try a smaller learning rate"
-            ) from e
+            raise FloatingPointError(f"epoch {self.epoch + 1}: {e}") from e
         if not torch.isfinite(loss):
             raise FloatingPointError(
-                f"epoch {self.epoch + 1}: the loss is {loss.item()} (the rollouts diverged); "
-                "try a smaller learning rate"
+                f"epoch {self.epoch + 1}: the loss is {loss.item()} (the rollouts diverged)"
             )
         loss.backward()
         norm = torch.nn.utils.clip_grad_norm_(self.policy.parameters(), self.config.clip_norm)
