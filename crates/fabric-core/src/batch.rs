@@ -20,6 +20,8 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Duration;
 
 use crate::error::EvalError;
+use crate::group_fixed::GroupFixed;
+use crate::kernels::padded;
 pub use crate::lanes::ROWS;
 use crate::mlp::MlpRecord;
 use crate::policy::{finite, Policy, PolicyData, Precision};
@@ -32,6 +34,8 @@ const SPIN: Duration = Duration::from_micros(200);
 /// One worker's buffers: a workspace per row of a group, and the kernels' index lists.
 struct Worker {
     rows: [PolicyData; ROWS],
+    /// The fabric kinds' fixed part for the group, a state per lane (None for nn).
+    fixed: Option<GroupFixed>,
     active: Vec<usize>,
     union: Vec<usize>,
 }
@@ -111,6 +115,8 @@ impl Policy {
             workers: (0..threads)
                 .map(|_| Worker {
                     rows: std::array::from_fn(|_| self.data()),
+                    fixed: (self.kind() != PolicyKind::Nn)
+                        .then(|| GroupFixed::new(self.n, self.d1, &self.j1_chunks)),
                     active: vec![0; widest],
                     union: vec![0; widest],
                 })
@@ -414,20 +420,51 @@ impl Policy {
             }
             self.group_network(which.slot(), input, wk);
         }
-        for (r, d) in wk.rows.iter_mut().enumerate() {
-            let PolicyData {
-                work,
-                tape,
-                qdd,
-                damping,
-            } = d;
-            if fabric {
-                self.after_networks(work, tape, qdd, qd[r])?;
-            } else {
-                qdd.copy_from_slice(tape.net(Network::Accel).output());
+        if let (true, Some(g)) = (fabric, wk.fixed.as_mut()) {
+            self.group_fixed_part(&mut wk.rows, g, qd)?;
+        }
+        for d in wk.rows.iter_mut() {
+            if !fabric {
+                d.qdd.copy_from_slice(d.tape.net(Network::Accel).output());
             }
-            finite(qdd)?;
-            *damping = tape.damping;
+            finite(&d.qdd)?;
+            d.damping = d.tape.damping;
+        }
+        Ok(())
+    }
+
+    /// A fabric group's parts after its networks ([`Policy::after_networks`] for each row):
+    /// the potential and the task forces per row, M2, the pullback, the factorisation and
+    /// the solves for the group at once ([`GroupFixed`]), the energisation per row.
+    fn group_fixed_part(
+        &self,
+        rows: &mut [PolicyData; ROWS],
+        g: &mut GroupFixed,
+        qd: [&[f64]; ROWS],
+    ) -> Result<(), EvalError> {
+        let config = Network::MetricConfig.slot();
+        let s1 = padded(self.d1);
+        for (r, d) in rows.iter_mut().enumerate() {
+            let (w, t) = (&mut d.work, &mut d.tape);
+            self.potential(w, t);
+            self.task_forces(w, t, qd[r]);
+            g.fill_lane(
+                r,
+                t.nets[config].output(),
+                &t.j1,
+                &t.m1,
+                s1,
+                &w.a2,
+                &t.w,
+                &t.wf,
+            );
+        }
+        let ngf = self.kind().is_ngf();
+        g.run(if ngf { 2.0 } else { 1.0 }, self.kind() == PolicyKind::Ngf)
+            .map_err(EvalError::NotPositiveDefinite)?;
+        for (r, d) in rows.iter_mut().enumerate() {
+            g.solutions(r, &mut d.tape.rhs);
+            self.energise(&mut d.tape, &mut d.qdd, qd[r]);
         }
         Ok(())
     }
@@ -440,6 +477,7 @@ impl Policy {
             rows,
             active,
             union,
+            ..
         } = wk;
         let mut us: [&[f64]; ROWS] = [&[]; ROWS];
         match self.precision {

@@ -20,6 +20,7 @@ pub mod eef_gf;
 pub mod eef_training;
 pub mod error;
 pub mod fabric;
+pub(crate) mod group_fixed;
 pub mod jacobian;
 pub(crate) mod kernels;
 pub mod kinematics;

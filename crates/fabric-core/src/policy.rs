@@ -748,7 +748,7 @@ impl Policy {
 
     /// Part (NGF): the potential's task acceleration `g + Jd1 qd`, `g = d |h_task|_e / d x1`,
     /// into `t.grad` (`ngf_energy`: `g` alone, its forcing has no curvature term).
-    fn potential(&self, w: &mut PolicyWork, t: &mut PolicyTape) {
+    pub(crate) fn potential(&self, w: &mut PolicyWork, t: &mut PolicyTape) {
         if !self.file.kind.is_ngf() {
             return;
         }
@@ -772,12 +772,20 @@ impl Policy {
     /// Part: M1, M2 from the metric networks, the task-space forces `w = M1 v`, `wf = M1 vf`
     /// and the configuration-space acceleration `a2`.
     fn metrics(&self, w: &mut PolicyWork, t: &mut PolicyTape, qd: &[f64]) {
+        let config = Network::MetricConfig.slot();
+        metric_from_raw(t.nets[config].output(), self.n, &mut t.l2, &mut w.m2);
+        self.task_forces(w, t, qd);
+    }
+
+    /// The O(n) half of [`Part::Metrics`] (all of it but M2): M1, `w = M1 v`, `wf = M1 vf`
+    /// (RMP: `w = M1 (a1 + Jd1 qd)`) and `a2`. Apart so that a batch can build M2 for a
+    /// group of states at once ([`crate::group_fixed`]).
+    pub(crate) fn task_forces(&self, w: &mut PolicyWork, t: &mut PolicyTape, qd: &[f64]) {
         let (n, d1) = (self.n, self.d1);
         let ngf = self.file.kind.is_ngf();
         let s1 = padded(d1);
-        let (task, config) = (Network::MetricTask.slot(), Network::MetricConfig.slot());
+        let task = Network::MetricTask.slot();
         metric_from_raw(t.nets[task].output(), d1, &mut t.l1, &mut t.m1);
-        metric_from_raw(t.nets[config].output(), n, &mut t.l2, &mut w.m2);
         if ngf {
             let speed2 = dot(&t.xd1, &t.xd1);
             for r in 0..d1 {
@@ -846,7 +854,7 @@ impl Policy {
     }
 
     /// Part: the acceleration from the solutions (NGF: energised, plus potential and damping).
-    fn energise(&self, t: &mut PolicyTape, qdd: &mut [f64], qd: &[f64]) {
+    pub(crate) fn energise(&self, t: &mut PolicyTape, qdd: &mut [f64], qd: &[f64]) {
         let n = self.n;
         if !self.file.kind.is_ngf() {
             for i in 0..n {
