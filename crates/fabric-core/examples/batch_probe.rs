@@ -1,5 +1,7 @@
-//! Per-call medians of four single steps against one batched group of four (robust to a
-//! shared machine's preemption): `cargo run --release -p fabric-core --example batch_probe`.
+//! Per-call medians of four single steps against one batched group of four, and of 64 single
+//! steps against one batch of 64 on 1 and 2 worker threads, interleaved call by call (robust
+//! to a shared machine's preemption and to its speed drifting between benchmarks):
+//! `cargo run --release -p fabric-core --example batch_probe`.
 use fabric_core::Policy;
 use std::time::Instant;
 #[path = "../tests/common/mod.rs"]
@@ -69,6 +71,42 @@ fn main() {
         println!(
             "{kind}: {rows} single steps {sa:.1} us, one group {sb:.1} us: {:.2}x",
             sa / sb
+        );
+        // B = 64: single calls, batch on 1 thread, on 2 threads, interleaved
+        const B: usize = 64;
+        let q64: Vec<f64> = (0..B)
+            .flat_map(|_| common::inside_limits(&model, rng.vec(23, -0.5, 0.5)))
+            .collect();
+        let qd64 = rng.vec(B * 23, -0.3, 0.3);
+        let mut out64 = vec![0.0; B * 23];
+        let mut d1 = policy.batch_data(1);
+        let mut d2 = policy.batch_data(2);
+        let mut t = [Vec::new(), Vec::new(), Vec::new()];
+        for _ in 0..2000 {
+            let t0 = Instant::now();
+            for r in 0..B {
+                let s = r * 23..(r + 1) * 23;
+                policy
+                    .acceleration(&mut single, &q64[s.clone()], &qd64[s], &p)
+                    .unwrap();
+            }
+            t[0].push(t0.elapsed().as_nanos());
+            for (i, d) in [&mut d1, &mut d2].into_iter().enumerate() {
+                let t0 = Instant::now();
+                policy
+                    .acceleration_batch(d, &q64, &qd64, &p, &mut out64)
+                    .unwrap();
+                t[i + 1].push(t0.elapsed().as_nanos());
+            }
+        }
+        let [s, b1, b2] = t.map(median);
+        println!(
+            "{kind}: B = {B}, per state: single calls {:.2} us, batch 1 thread {:.2} us ({:.2}x), 2 threads {:.2} us ({:.2}x)",
+            s / B as f64,
+            b1 / B as f64,
+            s / b1,
+            b2 / B as f64,
+            s / b2
         );
     }
 }

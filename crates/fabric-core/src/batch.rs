@@ -6,12 +6,14 @@
 //! threads that [`Policy::batch_data`] starts once and keeps) takes a contiguous range of
 //! rows and evaluates them in groups of [`ROWS`]: the group's networks run together, each
 //! layer's weights read once for all of its rows ([`crate::lanes::accumulate_rows`]), which
-//! is where a single step spends most of its time (streaming the weights); every other part
-//! (kinematics, metrics, pullback, factorisation, solves, energisation) runs per row on the
+//! is where a single step spends most of its time (streaming the weights); the fabric kinds'
+//! O(n^2) and O(n^3) pieces after them (M2, the pullback, the factorisation and the solves)
+//! run for the group at once, a state per SIMD lane ([`crate::group_fixed`]); the rest
+//! (kinematics, the potential, M1 and the task forces, the energisation) per row on the
 //! single-state code. Rollouts run a group in lock-step, one Euler step for all its rows at
-//! a time. The bits are those of the single calls (the multi-row kernel sums the same
-//! products in the same order; only the sign of an exact zero may differ), for any number
-//! of threads. Where a group fails, its rows are rerun one by one so that the error is the
+//! a time. The bits are those of the single calls (the multi-row kernel and the lanes sum
+//! the same products in the same order; only the sign of an exact zero may differ), for any
+//! number of threads. Where a group fails, its rows are rerun one by one so that the error is the
 //! one the single calls in row order give. Not for a control loop: a call with more than one
 //! worker allocates its small per-call lists and wakes threads (a tick uses
 //! [`Policy::acceleration`]).
