@@ -422,7 +422,7 @@ impl Policy {
             }
             self.group_network(which.slot(), input, wk);
         }
-        if let (true, Some(g)) = (fabric, wk.fixed.as_mut()) {
+        if let Some(g) = wk.fixed.as_mut() {
             self.group_fixed_part(&mut wk.rows, g, qd)?;
         }
         for d in wk.rows.iter_mut() {
@@ -461,8 +461,8 @@ impl Policy {
                 &t.wf,
             );
         }
-        let ngf = self.kind().is_ngf();
-        g.run(if ngf { 2.0 } else { 1.0 }, self.kind() == PolicyKind::Ngf)
+        let (scale, weighted) = self.pullback_terms();
+        g.run(scale, weighted)
             .map_err(EvalError::NotPositiveDefinite)?;
         for (r, d) in rows.iter_mut().enumerate() {
             g.solutions(r, &mut d.tape.rhs);

@@ -52,6 +52,10 @@ pub(crate) struct GroupFixed {
     inv: Vec<Lane>,
     x0: Vec<Lane>,
     x1: Vec<Lane>,
+    /// Per column of Mt, its J1 rows' coefficients `c J1_ri` and where their M1 J1 rows
+    /// start (at most d1 each).
+    coef: Vec<Lane>,
+    src: Vec<usize>,
     /// The diagonal's raw values and softplus, all lanes together (one vectorised call).
     diag_raw: Vec<f64>,
     diag: Vec<f64>,
@@ -83,6 +87,8 @@ impl GroupFixed {
             inv: z(n),
             x0: z(n),
             x1: z(n),
+            coef: z(d1),
+            src: vec![0; d1],
             diag_raw: vec![0.0; ROWS * n],
             diag: vec![0.0; ROWS * n],
         }
@@ -261,17 +267,15 @@ fn group_fixed_g<R: Rows>(
     // Mt's upper triangle: M2's, then scale J1_ri (M1 J1)_rj over the rows r that hold
     // column i, in order (the coefficient rounded first, as the single kernel does)
     for i in 0..n {
-        let mut coef = [z; 16];
-        let mut src = [0usize; 16];
         let mut terms = 0;
         for (r, &(c0, c1)) in g.j1_cols.iter().enumerate() {
-            if (c0..c1).contains(&i) && terms < 16 {
-                coef[terms] = mul([scale; ROWS], g.j1[r * n + i]);
-                src[terms] = r * n;
+            if (c0..c1).contains(&i) {
+                g.coef[terms] = mul([scale; ROWS], g.j1[r * n + i]);
+                g.src[terms] = r * n;
                 terms += 1;
             }
         }
-        let (coef, src) = (&coef[..terms], &src[..terms]);
+        let (coef, src) = (&g.coef[..terms], &g.src[..terms]);
         let row = &mut g.u[i * n..(i + 1) * n];
         let mut j = i;
         while j + B <= n {
@@ -415,7 +419,7 @@ mod tests {
     /// block and vector widths; a lane whose pivot fails fails the group at that pivot.
     #[test]
     fn lanes_equal_the_single_state_kernels_bit_for_bit() {
-        for (n, arm, d1) in [(23, 7, 8), (9, 4, 5), (4, 2, 4), (33, 10, 3)] {
+        for (n, arm, d1) in [(23, 7, 8), (23, 7, 19), (9, 4, 5), (4, 2, 4), (33, 10, 3)] {
             let s = padded(n);
             let s1 = padded(d1);
             let palm = (0, padded(arm).min(s));

@@ -812,9 +812,7 @@ impl Policy {
     /// right-hand sides `ft = M2 a2 + J1^T w`, `ft_f = J1^T wf` ([`dense::pullback`]: only
     /// J1's non-zero entries and chunks are visited).
     fn pullback(&self, w: &mut PolicyWork, t: &mut PolicyTape) {
-        let ngf = self.file.kind.is_ngf();
-        // ft_f (ngf only; zero for ngf_energy, whose forcing is not solved for)
-        let weighted = self.file.kind == PolicyKind::Ngf;
+        let (scale, weighted) = self.pullback_terms();
         let [f0, f1] = &mut w.f;
         dense::pullback(
             &w.m2,
@@ -824,13 +822,20 @@ impl Policy {
             &w.a2,
             &t.w,
             weighted.then_some(&t.wf[..]),
-            if ngf { 2.0 } else { 1.0 },
+            scale,
             self.n,
             &mut w.m1j1,
             &mut w.mt,
             f0,
             f1,
         );
+    }
+
+    /// The pullback's `c` (2 for NGF: `Mt_f = Mt_1`, else 1) and whether the potential's
+    /// forcing `ft_f = J1^T wf` is solved for (ngf only; ngf_energy's forcing is not).
+    pub(crate) fn pullback_terms(&self) -> (f64, bool) {
+        let scale = if self.file.kind.is_ngf() { 2.0 } else { 1.0 };
+        (scale, self.file.kind == PolicyKind::Ngf)
     }
 
     /// Part: the Cholesky factor of `Mt` into the tape. Of `Mt` itself, not through M2's
