@@ -578,59 +578,43 @@ def test_study_processes_can_share_a_folder(tmp_path, monkeypatch):
     assert sorted((r.seed, r.test_delta) for r in rows) == [(0, 0.9), (1, 0.2)]  # first row wins
 
 
-def test_a_study_folder_holds_one_integrator(tmp_path):
-    """Rows do not name the integrator, so a folder holds one: a semi-implicit study records
-    it and its runs get it; a study with another integrator is refused there, and a folder of
-    the spec's rows refuses a semi-implicit one."""
+@pytest.mark.parametrize(
+    ("name", "value", "recorded", "default"),
+    [
+        ("integrator", "semi_implicit_euler", "semi_implicit_euler", "explicit_euler"),
+        ("accel_weight", 1e-4, "0.0001", "0.0"),
+    ],
+)
+def test_a_study_folder_holds_one_value_of_each_unrecorded_setting(
+    tmp_path, name, value, recorded, default
+):
+    """Rows name neither the integrator nor the acceleration penalty, so a folder holds one
+    value of each: a non-default one is recorded in `NAME.txt` and handed to every run; a
+    study asking for another value (or the default) is refused there, and a folder of
+    default rows refuses a non-default one."""
     from ngf_rt.train import study
 
     seen = []
 
     def fake(spec):
-        seen.append(spec.integrator)
+        seen.append(getattr(spec, name))
         return study.StudyRow(spec.policy, 10, spec.seed, 5, 1e-3, 0.1, 0.1, 0.1, 1.0, "x", "t")
 
     args = dict(data="u.h5", task="pick", policies=["ngf"], sizes=[10], epochs=5, lr=1e-3)
-    semi = tmp_path / "semi"
-    study.run_study(**args, seeds=1, out=semi, runner=fake, integrator="semi_implicit_euler")
-    assert seen == ["semi_implicit_euler"]
-    assert (semi / "integrator.txt").read_text().strip() == "semi_implicit_euler"
-    with pytest.raises(ValueError, match="holds a study with integrator 'semi_implicit_euler'"):
-        study.run_study(**args, seeds=2, out=semi, runner=fake)
-    study.run_study(**args, seeds=2, out=semi, runner=fake, integrator="semi_implicit_euler")
-    assert seen == ["semi_implicit_euler"] * 2  # resumed: seed 1 only
-    spec = tmp_path / "spec"
-    study.run_study(**args, seeds=1, out=spec, runner=fake)
-    assert not (spec / "integrator.txt").exists()
-    with pytest.raises(ValueError, match="holds a study with integrator 'explicit_euler'"):
-        study.run_study(**args, seeds=1, out=spec, runner=fake, integrator="semi_implicit_euler")
-
-
-def test_a_study_folder_holds_one_acceleration_penalty(tmp_path):
-    """The same rule for `accel_weight`: recorded in `accel_weight.txt`, handed to every run,
-    and a folder made with another weight (or the default) is refused."""
-    from ngf_rt.train import study
-
-    seen = []
-
-    def fake(spec):
-        seen.append(spec.accel_weight)
-        return study.StudyRow(spec.policy, 10, spec.seed, 5, 1e-3, 0.1, 0.1, 0.1, 1.0, "x", "t")
-
-    args = dict(data="u.h5", task="pick", policies=["ngf"], sizes=[10], epochs=5, lr=1e-3)
-    pen = tmp_path / "pen"
-    study.run_study(**args, seeds=1, out=pen, runner=fake, accel_weight=1e-4)
-    assert seen == [1e-4]
-    assert (pen / "accel_weight.txt").read_text().strip() == "0.0001"
-    with pytest.raises(ValueError, match="holds a study with accel_weight '0.0001'"):
-        study.run_study(**args, seeds=2, out=pen, runner=fake)
-    study.run_study(**args, seeds=2, out=pen, runner=fake, accel_weight=1e-4)
-    assert seen == [1e-4, 1e-4]
+    setting = {name: value}
+    marked = tmp_path / "marked"
+    study.run_study(**args, seeds=1, out=marked, runner=fake, **setting)
+    assert seen == [value]
+    assert (marked / f"{name}.txt").read_text().strip() == recorded
+    with pytest.raises(ValueError, match=f"holds a study with {name} '{recorded}'"):
+        study.run_study(**args, seeds=2, out=marked, runner=fake)
+    study.run_study(**args, seeds=2, out=marked, runner=fake, **setting)
+    assert seen == [value, value]  # resumed: seed 1 only
     plain = tmp_path / "plain"
     study.run_study(**args, seeds=1, out=plain, runner=fake)
-    assert not (plain / "accel_weight.txt").exists()
-    with pytest.raises(ValueError, match="holds a study with accel_weight '0.0'"):
-        study.run_study(**args, seeds=1, out=plain, runner=fake, accel_weight=1e-3)
+    assert not (plain / f"{name}.txt").exists()
+    with pytest.raises(ValueError, match=f"holds a study with {name} '{default}'"):
+        study.run_study(**args, seeds=1, out=plain, runner=fake, **setting)
 
 
 def test_reference_deltas(robot):
