@@ -215,3 +215,88 @@ def test_checkpoint_asking_for_huge_networks_is_refused_before_building(tmp_path
     torch.save(ckpt, path)
     with pytest.raises(ValueError, match=r"hidden sizes \[1048576, 1048576\].*damaged or forged"):
         Trainer.resume(path, robot, ds)
+
+
+def _study(data: Path, out: Path) -> subprocess.Popen:
+    cmd = [
+        sys.executable, "-m", "ngf_rt.cli", "study", "--data", str(data), "--demos", "3",
+        "--seeds", "1", "--policies", "nn", "--epochs", "120", "--checkpoint-every", "10",
+        "--threads", "1", "-o", str(out),
+    ]  # fmt: skip
+    return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+
+
+def _row(out: Path) -> dict[str, str]:
+    import csv
+
+    with (out / "results.csv").open(newline="") as fh:
+        (row,) = list(csv.DictReader(fh))
+    return row
+
+
+def test_a_killed_study_resumes_its_run_from_the_checkpoint_to_the_same_row(tmp_path):
+    robot = ngf_rt.Robot(ngf_rt.default_urdf())
+    data = tmp_path / "d.h5"
+    save_demos(data, synthetic_set(robot, n_train=3, n_test=1, steps=(20, 15)), robot)
+    whole = _study(data, tmp_path / "whole")
+    assert whole.wait(timeout=600) == 0, whole.stderr.read()
+
+    out = tmp_path / "killed"
+    run = out / "runs" / "nn_n003_s0"
+    proc = _study(data, out)
+    deadline = time.time() + 300
+    while not (run / "checkpoint.pt").exists():
+        assert proc.poll() is None, "finished before it could be killed"
+        assert time.time() < deadline
+        time.sleep(0.01)
+    time.sleep(0.05)  # somewhere after a checkpoint: maybe mid-epoch, maybe mid-checkpoint
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert not (out / "results.csv").exists()
+    assert (run / "claim.txt").exists()  # the dead process's claim, taken over below
+    resumed = _study(data, out)
+    assert resumed.wait(timeout=600) == 0
+    said = resumed.stderr.read()
+    assert "nn N=3 seed 0 resumes from its checkpoint at epoch" in said, said
+
+    a, b = _row(tmp_path / "whole"), _row(out)
+    for k in ("seconds", "policy_file"):
+        a.pop(k), b.pop(k)
+    assert a == b  # test and training Delta, final loss, status: to the last digit written
+    pa = load_file(str(tmp_path / "whole" / "runs" / "nn_n003_s0" / "policy.safetensors"))
+    pb = load_file(str(run / "policy.safetensors"))
+    for k in pa:
+        assert np.array_equal(pa[k].view(np.uint64), pb[k].view(np.uint64)), k
+    assert not (run / "checkpoint.pt").exists() and not (run / "claim.txt").exists()
+
+
+def test_a_study_leaves_a_run_claimed_by_a_live_process_to_it(tmp_path):
+    from ngf_rt.train import study
+
+    def fake(spec: study.RunSpec) -> study.StudyRow:
+        ran.append(spec.seed)
+        return study.StudyRow("nn", 3, spec.seed, 2, 1e-3, 0.1, 0.1, 0.0, 1.0, "", "fake")
+
+    args = dict(
+        data="unused.h5", task="pick", policies=["nn"], sizes=[3], seeds=2, epochs=2, lr=1e-3,
+        out=tmp_path, runner=fake,
+    )  # fmt: skip
+    other = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(600)"])
+    try:
+        host, boot, _ = study._this_process().split()
+        claimed = tmp_path / "runs" / "nn_n003_s1"
+        claimed.mkdir(parents=True)
+        (claimed / "claim.txt").write_text(f"{host} {boot} {other.pid}\n")
+        said: list[str] = []
+        ran: list[int] = []
+        rows = study.run_study(**args, progress=said.append)
+        assert ran == [0] and [r.seed for r in rows] == [0]
+        assert any(f"seed 1 is running in another process ({host} {boot} {other.pid})" in s
+                   for s in said), said  # fmt: skip
+        assert not (tmp_path / "runs" / "nn_n003_s0" / "claim.txt").exists()  # released
+    finally:
+        other.kill()
+        other.wait()
+    ran = []
+    rows = study.run_study(**args)  # its holder is gone: the claim is stale, the run is ours
+    assert ran == [1] and sorted(r.seed for r in rows) == [0, 1]

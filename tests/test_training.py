@@ -617,3 +617,23 @@ def test_cli_options_are_the_config_fields() -> None:
         "engine",
     }
     assert {n for c, n in checked if c == "study"} >= {"epochs", "lr", "dtype", "engine"}
+
+
+def test_a_rewind_right_after_a_resume_equals_the_uninterrupted_run(robot, tmp_path):
+    """The checkpoint keeps what a rewind restores: a run resumed at epoch 2 whose epoch 3
+    diverges rewinds as the uninterrupted run does (without it, it could not rewind)."""
+    ds = synthetic_set(robot, n_train=3, n_test=0, steps=(12, 10))
+    straight = Trainer(config("ngf", epochs=5, lr=1e-2), robot, ds)
+    _failing_at(straight, {3})
+    straight.run()
+    first = Trainer(config("ngf", epochs=5, lr=1e-2), robot, ds)
+    first.run(2, checkpoint_dir=tmp_path, checkpoint_every=2)
+    resumed = Trainer.resume(tmp_path / "epoch_00002.pt", robot, ds)
+    _failing_at(resumed, {1})  # its first evaluation is epoch 3's
+    resumed.run()
+    assert resumed.lr_backoffs == straight.lr_backoffs == [3]
+    assert [h.loss for h in resumed.history] == [h.loss for h in straight.history]
+    for (name, a), (_, b) in zip(
+        resumed.policy.state_dict().items(), straight.policy.state_dict().items()
+    ):
+        assert torch.equal(a, b), name

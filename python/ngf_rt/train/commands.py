@@ -480,6 +480,14 @@ def eval_command(
     help="Rust engine worker threads per run (default: every core with --jobs 1, else 1).",
 )
 @click.option(
+    "--checkpoint-every",
+    type=click.IntRange(min=0),
+    default=50,
+    show_default=True,
+    help="Epochs between a run's checkpoints (OUT/runs/RUN/checkpoint.pt, removed when the "
+    "run is done): a study killed mid-run resumes that run from there, to the same row. 0: none.",
+)
+@click.option(
     "--sim",
     is_flag=True,
     help="Also run each exported ngf / rmp / nn policy in MuJoCo (ngf_rt.sim, first and second "
@@ -508,13 +516,15 @@ def study_command(
     dtype: str,
     engine: str | None,
     threads: int | None,
+    checkpoint_every: int,
     sim: bool,
     out: Path | None,
     robot_profile: str | None,
 ) -> None:
     """Sample-efficiency study: test Delta per policy and number of demonstrations.
 
-    Writes OUT/results.csv (one row per run; an interrupted study resumes), OUT/summary.csv,
+    Writes OUT/results.csv (one row per run; an interrupted study resumes, a run from its last
+    checkpoint), OUT/summary.csv,
     OUT/summary.md and OUT/delta_vs_demos.png.
     """
     from ngf_rt.train.study import StudyRunsFailed, run_study, summarise, write_summary
@@ -586,6 +596,7 @@ def study_command(
             retries=retries,
             progress=on_progress,
             robot=None if profile.path is None or robot_profile is None else str(profile.path),
+            checkpoint_every=checkpoint_every,
         )
     except StudyRunsFailed as e:  # summarise what finished, then say what did not
         failed = e

@@ -5,8 +5,9 @@ demonstrations of the file (name order, so the sets are nested: 10 of them are a
 then Delta on the held-out test demonstrations (object poses not trained on) and on the N
 training ones. The seed changes the initial parameters only. Results go to `results.csv`
 (one row per run, written as each run finishes, so an interrupted study resumes where it
-stopped), `summary.csv` and `summary.md` (mean and sample std of test Delta per policy and
-size) and `delta_vs_demos.png` (mean +- 1 std band per policy).
+stopped; a run itself resumes from its last checkpoint, `run_one`), `summary.csv` and
+`summary.md` (mean and sample std of test Delta per policy and size) and `delta_vs_demos.png`
+(mean +- 1 std band per policy).
 
 Engines: runs go one after another (`jobs=1`), to a local process pool (`jobs > 1`), or to
 Ray (`ray="auto"` joins a running cluster, `ray="local"` starts one here; `study_ray`). Each
@@ -28,6 +29,9 @@ from __future__ import annotations
 import csv
 import json
 import math
+import os
+import socket
+import sys
 import time
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -89,6 +93,7 @@ class RunSpec:
     engine_threads: int | None = None  # rust engine workers (None: every core)
     net_size: str = DEFAULT_NET_SIZE  # "table2", or Table 4's "small" / "median" / "large"
     robot: str | None = None  # a robot profile file (None: the bundled kuka_allegro)
+    checkpoint_every: int = 0  # epochs between the run's checkpoints (0: none; see run_one)
 
 
 @dataclass
@@ -110,8 +115,19 @@ class StudyRow:
     net_size: str = DEFAULT_NET_SIZE
 
 
+#: A run's checkpoint in its folder while it trains (`RunSpec.checkpoint_every`).
+RUN_CHECKPOINT = "checkpoint.pt"
+
+
 def run_one(spec: RunSpec) -> StudyRow:
-    """Train one (policy, N, seed), export it, and evaluate it; safe in a worker process."""
+    """Train one (policy, N, seed), export it, and evaluate it; safe in a worker process.
+
+    With `spec.checkpoint_every` > 0 the run saves its trainer to `out_dir/checkpoint.pt`
+    every that many epochs (atomically, one file) and, started again after a kill, resumes
+    from it: the same updates as an uninterrupted run, so the same row (but `seconds`, which
+    then adds the checkpointed epochs' seconds to this part's). The file is removed once the
+    row is written. A checkpoint of other settings is refused (ValueError), not overwritten.
+    """
     import torch
 
     from ngf_rt.demos import load_demos
@@ -138,10 +154,33 @@ def run_one(spec: RunSpec) -> StudyRow:
     from ngf_rt.train.run import train_export_evaluate
 
     t0 = time.perf_counter()
-    trainer = Trainer(cfg, robot, ds, threads=spec.engine_threads)
     out = Path(spec.out_dir)
+    ckpt = out / RUN_CHECKPOINT
+    if spec.checkpoint_every > 0 and ckpt.exists():
+        trainer = Trainer.resume(ckpt, robot, ds, threads=spec.engine_threads)
+        if trainer.config.to_json() != cfg.to_json():
+            raise ValueError(
+                f"{ckpt} is a checkpoint of other settings than this run's; delete it to "
+                "start the run over"
+            )
+        print(
+            f"ngf study: {spec.policy} N={spec.demos} seed {spec.seed} resumes from its "
+            f"checkpoint at epoch {trainer.epoch} ({ckpt})",
+            file=sys.stderr,
+            flush=True,
+        )
+    else:
+        trainer = Trainer(cfg, robot, ds, threads=spec.engine_threads)
+    seconds_before = sum(h.seconds for h in trainer.history)
+
+    def save(log: Any) -> None:
+        if log.epoch % spec.checkpoint_every == 0 and log.epoch < cfg.epochs:
+            trainer.save_checkpoint(ckpt)
+
     try:
-        result = train_export_evaluate(trainer, ds, out, data=spec.data)
+        result = train_export_evaluate(
+            trainer, ds, out, data=spec.data, callback=save if spec.checkpoint_every > 0 else None
+        )
     except (FloatingPointError, RuntimeError) as e:  # a diverged run is a result, not a crash
         nan = float("nan")
         row = StudyRow(
@@ -153,7 +192,7 @@ def run_one(spec: RunSpec) -> StudyRow:
             test_delta=nan,
             train_delta=nan,
             final_loss=nan,
-            seconds=time.perf_counter() - t0,
+            seconds=seconds_before + time.perf_counter() - t0,
             policy_file="",
             source="",
             status=f"failed at epoch {trainer.epoch + 1}: {e}".replace("\n", " ")[:200],
@@ -161,8 +200,10 @@ def run_one(spec: RunSpec) -> StudyRow:
         )
         out.mkdir(parents=True, exist_ok=True)
         write_text(out / "result.json", json.dumps(asdict(row), indent=1))
+        ckpt.unlink(missing_ok=True)
         return row
-    test, train, path, seconds = result.test, result.train, result.policy_file, result.seconds
+    test, train, path = result.test, result.train, result.policy_file
+    seconds = seconds_before + result.seconds
     row = StudyRow(
         policy=spec.policy,
         demos=spec.demos,
@@ -179,6 +220,7 @@ def run_one(spec: RunSpec) -> StudyRow:
         net_size=spec.net_size,
     )
     write_text(out / "result.json", json.dumps(asdict(row), indent=1))
+    ckpt.unlink(missing_ok=True)
     return row
 
 
@@ -339,6 +381,56 @@ def _duration(seconds: float) -> str:
     return f"{seconds / 3600:.1f} h"
 
 
+def _this_process() -> str:
+    """`host boot-id pid`: a process, told apart from one of another machine or boot."""
+    try:
+        boot = Path("/proc/sys/kernel/random/boot_id").read_text().strip()
+    except OSError:
+        boot = "-"
+    return f"{socket.gethostname()} {boot} {os.getpid()}"
+
+
+def _claim(run_dir: Path) -> str | None:
+    """Claim a run for this process (`run_dir/claim.txt`): None when claimed, else the live
+    process that holds it. Two sequential studies on one folder (e.g. one per core) then
+    share its runs instead of training the same one twice; a claim left by a process that
+    is gone (killed, or from another boot) is taken over."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    path = run_dir / "claim.txt"
+    me = _this_process()
+    try:
+        fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+    except FileExistsError:
+        holder = path.read_text().strip() if path.exists() else ""
+        parts = holder.split()
+        host, boot, _ = me.split()
+        if len(parts) == 3 and parts[:2] == [host, boot] and parts[2].isdigit():
+            pid = int(parts[2])
+            if pid != os.getpid():
+                try:
+                    os.kill(pid, 0)
+                    return holder  # alive: its run
+                except ProcessLookupError:
+                    pass
+                except PermissionError:
+                    return holder  # alive, another user's
+        write_text(path, me + "\n")  # a stale claim
+        return None
+    with os.fdopen(fd, "w") as fh:
+        fh.write(me + "\n")
+    return None
+
+
+def _release(run_dir: Path) -> None:
+    """Drop this process's claim on a run (see `_claim`)."""
+    path = run_dir / "claim.txt"
+    try:
+        if path.read_text().strip() == _this_process():
+            path.unlink()
+    except OSError:
+        pass
+
+
 def _run_dir(out: Path, policy: str, demos: int, seed: int, net_size: str) -> Path:
     """A run's folder; the default size keeps the names folders had before the ablation."""
     size = "" if net_size == DEFAULT_NET_SIZE else f"_{net_size}"
@@ -366,6 +458,7 @@ def run_study(
     progress: Callable[[str], None] | None = None,
     runner: Callable[[RunSpec], StudyRow] | None = None,
     robot: str | None = None,
+    checkpoint_every: int = 50,
 ) -> list[StudyRow]:
     """Run every (net size, policy, N, seed) not already in `out/results.csv`; return all rows.
 
@@ -373,7 +466,10 @@ def run_study(
     (`study_ray`; with "local", `jobs` is Ray's number of CPUs, default every core);
     `retries`: how often Ray reruns a run whose worker was lost (default
     `study_ray.DEFAULT_RETRIES`). `progress` receives a `StudyProgress` line after each new
-    row; `runner` replaces `run_one` (tests).
+    row; `runner` replaces `run_one` (tests). `checkpoint_every`: epochs between a run's
+    checkpoints, from which a killed run resumes where it was (`run_one`; 0: none). Run in
+    turn (`jobs` 1), a study leaves a run that another live process has claimed to that
+    process (`_claim`), so two such studies of one folder share its runs.
     Raises `StudyRunsFailed` at the end if a run produced no row.
     """
     from ngf_rt.train.trainer import NET_SIZES
@@ -404,6 +500,7 @@ def run_study(
             engine_threads=engine_threads,
             net_size=size,
             robot=None if robot is None else str(robot),
+            checkpoint_every=int(checkpoint_every),
         )
         for size in net_sizes
         for n in sizes
@@ -437,15 +534,27 @@ def run_study(
         )
     elif (jobs or 1) <= 1:
         for spec in specs:
-            # another study process on the same folder may have finished this run meanwhile
+            # another study process on the same folder may have finished this run meanwhile,
+            # or be running it now
             if _key(spec) in {_key(r) for r in _read_rows(results)}:
+                continue
+            holder = _claim(Path(spec.out_dir))
+            if holder is not None:
+                if progress is not None:
+                    progress(
+                        f"{spec.policy} N={spec.demos} seed {spec.seed} is running in another "
+                        f"process ({holder}): left to it"
+                    )
                 continue
             try:
                 row = run(spec)
             except Exception as e:  # reported with the others at the end
                 failures.append((spec, f"{type(e).__name__}: {e}"))
                 continue
-            _record(results, row, finished)
+            else:
+                _record(results, row, finished)
+            finally:
+                _release(Path(spec.out_dir))
     else:
         import multiprocessing as mp
 

@@ -27,9 +27,10 @@ it happened are kept (`Trainer.lr_backoffs`, the checkpoint, the exported metada
 
 Reproducibility: the initial parameters are drawn from `seed` alone, the data order is fixed
 (longest first, then the file's order) and there is no sampling, so a run is a function of
-(data, config). A checkpoint holds the parameters, the optimiser state and the loss history;
-resuming from it continues the same sequence of updates as an uninterrupted run (tested to be
-bitwise equal on one machine with one thread count).
+(data, config). A checkpoint holds the parameters, the optimiser state, the loss history and
+the state a rewind would restore; resuming from it continues the same sequence of updates as an
+uninterrupted run, rewinds included (tested to be bitwise equal on one machine with one thread
+count).
 """
 
 from __future__ import annotations
@@ -292,6 +293,11 @@ class Trainer:
             "optimizer": self.optimizer.state_dict(),
             "history": [asdict(h) for h in self.history],
             "lr_backoffs": list(self.lr_backoffs),
+            # what a rewind at the next epoch restores: without it, a run resumed here could
+            # not rewind where the uninterrupted run does
+            "before_last_update": None
+            if self._before_last_update is None
+            else dict(zip(("model", "optimizer"), self._before_last_update)),
         }
 
     def save_checkpoint(self, path: str | Path) -> Path:
@@ -337,6 +343,9 @@ class Trainer:
         trainer.epoch = int(ckpt["epoch"])
         trainer.history = [EpochLog(**h) for h in ckpt["history"]]
         trainer.lr_backoffs = [int(e) for e in ckpt.get("lr_backoffs", [])]
+        before = ckpt.get("before_last_update")  # absent in checkpoints of earlier versions
+        if before is not None:
+            trainer._before_last_update = (before["model"], before["optimizer"])
         return trainer
 
     # -- the result ---------------------------------------------------------------------------
