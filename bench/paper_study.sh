@@ -16,10 +16,16 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 mkdir -p data runs
-# 027e0fc: the code that made the rows committed so far (every change since the first row
-# kept the engine's and the runtime's bits; checked by comparing rollouts, losses and
-# gradients before and after each change).
-ENGINE_COMMIT=${ENGINE_COMMIT:-027e0fc}
+# 4369dfe (branch study-engine, merged into main's history so that a clone has it): 027e0fc,
+# the code that made every row until 2026-12-24 12:30 UTC, plus resumable runs (each run
+# checkpoints every 50 epochs and a killed run resumes from there to the same row; sequential
+# studies claim their runs, so the queue and a second `ngf study` on the other core share a
+# folder). Only the study's bookkeeping differs: the Rust sources are 027e0fc's (its built
+# extension is the one copied in), and short pick runs of ngf, eef_gf and lstm gave rows equal
+# to the last digit on both engines, uninterrupted and killed + resumed. So the rows of the two
+# are one engine's. (027e0fc itself: every change since the first row kept the engine's and
+# the runtime's bits, checked by comparing rollouts, losses and gradients.)
+ENGINE_COMMIT=${ENGINE_COMMIT:-4369dfe}
 engine=runs/engine-$ENGINE_COMMIT
 if [ ! -f "$engine/python/ngf_rt/_core.abi3.so" ]; then
   echo "paper_study: building the pinned engine $ENGINE_COMMIT in $engine (once)"
@@ -60,7 +66,10 @@ for s in $studies; do
   mkdir -p "runs/study_$s" "docs/results/study_$s"
   kept=docs/results/study_$s/results.csv
   if [ -f "$kept" ] && [ ! -f "runs/study_$s/results.csv" ]; then cp "$kept" "runs/study_$s/results.csv"; fi
-  git rev-parse "$ENGINE_COMMIT" > "docs/results/study_$s/engine.txt"
+  {
+    git rev-parse "$ENGINE_COMMIT"
+    echo "# the arithmetic of 027e0fc (rows before 2026-12-24 12:30 UTC were made by it): bench/paper_study.sh"
+  } > "docs/results/study_$s/engine.txt"
 done
 commit_rows() {
   local changed=() msg=()
@@ -98,7 +107,7 @@ study() {
   local name=$1
   shift
   ngf study "$@" --seeds 5 --epochs 2000 --threads "${THREADS:-1}" --jobs "${JOBS:-1}" \
-    -o "runs/study_$name" \
+    --checkpoint-every 50 -o "runs/study_$name" \
     || echo "paper_study: study $name failed (exit $?): $*" >&2
 }
 four=(--demos 10 30 60 80)
