@@ -5,7 +5,10 @@
 # docs/results/study_NAME/results.csv and committed (those files alone) as they come; a new
 # session resumes from the committed rows. One engine thread per run by default (so it can
 # share a 2-core machine with other work): THREADS=2 bash bench/paper_study.sh for both, or
-# JOBS=2 for two runs at once (one per core; the local process pool of `ngf study --jobs`).
+# JOBS=2 for two runs at once (one per core; the local process pool of `ngf study --jobs`),
+# or start it twice (one per core): each `ngf study` claims the run it trains, so the two
+# share the queue's runs, and the second goes on to the next study while the first finishes
+# the last run of one. A killed run resumes from its last checkpoint (every 50 epochs).
 #
 # The studies run on a pinned engine: the code of ENGINE_COMMIT, built once into
 # runs/engine-COMMIT (its own Python package and Rust extension) and put first on PYTHONPATH,
