@@ -20,7 +20,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 mkdir -p data runs
 # 4369dfe (branch study-engine, merged into main's history so that a clone has it): 027e0fc,
-# the code that made every row until 2026-12-24 12:30 UTC, plus resumable runs (each run
+# the code that made every row until 2026-12-24 ~12:14 UTC, plus resumable runs (each run
 # checkpoints every 50 epochs and a killed run resumes from there to the same row; sequential
 # studies claim their runs, so the queue and a second `ngf study` on the other core share a
 # folder). Only the study's bookkeeping differs: the Rust sources are 027e0fc's (its built
@@ -71,7 +71,7 @@ for s in $studies; do
   if [ -f "$kept" ] && [ ! -f "runs/study_$s/results.csv" ]; then cp "$kept" "runs/study_$s/results.csv"; fi
   {
     git rev-parse "$ENGINE_COMMIT"
-    echo "# the arithmetic of 027e0fc (rows before 2026-12-24 12:30 UTC were made by it): bench/paper_study.sh"
+    echo "# 027e0fc's arithmetic plus resumable runs (bench/paper_study.sh); the rows made before its first line in study_provenance.txt came from 027e0fc itself"
   } > "docs/results/study_$s/engine.txt"
 done
 commit_rows() {
