@@ -421,7 +421,7 @@ def _claim(run_dir: Path) -> str | None:
     path = run_dir / "claim.txt"
     me = _this_process()
     try:
-        fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+        fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
     except FileExistsError:
         holder = path.read_text().strip() if path.exists() else ""
         parts = holder.split()
