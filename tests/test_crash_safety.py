@@ -60,23 +60,33 @@ def _train(data: Path, out: Path, *extra: str) -> subprocess.Popen:
     return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
 
 
-def test_killed_and_resumed_training_equals_an_uninterrupted_run(tmp_path):
+def _small_set(tmp_path: Path) -> Path:
+    """Three training demonstrations and one test one, in a file."""
     robot = ngf_rt.Robot(ngf_rt.default_urdf())
     data = tmp_path / "d.h5"
     save_demos(data, synthetic_set(robot, n_train=3, n_test=1, steps=(20, 15)), robot)
+    return data
+
+
+def _kill_after(proc: subprocess.Popen, checkpoint: Path) -> None:
+    """SIGKILL `proc` soon after `checkpoint` appears: maybe mid-epoch, maybe mid-checkpoint."""
+    deadline = time.time() + 300
+    while not checkpoint.exists():
+        assert proc.poll() is None, "finished before it could be killed"
+        assert time.time() < deadline
+        time.sleep(0.01)
+    time.sleep(0.05)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+
+
+def test_killed_and_resumed_training_equals_an_uninterrupted_run(tmp_path):
+    data = _small_set(tmp_path)
     whole = _train(data, tmp_path / "whole")
     assert whole.wait(timeout=600) == 0, whole.stderr.read()
 
     run = tmp_path / "killed"
-    proc = _train(data, run)
-    deadline = time.time() + 300
-    while not (run / "checkpoints" / "epoch_00050.pt").exists():
-        assert proc.poll() is None, "finished before it could be killed"
-        assert time.time() < deadline
-        time.sleep(0.01)
-    time.sleep(0.05)  # somewhere after epoch 50: maybe mid-epoch, maybe mid-checkpoint
-    os.kill(proc.pid, signal.SIGKILL)
-    proc.wait()
+    _kill_after(_train(data, run), run / "checkpoints" / "epoch_00050.pt")
     assert not (run / "policy.safetensors").exists()
     resumed = _train(data, run, "--resume", str(run / "checkpoints"))
     assert resumed.wait(timeout=600) == 0, resumed.stderr.read()
@@ -235,23 +245,13 @@ def _row(out: Path) -> dict[str, str]:
 
 
 def test_a_killed_study_resumes_its_run_from_the_checkpoint_to_the_same_row(tmp_path):
-    robot = ngf_rt.Robot(ngf_rt.default_urdf())
-    data = tmp_path / "d.h5"
-    save_demos(data, synthetic_set(robot, n_train=3, n_test=1, steps=(20, 15)), robot)
+    data = _small_set(tmp_path)
     whole = _study(data, tmp_path / "whole")
     assert whole.wait(timeout=600) == 0, whole.stderr.read()
 
     out = tmp_path / "killed"
     run = out / "runs" / "nn_n003_s0"
-    proc = _study(data, out)
-    deadline = time.time() + 300
-    while not (run / "checkpoint.pt").exists():
-        assert proc.poll() is None, "finished before it could be killed"
-        assert time.time() < deadline
-        time.sleep(0.01)
-    time.sleep(0.05)  # somewhere after a checkpoint: maybe mid-epoch, maybe mid-checkpoint
-    os.kill(proc.pid, signal.SIGKILL)
-    proc.wait()
+    _kill_after(_study(data, out), run / "checkpoint.pt")
     assert not (out / "results.csv").exists()
     assert (run / "claim.txt").exists()  # the dead process's claim, taken over below
     resumed = _study(data, out)
