@@ -436,7 +436,9 @@ def _claim(run_dir: Path) -> str | None:
                     pass
                 except PermissionError:
                     return holder  # alive, another user's
-        write_text(path, me + "\n")  # a stale claim
+        # a stale claim: taken over (two processes doing so at the same instant would both
+        # run the run; harmless, as the first row written counts)
+        write_text(path, me + "\n")
         return None
     with os.fdopen(fd, "w") as fh:
         fh.write(me + "\n")
