@@ -30,6 +30,8 @@ mkdir -p data runs
 # the runtime's bits, checked by comparing rollouts, losses and gradients.)
 ENGINE_COMMIT=${ENGINE_COMMIT:-4369dfe}
 engine=runs/engine-$ENGINE_COMMIT
+exec 9> runs/engine.lock
+flock 9 # a second copy started at the same time waits for the first one's build
 if [ ! -f "$engine/python/ngf_rt/_core.abi3.so" ]; then
   echo "paper_study: building the pinned engine $ENGINE_COMMIT in $engine (once)"
   rm -rf "$engine" && mkdir -p "$engine"
@@ -39,6 +41,7 @@ if [ ! -f "$engine/python/ngf_rt/_core.abi3.so" ]; then
   mv "$engine/python/ngf_rt/_core.abi3.so.tmp" "$engine/python/ngf_rt/_core.abi3.so"
   rm -rf "$engine/target"
 fi
+flock -u 9
 export PYTHONPATH="$PWD/$engine/python${PYTHONPATH:+:$PYTHONPATH}"
 # Provenance: the same engine gives the same bits on one machine (tested), not across CPUs or
 # torch builds (the tray NGF seed 0 row, made on an Intel Xeon, fails at epoch 874 instead of
