@@ -1,0 +1,215 @@
+"""The paper study's report (issue 17), all three tasks at once: test and training Delta per
+cell (mean +- std over seeds, n), the references, the CPU-hours and the calendar time the rows
+took, and a Fig. 4-style figure with one panel per task.
+
+    python bench/paper_study_report.py [-o docs/results/paper_study]
+
+Reads the committed rows (`docs/results/study_TASK_paper/results.csv`) and the pinned data sets
+(`data/TASK.h5`, as `bench/paper_study.sh` unpacks them). Runs while the study is still going
+as well: a cell with fewer than 5 seeds shows its n. The noise floor is re-derived where the
+expert still reproduces the test scenes (`metrics.noise_floor`) and otherwise taken from
+`NOISE_FLOOR_MM` below, the value computed when it did (README, "pick at the paper's
+settings"). Writes OUT/report.md and OUT/delta_vs_demos.png and prints the markdown.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import subprocess
+from datetime import datetime
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+import ngf_rt  # noqa: E402
+from ngf_rt.demos.hdf5 import load_demos  # noqa: E402
+from ngf_rt.train.metrics import noise_floor, reference_deltas  # noqa: E402
+from ngf_rt.train.study import _read_rows, summarise  # noqa: E402
+
+TASKS = ("pick", "push", "tray")
+#: The order of the table's rows and of the plot's legend: the paper's policy and its baselines.
+POLICIES = ("ngf", "rmp", "nn", "lstm", "ndp", "eef_gf")
+#: The noise floor where the expert no longer reproduces a data set's test scenes, in mm:
+#: pick's was computed on its pinned data set before the expert's grasp changed (README).
+NOISE_FLOOR_MM = {"pick": 157.8}
+REFERENCES = ("nearest demo", "mean demo")
+
+
+def _calendar(path: Path) -> tuple[datetime, datetime] | None:
+    """When the rows file was first and last committed (git), or None outside a checkout."""
+    try:
+        out = subprocess.run(
+            ["git", "log", "--format=%cI", "--", str(path)],
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.split()
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    if not out:
+        return None
+    times = sorted(datetime.fromisoformat(t) for t in out)
+    return times[0], times[-1]
+
+
+def _cell(c: dict) -> tuple[str, str]:
+    """`mean +- std (n=..)` of test and of training Delta in mm, or "-"."""
+    if c["seeds"] == 0:
+        return ("-" if c["failed"] == 0 else f"{c['failed']} of {c['failed']} failed"), "-"
+    n = f"n={c['seeds']}" + (f", {c['failed']} failed" if c["failed"] else "")
+    test = f"{1e3 * c['test_delta_mean']:.1f} +- {1e3 * c['test_delta_std']:.1f} ({n})"
+    train = f"{1e3 * c['train_delta_mean']:.1f} +- {1e3 * c['train_delta_std']:.1f}"
+    return test, train
+
+
+def task_report(task: str, results: Path, data_file: Path) -> dict:
+    """One task's tables (markdown lines), cells and references."""
+    rows = _read_rows(results)
+    epochs = max(r.epochs for r in rows)
+    policies = [p for p in POLICIES if any(r.policy == p for r in rows)]
+    sizes = sorted({r.demos for r in rows})
+    table = summarise(rows, policies, sizes, epochs)
+    cells = {(c["policy"], c["demos"]): c for c in table}
+    robot = ngf_rt.Robot(ngf_rt.default_urdf())
+    data = load_demos(data_file)
+    refs = {n: reference_deltas(robot, data.train[:n], data.test) for n in sizes}
+    floor, how = noise_floor(robot, data)
+    floor_mm = 1e3 * floor if floor is not None else NOISE_FLOOR_MM.get(task)
+    floor_note = (
+        "re-derived now"
+        if floor is not None
+        else f"{NOISE_FLOOR_MM.get(task)} mm, computed before the expert changed (now {how})"
+        if floor_mm is not None
+        else f"not available ({how})"
+    )
+    head = "| policy | " + " | ".join(f"N = {n}" for n in sizes) + " |"
+    rule = "|---|" + "---:|" * len(sizes)
+    test_lines, train_lines = [head, rule], [head, rule]
+    for p in policies:
+        pair = [_cell(cells[(p, n)]) for n in sizes]
+        test_lines.append(f"| {p} | " + " | ".join(t for t, _ in pair) + " |")
+        train_lines.append(f"| {p} | " + " | ".join(t for _, t in pair) + " |")
+    for name in REFERENCES:
+        vals = " | ".join(f"{1e3 * refs[n][name]:.1f}" for n in sizes)
+        test_lines.append(f"| *reference: {name}* | {vals} |")
+    if floor_mm is not None:
+        test_lines.append(
+            "| *reference: noise floor* | " + " | ".join(f"{floor_mm:.1f}" for _ in sizes) + " |"
+        )
+    lowest = []
+    for n in sizes:
+        done = [(cells[(p, n)]["test_delta_mean"], p) for p in policies if cells[(p, n)]["seeds"]]
+        if done:
+            lowest.append(f"N = {n}: {min(done)[1]}")
+    seconds = sum(r.seconds for r in rows if math.isfinite(r.seconds))
+    return {
+        "task": task,
+        "rows": rows,
+        "epochs": epochs,
+        "sizes": sizes,
+        "policies": policies,
+        "cells": cells,
+        "refs": refs,
+        "floor_mm": floor_mm,
+        "floor_note": floor_note,
+        "test": test_lines,
+        "train": train_lines,
+        "lowest": lowest,
+        "cpu_hours": seconds / 3600,
+        "calendar": _calendar(results),
+    }
+
+
+def plot(reports: list[dict], path: Path) -> None:
+    """Test Delta against N, one panel per task, mean +- std over seeds (Fig. 4a's form)."""
+    fig, axes = plt.subplots(1, len(reports), figsize=(4.2 * len(reports), 3.8), squeeze=False)
+    colours = {p: f"C{i}" for i, p in enumerate(POLICIES)}
+    for ax, rep in zip(axes[0], reports):
+        failed = []
+        for p in rep["policies"]:
+            xs = [n for n in rep["sizes"] if rep["cells"][(p, n)]["seeds"]]
+            if not xs:
+                failed.append(p.upper())
+                continue
+            m = [1e3 * rep["cells"][(p, n)]["test_delta_mean"] for n in xs]
+            sd = [1e3 * rep["cells"][(p, n)]["test_delta_std"] for n in xs]
+            ax.errorbar(xs, m, yerr=sd, marker="o", capsize=3, color=colours[p], label=p.upper())
+        for name, ls in (("nearest demo", "--"), ("mean demo", ":")):
+            ys = [1e3 * rep["refs"][n][name] for n in rep["sizes"]]
+            ax.plot(rep["sizes"], ys, color="grey", ls=ls, marker="_", ms=14, label=f"ref: {name}")
+        if rep["floor_mm"] is not None:
+            ax.axhline(rep["floor_mm"], color="black", lw=0.8, ls="-.", label="ref: noise floor")
+        if failed:  # a policy with no finished run has no point: say so where it would be
+            ax.text(0.03, 0.97, "no run finished: " + ", ".join(failed), transform=ax.transAxes,
+                    va="top", fontsize=8)  # fmt: skip
+        ax.set_title(f"{rep['task']} ({len(rep['rows'])} runs)", fontsize=10)
+        ax.set_xlabel("number of training demonstrations")
+        ax.set_xticks(rep["sizes"])
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("test imitation error Delta (mm)")
+    # one legend for the figure: every policy and reference of any panel, once
+    seen: dict[str, object] = {}
+    for ax in axes[0]:
+        for handle, label in zip(*ax.get_legend_handles_labels()):
+            seen.setdefault(label, handle)
+    fig.legend(seen.values(), seen.keys(), loc="lower center", ncol=len(seen), fontsize=8)
+    fig.suptitle("ngf_rt: the sample-efficiency study at the paper's settings", fontsize=11)
+    fig.tight_layout(rect=(0, 0.07, 1, 1))
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("-o", "--out", type=Path, default=Path("docs/results/paper_study"))
+    args = ap.parse_args()
+    reports = [
+        task_report(t, Path(f"docs/results/study_{t}_paper/results.csv"), Path(f"data/{t}.h5"))
+        for t in TASKS
+        if Path(f"docs/results/study_{t}_paper/results.csv").exists()
+    ]
+    args.out.mkdir(parents=True, exist_ok=True)
+    lines = ["# The sample-efficiency study at the paper's settings", ""]
+    total = sum(r["cpu_hours"] for r in reports)
+    lines.append(
+        f"{sum(len(r['rows']) for r in reports)} runs so far, {total:.1f} CPU-hours (the rows' "
+        "`seconds`, one engine thread each). Test and training Delta (eq. 12), mm, mean +- "
+        "sample std over seeds; a failed run (diverged) is counted apart."
+    )
+    for rep in reports:
+        cal = rep["calendar"]
+        span = (
+            f"; rows committed {cal[0]:%Y-%m-%d %H:%M} ... {cal[1]:%Y-%m-%d %H:%M} UTC"
+            if cal
+            else ""
+        )
+        lines += [
+            "",
+            f"## {rep['task']}: {rep['epochs']} epochs, {len(rep['rows'])} runs, "
+            f"{rep['cpu_hours']:.1f} CPU-hours{span}",
+            "",
+            "Test Delta:",
+            "",
+            *rep["test"],
+            "",
+            "Lowest mean test Delta: " + ", ".join(rep["lowest"]),
+            "",
+            "Training Delta (the final policy on its own training demonstrations):",
+            "",
+            *rep["train"],
+            "",
+            f"Noise floor: {rep['floor_note']}.",
+        ]
+    fig = args.out / "delta_vs_demos.png"
+    plot(reports, fig)
+    lines += ["", f"![test Delta against the number of demonstrations]({fig.name})", ""]
+    (args.out / "report.md").write_text("\n".join(lines))
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
