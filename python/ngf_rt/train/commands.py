@@ -424,6 +424,36 @@ def eval_command(
     click.echo(f"plot -> {plot_path}")
 
 
+def _print_status(
+    out: Path,
+    policies: tuple[str, ...],
+    sizes: tuple[int, ...],
+    seeds: int,
+    epochs: int,
+    net_sizes: tuple[str, ...],
+) -> None:
+    """`ngf study --status`: the runs that are not done, and a count of each state."""
+    from collections import Counter
+
+    from ngf_rt.train.study import study_status
+
+    runs = study_status(
+        out, policies=policies, sizes=sizes, seeds=seeds, epochs=epochs, net_sizes=net_sizes
+    )
+    counts = Counter(r.state for r in runs)
+    click.echo(
+        f"{out}: {len(runs)} runs of {epochs} epochs: "
+        + ", ".join(f"{counts[k]} {k}" for k in ("done", "running", "interrupted", "to do"))
+    )
+    for r in runs:
+        if r.state == "done":
+            continue
+        size = "" if r.net_size == "table2" else f" ({r.net_size})"
+        at = "" if r.epoch is None else f", checkpoint at epoch {r.epoch}"
+        who = "" if r.holder is None else f", by {r.holder}"
+        click.echo(f"  {r.policy:6s}{size} N={r.demos:3d} seed {r.seed}: {r.state}{at}{who}")
+
+
 @click.command("study", cls=StudyCommand, short_help="Test Delta vs. number of demos, per policy.")
 @click.option("--task", default=None, help="Task of the data file (checked).")
 @click.option("--data", type=click.Path(exists=True, dir_okay=False, path_type=Path), required=True)
@@ -497,6 +527,12 @@ def eval_command(
     "run is done): a study killed mid-run resumes that run from there, to the same row. 0: none.",
 )
 @click.option(
+    "--status",
+    is_flag=True,
+    help="Say where the study in OUT stands, run by run (done, running in another process, "
+    "interrupted at a checkpoint, to do), and run nothing.",
+)
+@click.option(
     "--sim",
     is_flag=True,
     help="Also run each exported ngf / rmp / nn policy in MuJoCo (ngf_rt.sim, first and second "
@@ -528,6 +564,7 @@ def study_command(
     engine: str | None,
     threads: int | None,
     checkpoint_every: int,
+    status: bool,
     sim: bool,
     out: Path | None,
     robot_profile: str | None,
@@ -557,6 +594,9 @@ def study_command(
             f"{too_big} > the {n_train} training demos of {data}", param_hint="--demos"
         )
     out = out or Path("runs") / f"study_{ds.task}"
+    if status:
+        _print_status(out, policies, sizes, seeds, epochs, net_sizes)
+        return
     total = len(net_sizes) * len(sizes) * len(policies) * seeds
     nets = f" x {len(net_sizes)} network sizes" if len(net_sizes) > 1 else ""
     where = f", on Ray ({ray_mode})" if ray_mode else ""

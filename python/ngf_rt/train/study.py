@@ -46,11 +46,13 @@ from ngf_rt._atomic import atomic_path, write_text
 __all__ = [
     "DEFAULT_NET_SIZE",
     "RunSpec",
+    "RunStatus",
     "StudyProgress",
     "StudyRow",
     "StudyRunsFailed",
     "run_one",
     "run_study",
+    "study_status",
     "summarise",
     "write_summary",
 ]
@@ -423,19 +425,9 @@ def _claim(run_dir: Path) -> str | None:
     try:
         fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
     except FileExistsError:
-        holder = path.read_text().strip() if path.exists() else ""
-        parts = holder.split()
-        host, boot, _ = me.split()
-        if len(parts) == 3 and parts[:2] == [host, boot] and parts[2].isdigit():
-            pid = int(parts[2])
-            if pid != os.getpid():
-                try:
-                    os.kill(pid, 0)
-                    return holder  # alive: its run
-                except ProcessLookupError:
-                    pass
-                except PermissionError:
-                    return holder  # alive, another user's
+        holder = _live_claim(run_dir)
+        if holder is not None:
+            return holder  # alive: its run
         # a stale claim: taken over (two processes doing so at the same instant would both
         # run the run; harmless, as the first row written counts)
         write_text(path, me + "\n")
@@ -453,6 +445,96 @@ def _release(run_dir: Path) -> None:
             path.unlink()
     except OSError:
         pass
+
+
+def _plan(
+    net_sizes: Sequence[str], sizes: Sequence[int], policies: Sequence[str], seeds: int
+) -> list[tuple[str, int, str, int]]:
+    """A study's runs as (net size, N, policy, seed), in the order they are run."""
+    return [
+        (size, int(n), pol, s)
+        for size in net_sizes
+        for n in sizes
+        for pol in policies
+        for s in range(int(seeds))
+    ]
+
+
+@dataclass
+class RunStatus:
+    """Where one planned run of a study folder stands (`study_status`)."""
+
+    policy: str
+    demos: int
+    seed: int
+    net_size: str
+    #: "done" (a row), "running" (claimed by a live process), "interrupted" (a checkpoint and
+    #: no live claim: the next study resumes it) or "to do"
+    state: str
+    #: the checkpoint's epoch, where there is one
+    epoch: int | None = None
+    #: the claiming process (`host boot-id pid`), where running
+    holder: str | None = None
+
+
+def study_status(
+    out: str | Path,
+    *,
+    policies: Sequence[str],
+    sizes: Sequence[int],
+    seeds: int,
+    epochs: int,
+    net_sizes: Sequence[str] = (DEFAULT_NET_SIZE,),
+) -> list[RunStatus]:
+    """What a study folder holds of the study these arguments plan, run by run, without
+    running anything (`ngf study --status`)."""
+    import torch
+
+    out = Path(out)
+    have = {_key(r) for r in _read_rows(out / "results.csv")}
+    status = []
+    for size, n, pol, s in _plan(net_sizes, sizes, policies, seeds):
+        st = RunStatus(pol, n, s, size, "to do")
+        run_dir = _run_dir(out, pol, n, s, size)
+        if (pol, n, s, int(epochs), size) in have:
+            st.state = "done"
+        else:
+            ckpt = run_dir / RUN_CHECKPOINT
+            if ckpt.exists():
+                try:
+                    st.epoch = int(
+                        torch.load(str(ckpt), map_location="cpu", weights_only=True)["epoch"]
+                    )
+                except Exception:  # noqa: BLE001 - being rewritten, or damaged: no epoch to say
+                    st.epoch = None
+                st.state = "interrupted"
+            holder = _live_claim(run_dir)
+            if holder is not None:
+                st.state, st.holder = "running", holder
+        status.append(st)
+    return status
+
+
+def _live_claim(run_dir: Path) -> str | None:
+    """The live process (not this one) that claims `run_dir`, if any (see `_claim`)."""
+    path = run_dir / "claim.txt"
+    try:
+        parts = path.read_text().split()
+    except OSError:
+        return None
+    host, boot, _ = _this_process().split()
+    if len(parts) != 3 or parts[:2] != [host, boot] or not parts[2].isdigit():
+        return None
+    pid = int(parts[2])
+    if pid == os.getpid():
+        return None
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return None
+    except PermissionError:
+        pass  # alive, another user's
+    return " ".join(parts)
 
 
 def _run_dir(out: Path, policy: str, demos: int, seed: int, net_size: str) -> Path:
@@ -544,10 +626,7 @@ def run_study(
             accel_weight=accel_weight,
             checkpoint_every=int(checkpoint_every),
         )
-        for size in net_sizes
-        for n in sizes
-        for pol in policies
-        for s in range(int(seeds))
+        for size, n, pol, s in _plan(net_sizes, sizes, policies, seeds)
     ]
     wanted = {_key(p) for p in planned}
     done = [r for r in _read_rows(results) if _key(r) in wanted]
