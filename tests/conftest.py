@@ -1,8 +1,12 @@
-"""Shared fixtures: robot model paths (ours and example-robot-data's)."""
+"""Shared fixtures: robot model paths (ours and example-robot-data's); a study run claimed by
+another live process."""
 
 from __future__ import annotations
 
+import subprocess
 import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
@@ -36,3 +40,21 @@ REFERENCE_ROBOTS = {
 @pytest.fixture(scope="session")
 def kuka_allegro() -> ngf_rt.Robot:
     return ngf_rt.Robot(ngf_rt.default_urdf())
+
+
+@contextmanager
+def claimed_by_a_live_process(run_dir: Path) -> Iterator[str]:
+    """`run_dir` claimed (as `ngf_rt.train.study` claims a run) by a live process of this
+    machine, which ends when the block does; yields the claim's holder."""
+    from ngf_rt.train import study
+
+    other = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(600)"])
+    try:
+        host, boot, _ = study._this_process().split()
+        holder = f"{host} {boot} {other.pid}"
+        run_dir.mkdir(parents=True, exist_ok=True)
+        (run_dir / "claim.txt").write_text(holder + "\n")
+        yield holder
+    finally:
+        other.kill()
+        other.wait()

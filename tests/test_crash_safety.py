@@ -17,6 +17,7 @@ import torch
 from safetensors.numpy import load_file
 
 import ngf_rt
+from conftest import claimed_by_a_live_process
 from ngf_rt._atomic import atomic_path, write_text
 from ngf_rt.demos import save_demos
 from test_training import synthetic_set
@@ -281,22 +282,13 @@ def test_a_study_leaves_a_run_claimed_by_a_live_process_to_it(tmp_path):
         data="unused.h5", task="pick", policies=["nn"], sizes=[3], seeds=2, epochs=2, lr=1e-3,
         out=tmp_path, runner=fake,
     )  # fmt: skip
-    other = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(600)"])
-    try:
-        host, boot, _ = study._this_process().split()
-        claimed = tmp_path / "runs" / "nn_n003_s1"
-        claimed.mkdir(parents=True)
-        (claimed / "claim.txt").write_text(f"{host} {boot} {other.pid}\n")
+    with claimed_by_a_live_process(tmp_path / "runs" / "nn_n003_s1") as holder:
         said: list[str] = []
         ran: list[int] = []
         rows = study.run_study(**args, progress=said.append)
         assert ran == [0] and [r.seed for r in rows] == [0]
-        assert any(f"seed 1 is running in another process ({host} {boot} {other.pid})" in s
-                   for s in said), said  # fmt: skip
+        assert any(f"seed 1 is running in another process ({holder})" in s for s in said), said
         assert not (tmp_path / "runs" / "nn_n003_s0" / "claim.txt").exists()  # released
-    finally:
-        other.kill()
-        other.wait()
     ran = []
     rows = study.run_study(**args)  # its holder is gone: the claim is stale, the run is ours
     assert ran == [1] and sorted(r.seed for r in rows) == [0, 1]

@@ -19,6 +19,7 @@ import torch
 from click.testing import CliRunner
 
 import ngf_rt
+from conftest import claimed_by_a_live_process
 from ngf_rt.demos import Demo, DemoSet, save_demos
 from ngf_rt.train import NNPolicy, TorchKinematics
 from ngf_rt.train.data import TrainingDataError, make_batch
@@ -714,12 +715,7 @@ def test_study_status_says_where_each_run_stands(demo_file, tmp_path):
     ckpt = out / "runs" / "nn_n003_s1" / study.RUN_CHECKPOINT
     ckpt.parent.mkdir(parents=True)
     torch.save({"epoch": 7}, ckpt)
-    other = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(600)"])
-    try:
-        host, boot, _ = study._this_process().split()
-        held = out / "runs" / "nn_n003_s2"
-        held.mkdir(parents=True)
-        (held / "claim.txt").write_text(f"{host} {boot} {other.pid}\n")
+    with claimed_by_a_live_process(out / "runs" / "nn_n003_s2") as holder:
         runs = study.study_status(out, policies=["nn"], sizes=[3], seeds=4, epochs=2)
         assert [(r.seed, r.state, r.epoch) for r in runs] == [
             (0, "done", None),
@@ -727,16 +723,13 @@ def test_study_status_says_where_each_run_stands(demo_file, tmp_path):
             (2, "running", None),
             (3, "to do", None),
         ]
-        assert runs[2].holder == f"{host} {boot} {other.pid}"
+        assert runs[2].holder == holder
         args = ["study", "--data", str(demo_file), "--demos", "3", "--seeds", "4",
                 "--policies", "nn", "--epochs", "2", "-o", str(out), "--status"]  # fmt: skip
         res = CliRunner().invoke(cli(), args)
         assert res.exit_code == 0, res.output + repr(res.exception)
         assert "4 runs of 2 epochs: 1 done, 1 running, 1 interrupted, 1 to do" in res.output
         assert "seed 1: interrupted, checkpoint at epoch 7" in res.output
-    finally:
-        other.kill()
-        other.wait()
     assert len((out / "results.csv").read_text().splitlines()) == 2  # nothing was run
     runs = study.study_status(out, policies=["nn"], sizes=[3], seeds=4, epochs=2)
     assert runs[2].state == "to do"  # its claim's process is gone
