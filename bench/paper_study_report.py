@@ -1,22 +1,30 @@
 """The paper study's report (issue 17), all three tasks at once: test and training Delta per
-cell (mean +- std over seeds, n), the references, the CPU-hours and the calendar time the rows
-took, and a Fig. 4-style figure with one panel per task.
+cell (mean +- std over seeds, n), the references, NGF against each baseline per N (the mean
+difference and an exact permutation test over the seeds, `ngf_rt.train.compare`), the
+CPU-hours and the calendar time the rows took, and a Fig. 4-style figure with one panel per
+task.
 
     python bench/paper_study_report.py [-o docs/results/paper_study]
 
 Reads the committed rows (`docs/results/study_TASK_paper/results.csv`) and the pinned data sets
 (`data/TASK.h5`, as `bench/paper_study.sh` unpacks them). Runs while the study is still going
-as well: a cell with fewer than 5 seeds shows its n. The noise floor is re-derived where the
-expert still reproduces the test scenes (`metrics.noise_floor`) and otherwise taken from
-`NOISE_FLOOR_MM` below, the value computed when it did (README, "pick at the paper's
-settings"). Writes OUT/report.md and OUT/delta_vs_demos.png and prints the markdown.
+as well: a cell with fewer than 5 seeds shows its n. The noise floor is the expert's, so it is
+computed by the pinned engine's expert (`runs/engine-COMMIT`, the commit `bench/paper_study.sh`
+pins, in a subprocess; this checkout's where that is not built) where it still reproduces the
+test scenes (`metrics.noise_floor`), and otherwise taken from `NOISE_FLOOR_MM` below, the value
+computed when it did (README, "pick at the paper's settings"). Writes OUT/report.md and
+OUT/delta_vs_demos.png and prints the markdown.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import math
+import os
+import re
 import subprocess
+import sys
 from datetime import datetime
 from pathlib import Path
 
@@ -27,7 +35,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 import ngf_rt  # noqa: E402
 from ngf_rt.demos.hdf5 import load_demos  # noqa: E402
-from ngf_rt.train.metrics import noise_floor, reference_deltas  # noqa: E402
+from ngf_rt.train.compare import compare_cells  # noqa: E402
+from ngf_rt.train.metrics import reference_deltas  # noqa: E402
 from ngf_rt.train.study import _read_rows, summarise  # noqa: E402
 
 TASKS = ("pick", "push", "tray")
@@ -37,6 +46,41 @@ POLICIES = ("ngf", "rmp", "nn", "lstm", "ndp", "eef_gf")
 #: pick's was computed on its pinned data set before the expert's grasp changed (README).
 NOISE_FLOOR_MM = {"pick": 157.8}
 REFERENCES = ("nearest demo", "mean demo")
+#: The policy whose claim is tested, and the p-value below which a difference is called clear.
+CLAIMANT, ALPHA = "ngf", 0.05
+_NOISE_FLOOR_CODE = """
+import json, sys, ngf_rt
+from ngf_rt.demos.hdf5 import load_demos
+from ngf_rt.train.metrics import noise_floor
+floor, how = noise_floor(ngf_rt.Robot(ngf_rt.default_urdf()), load_demos(sys.argv[1]))
+print(json.dumps([floor, how]))
+"""
+
+
+def _pinned_engine() -> Path | None:
+    """`runs/engine-COMMIT/python` of the commit `bench/paper_study.sh` pins, if built."""
+    script = Path("bench/paper_study.sh")
+    m = re.search(r"ENGINE_COMMIT=\$\{ENGINE_COMMIT:-(\w+)\}", script.read_text())
+    engine = Path(f"runs/engine-{m.group(1)}/python") if m else None
+    return engine if engine is not None and (engine / "ngf_rt").is_dir() else None
+
+
+def _noise_floor(data_file: Path) -> tuple[float | None, str]:
+    """`metrics.noise_floor` of the data set, by the pinned engine's expert where it is built
+    (the expert that made the rows' data sets; OpenBLAS pinned as the study pins it)."""
+    env = dict(os.environ, OPENBLAS_CORETYPE=os.environ.get("OPENBLAS_CORETYPE", "Haswell"))
+    engine = _pinned_engine()
+    if engine is not None:
+        env["PYTHONPATH"] = str(engine.resolve())
+    out = subprocess.run(
+        [sys.executable, "-c", _NOISE_FLOOR_CODE, str(data_file)],
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    floor, how = json.loads(out.stdout.splitlines()[-1])
+    return floor, how
 
 
 def _calendar(path: Path) -> tuple[datetime, datetime] | None:
@@ -77,7 +121,7 @@ def task_report(task: str, results: Path, data_file: Path) -> dict:
     robot = ngf_rt.Robot(ngf_rt.default_urdf())
     data = load_demos(data_file)
     refs = {n: reference_deltas(robot, data.train[:n], data.test) for n in sizes}
-    floor, how = noise_floor(robot, data)
+    floor, how = _noise_floor(data_file)
     floor_mm = 1e3 * floor if floor is not None else NOISE_FLOOR_MM.get(task)
     floor_note = (
         "re-derived now"
@@ -106,6 +150,7 @@ def task_report(task: str, results: Path, data_file: Path) -> dict:
         if done:
             lowest.append(f"N = {n}: {min(done)[1]}")
     seconds = sum(r.seconds for r in rows if math.isfinite(r.seconds))
+    claim, verdicts = _claim(rows, policies, sizes, epochs, cells)
     return {
         "task": task,
         "rows": rows,
@@ -119,9 +164,71 @@ def task_report(task: str, results: Path, data_file: Path) -> dict:
         "test": test_lines,
         "train": train_lines,
         "lowest": lowest,
+        "claim": claim,
+        "verdicts": verdicts,
         "cpu_hours": seconds / 3600,
         "calendar": _calendar(results),
     }
+
+
+def _claim(
+    rows: list, policies: list[str], sizes: list[int], epochs: int, cells: dict
+) -> tuple[list[str], list[str]]:
+    """The paper's claim per N, tested: CLAIMANT against each baseline (a table of the mean
+    differences with their p-values) and a verdict line per N."""
+    others = [p for p in policies if p != CLAIMANT]
+    if CLAIMANT not in policies or not others:
+        return [], []
+    pairs = {(c.demos, c.other): c for c in compare_cells(rows, CLAIMANT, others, sizes, epochs)}
+    head = "| baseline | " + " | ".join(f"N = {n}" for n in sizes) + " |"
+    lines = [head, "|---|" + "---:|" * len(sizes)]
+    for other in others:
+        out = []
+        for n in sizes:
+            c = pairs.get((n, other))
+            if c is None:
+                out.append("-")
+                continue
+            d = f"{1e3 * c.difference:+.1f}"
+            p = "n/a" if c.p_value is None else f"{c.p_value:.{2 if c.p_value >= 0.01 else 3}f}"
+            clear = c.p_value is not None and c.p_value < ALPHA
+            out.append(f"**{d}** (p={p})" if clear else f"{d} (p={p})")
+        lines.append(f"| {other} | " + " | ".join(out) + " |")
+    verdicts = []
+    for n in sizes:
+        mine = cells[(CLAIMANT, n)]
+        if not mine["seeds"]:
+            if mine["failed"]:
+                verdicts.append(
+                    f"- N = {n}: NGF has no finished run ({mine['failed']} of {mine['failed']} "
+                    "failed): the claim does not hold"
+                )
+            continue
+        here = [pairs[(n, o)] for o in others if (n, o) in pairs]
+        if not here:
+            continue
+        below = [c.other for c in here if c.difference < 0]
+        clearly_below = [c.other for c in here if c.difference < 0 and (c.p_value or 1) < ALPHA]
+        unclear = [c.other for c in here if c.difference > 0 and (c.p_value or 1) >= ALPHA]
+        if below:
+            v = f"NGF not lowest: {', '.join(below)} lower (" + (
+                f"clearly, p < {ALPHA}: {', '.join(clearly_below)})"
+                if clearly_below
+                else f"none clearly: p >= {ALPHA})"
+            )
+        elif unclear:
+            v = f"NGF lowest, but not clearly (p >= {ALPHA}) below {', '.join(unclear)}"
+        else:
+            v = f"NGF lowest, clearly (p < {ALPHA}) below every baseline"
+        spread = min(
+            (cells[(p, n)]["test_delta_std"], p) for p in policies if cells[(p, n)]["seeds"] > 1
+        )
+        v += f"; smallest spread: {spread[1]}"
+        missing = [o for o in others if (n, o) not in pairs]
+        if missing:
+            v += f"; not run yet: {', '.join(missing)}"
+        verdicts.append(f"- N = {n}: {v}")
+    return lines, verdicts
 
 
 def plot(reports: list[dict], path: Path) -> None:
@@ -198,6 +305,24 @@ def main() -> None:
             "",
             "Lowest mean test Delta: " + ", ".join(rep["lowest"]),
             "",
+            *(
+                [
+                    "NGF against each baseline: the baseline's mean test Delta minus NGF's, mm "
+                    "(positive: NGF lower), and p, an exact two-sided permutation test over "
+                    f"the seeds (`ngf_rt.train.compare`; bold: p < {ALPHA}; n/a: a cell of one "
+                    "seed; not corrected for the table's several comparisons, among twenty of "
+                    "which one p < 0.05 is expected by chance alone):",
+                    "",
+                    *rep["claim"],
+                    "",
+                    "The paper's claim (NGF lowest, with the smallest variance) per N:",
+                    "",
+                    *rep["verdicts"],
+                    "",
+                ]
+                if rep["verdicts"]
+                else []
+            ),
             "Training Delta (the final policy on its own training demonstrations):",
             "",
             *rep["train"],
