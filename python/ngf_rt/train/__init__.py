@@ -10,7 +10,8 @@
 * `save_policy`, `load_policy`: the safetensors policy file (spec version 1).
 * `Trainer`, `TrainConfig`: multi-step-prediction training (`trainer.py`; ngf / rmp / nn
   through the Rust training engine, `ngf_rt.TrainingBatch`, by default); `evaluate`: the
-  imitation error (`metrics.py`); `commands`: the `ngf train / eval / study` commands.
+  imitation error (`metrics.py`); `commands`: the `ngf train / eval / study` commands;
+  `study`: the sample-efficiency study; `compare`: its cells compared over seeds.
 
 The binding contract is the policy spec (`ngf-policy.md`); everything here is float64 unless a
 trainer is told otherwise. Names are imported on first use (PEP 562), so that
