@@ -16,12 +16,12 @@ Estimates for cells without rows, each stated where it is used:
     the push rows so far are 0.7-1.3x pick's);
   * eef_gf: 1.2x the same cell's ngf (its fabric pass is ~1.2x the NGF's; the tray rows
     give 1.9x, but there NGF diverged early and stopped);
-  * lstm, ndp (torch): 20x the reduced study's 100-epoch rows (`study_pick_e100`, float64),
-    times the one measured ratio of a 2000-epoch run to that (lstm N = 10: 1666 s vs 20 x 143
-    s, the float64 row kept in `study_pick_paper/lstm_float64.csv`); the lstm's then times
-    FLOAT32_LSTM, the measured float32 / float64 epoch time (the study trains lstm and ndp in
-    float32; ndp's estimate is left at float64's: it is small either way);
-  * tray cells without rows: the pick N = 10 estimate times 6 / 10;
+  * lstm, ndp (torch, float32) without rows: 2000 epochs at the CPU seconds per epoch that
+    `bench/epoch_cost.py` measured for the cell (`docs/results/epoch_cost.csv`), times the
+    ratio of the eef_gf pick N = 80 rows' `seconds` to 2000 of that cell's measured epochs
+    (what a CPU second of an epoch costs a row as the study runs on this machine: two runs on
+    two cores, and whatever else the machine does);
+  * tray's engine cells without rows: the pick N = 10 estimate times 6 / 10;
   * the size ablation (pick, N = 30): the median cell times 0.5 (small) or 2.5 (large), about
     the ratio of their multiply-adds (Table 4).
 """
@@ -39,8 +39,19 @@ SEEDS = 5
 SIZES = (10, 30, 60, 80)
 ENGINE = ("ngf", "rmp", "nn")
 ALL = ("ngf", "rmp", "nn", "eef_gf", "lstm", "ndp")
-#: LSTM epoch time float32 / float64, pick N = 80, one thread (2.0 s / 3.64 s, 2026-12-24)
-FLOAT32_LSTM = 2.0 / 3.64
+EPOCHS = 2000
+TORCH = ("lstm", "ndp")
+#: The cell whose rows calibrate a measured epoch's CPU seconds to a row's `seconds`.
+CALIBRATION = ("pick", "eef_gf", 80)
+
+
+def epoch_costs() -> dict[tuple[str, str, int], float]:
+    """(task, policy, N) -> CPU seconds per epoch, from `bench/epoch_cost.py`'s file."""
+    with (RESULTS / "epoch_cost.csv").open() as f:
+        return {
+            (r["task"], r["policy"], int(r["demos"])): float(r["cpu_seconds_per_epoch"])
+            for r in csv.DictReader(f)
+        }
 
 
 def rows_of(study: str, name: str = "results.csv") -> dict[tuple[str, int, str], list[float]]:
@@ -60,10 +71,13 @@ def main() -> None:
     ap.add_argument("--cores", type=int, nargs="+", default=[2, 16, 64, 256])
     args = ap.parse_args()
     pick, push, tray = rows_of("pick_paper"), rows_of("push_paper"), rows_of("tray_paper")
-    sizes_rows, e100 = rows_of("pick_sizes"), rows_of("pick_e100")
+    sizes_rows = rows_of("pick_sizes")
     mean = lambda v: sum(v) / len(v)  # noqa: E731
-    lstm64 = rows_of("pick_paper", "lstm_float64.csv")
-    lstm_ratio = mean(lstm64[("lstm", 10, "")]) / (20 * mean(e100[("lstm", 10, "")]))
+    cost = epoch_costs()
+    calibrated = mean(pick[CALIBRATION[1:] + ("",)]) / (EPOCHS * cost[CALIBRATION])
+
+    def torch_est(task: str, pol: str, n: int) -> float:
+        return EPOCHS * cost[(task, pol, n)] * calibrated
 
     def pick_est(pol: str, n: int) -> float:
         if pick.get((pol, n, "")):
@@ -72,8 +86,7 @@ def main() -> None:
             return pick_est(pol, 60) * 80 / 60
         if pol == "eef_gf":
             return 1.2 * pick_est("ngf", n)
-        est = 20 * mean(e100[(pol, n, "")]) * lstm_ratio
-        return est * FLOAT32_LSTM if pol == "lstm" else est
+        return torch_est("pick", pol, n)
 
     cells: list[tuple[str, str, int, str, list[float], float]] = []
     for pol in ALL:
@@ -82,10 +95,12 @@ def main() -> None:
     for pol in ALL:
         for n in SIZES:
             got = push.get((pol, n, ""), [])
-            cells.append(("push", pol, n, "", got, mean(got) if got else pick_est(pol, n)))
+            est = torch_est("push", pol, n) if pol in TORCH else pick_est(pol, n)
+            cells.append(("push", pol, n, "", got, mean(got) if got else est))
     for pol in ALL:
         got = tray.get((pol, 6, ""), [])
-        cells.append(("tray", pol, 6, "", got, mean(got) if got else pick_est(pol, 10) * 0.6))
+        est = torch_est("tray", pol, 6) if pol in TORCH else pick_est(pol, 10) * 0.6
+        cells.append(("tray", pol, 6, "", got, mean(got) if got else est))
     for pol, net_sizes in (
         ("ngf", ("small", "large")),
         ("rmp", ("small", "large")),
@@ -122,6 +137,11 @@ def main() -> None:
     d_all = sum(v[0] for v in totals.values())
     t_all = sum(v[1] for v in totals.values())
     print(f"| all | {d_all:.1f} | {t_all:.1f} | {d_all + t_all:.1f} |")
+    print()
+    print(
+        f"(lstm / ndp estimates: measured CPU seconds per epoch x {EPOCHS} x {calibrated:.2f}, "
+        f"the {' '.join(map(str, CALIBRATION))} rows' seconds per measured CPU second)"
+    )
     print()
     print("Wall-clock for the runs still to do on K cores (one run per core, longest first):")
     for k in args.cores:
