@@ -117,23 +117,24 @@ study() {
     || echo "paper_study: study $name failed (exit $?): $*" >&2
 }
 four=(--demos 10 30 60 80)
-# The order puts the central comparison first: the policies of the Rust engine (minutes to
-# half an hour per run) on pick, EEF-GF (the paper's strongest baseline, ~1.2x an NGF run),
-# the same on push, tray (6 demonstrations: short runs), the size ablation, and last the
-# torch-only recurrent policies (hours per run at N = 80). Those two train in float32, torch's
-# default (as the paper's baselines presumably did; the fabric policies are float64 by the
-# spec): 1.8x faster for the LSTM (3.6 -> 2.0 s per epoch at N = 80, its time goes to float64
-# matrix products), ~20 of the study's CPU-hours. The one float64 lstm row made before this
-# (pick N = 10 seed 0) is kept apart in docs/results/study_pick_paper/lstm_float64.csv.
+# The order completes one task before the next, the central comparison first: pick's policies
+# of the Rust engine (minutes to half an hour per run), EEF-GF (the paper's strongest
+# baseline), then the torch-only recurrent and movement-primitive policies, so that pick's Fig.
+# 4a is whole even if the study is cut short; then push and tray the same way, and last the
+# Appendix J size ablation. lstm and ndp train in float32, torch's default (as the paper's
+# baselines presumably did; the fabric policies are float64 by the spec): 1.8x faster for the
+# LSTM (3.6 -> 2.0 s per epoch at N = 80, its time goes to float64 matrix products). The one
+# float64 lstm row made before this (pick N = 10 seed 0) is kept apart in
+# docs/results/study_pick_paper/lstm_float64.csv.
 study pick_paper --task pick --data data/pick.h5 "${four[@]}" --policies ngf rmp nn
 study pick_paper --task pick --data data/pick.h5 "${four[@]}" --policies eef_gf
+study pick_paper --task pick --data data/pick.h5 "${four[@]}" --policies lstm ndp --dtype float32
 study push_paper --task push --data data/push.h5 "${four[@]}" --policies ngf rmp nn
 study tray_paper --task tray --data data/tray.h5 --demos 6 --policies ngf rmp nn eef_gf
+study tray_paper --task tray --data data/tray.h5 --demos 6 --policies lstm ndp --dtype float32
+study push_paper --task push --data data/push.h5 "${four[@]}" --policies eef_gf
+study push_paper --task push --data data/push.h5 "${four[@]}" --policies lstm ndp --dtype float32
 # Appendix J on pick at N = 30: Table 4's sizes; the cells whose networks are Table 2's (ngf
 # and rmp "median", nn "large") are the main study's N = 30 rows, not run twice
 study pick_sizes --task pick --data data/pick.h5 --demos 30 --policies ngf rmp --sizes small large
 study pick_sizes --task pick --data data/pick.h5 --demos 30 --policies nn --sizes small median
-study push_paper --task push --data data/push.h5 "${four[@]}" --policies eef_gf
-study tray_paper --task tray --data data/tray.h5 --demos 6 --policies lstm ndp --dtype float32
-study pick_paper --task pick --data data/pick.h5 "${four[@]}" --policies lstm ndp --dtype float32
-study push_paper --task push --data data/push.h5 "${four[@]}" --policies lstm ndp --dtype float32
