@@ -9,11 +9,14 @@ task.
 Reads the committed rows (`docs/results/study_TASK_paper/results.csv`) and the pinned data sets
 (`data/TASK.h5`, as `bench/paper_study.sh` unpacks them). Runs while the study is still going
 as well: a cell with fewer than 5 seeds shows its n. The noise floor is the expert's, so it is
-computed by the pinned engine's expert (`runs/engine-COMMIT`, the commit `bench/paper_study.sh`
-pins, in a subprocess; this checkout's where that is not built) where it still reproduces the
-test scenes (`metrics.noise_floor`), and otherwise taken from `NOISE_FLOOR_MM` below, the value
-computed when it did (README, "pick at the paper's settings"). Writes OUT/report.md and
-OUT/delta_vs_demos.png and prints the markdown.
+computed by the expert that made the data set, in a subprocess: the pinned engine's
+(`runs/engine-COMMIT`, the commit `bench/paper_study.sh` pins; this checkout's where that is
+not built), or, where the expert changed after the data set was made (pick: the grasp's
+squeeze, 948de6c), the Python package of the commit before the change (`DATA_EXPERT`, unpacked
+once into `runs/expert-COMMIT` with the pinned engine's extension). `metrics.noise_floor`
+checks first that the expert reproduces every stored test demonstration bit for bit, so a
+wrong expert gives no number, not a wrong one. Writes OUT/report.md and OUT/delta_vs_demos.png
+and prints the markdown.
 """
 
 from __future__ import annotations
@@ -42,15 +45,16 @@ from ngf_rt.train.study import _read_rows, summarise  # noqa: E402
 TASKS = ("pick", "push", "tray")
 #: The order of the table's rows and of the plot's legend: the paper's policy and its baselines.
 POLICIES = ("ngf", "rmp", "nn", "lstm", "ndp", "eef_gf")
-#: The noise floor where the expert no longer reproduces a data set's test scenes, in mm:
-#: pick's was computed on its pinned data set before the expert's grasp changed (README).
-NOISE_FLOOR_MM = {"pick": 157.8}
+#: The commit whose expert made a data set, where the pinned engine's no longer reproduces it:
+#: pick.h5 was generated before 948de6c changed the pick grasp (its noise floor, 157.8 mm, was
+#: first computed at eaf9489, README).
+DATA_EXPERT = {"pick": "eaf9489"}
 REFERENCES = ("nearest demo", "mean demo")
 #: The policy whose claim is tested, and the p-value below which a difference is called clear.
 CLAIMANT, ALPHA = "ngf", 0.05
 _NOISE_FLOOR_CODE = """
 import json, sys, ngf_rt
-from ngf_rt.demos.hdf5 import load_demos
+from ngf_rt.demos import load_demos
 from ngf_rt.train.metrics import noise_floor
 floor, how = noise_floor(ngf_rt.Robot(ngf_rt.default_urdf()), load_demos(sys.argv[1]))
 print(json.dumps([floor, how]))
@@ -65,22 +69,47 @@ def _pinned_engine() -> Path | None:
     return engine if engine is not None and (engine / "ngf_rt").is_dir() else None
 
 
-def _noise_floor(data_file: Path) -> tuple[float | None, str]:
-    """`metrics.noise_floor` of the data set, by the pinned engine's expert where it is built
-    (the expert that made the rows' data sets; OpenBLAS pinned as the study pins it)."""
+def _expert_of(commit: str, engine: Path) -> Path:
+    """`runs/expert-COMMIT/python`: the commit's Python package (and URDFs) with `engine`'s
+    built extension, unpacked once."""
+    root = Path(f"runs/expert-{commit}")
+    if not (root / "python" / "ngf_rt" / "_core.abi3.so").exists():
+        root.mkdir(parents=True, exist_ok=True)
+        tar = subprocess.run(
+            ["git", "archive", commit, "python", "urdf"], capture_output=True, check=True
+        ).stdout
+        subprocess.run(["tar", "-x", "-C", str(root)], input=tar, check=True)
+        so = root / "python" / "ngf_rt" / "_core.abi3.so"
+        so.write_bytes((engine / "ngf_rt" / "_core.abi3.so").read_bytes())
+    return root / "python"
+
+
+def _noise_floor_by(package: Path | None, data_file: Path) -> tuple[float | None, str]:
     env = dict(os.environ, OPENBLAS_CORETYPE=os.environ.get("OPENBLAS_CORETYPE", "Haswell"))
-    engine = _pinned_engine()
-    if engine is not None:
-        env["PYTHONPATH"] = str(engine.resolve())
+    if package is not None:
+        env["PYTHONPATH"] = str(package.resolve())
     out = subprocess.run(
-        [sys.executable, "-c", _NOISE_FLOOR_CODE, str(data_file)],
+        [sys.executable, "-c", _NOISE_FLOOR_CODE, str(data_file.resolve())],
         env=env,
         capture_output=True,
         text=True,
         check=True,
+        cwd="/",  # so that this checkout's python/ is not imported instead
     )
     floor, how = json.loads(out.stdout.splitlines()[-1])
     return floor, how
+
+
+def _noise_floor(task: str, data_file: Path) -> tuple[float | None, str]:
+    """`metrics.noise_floor` of the data set by the expert that made it, and where from."""
+    engine = _pinned_engine()
+    floor, how = _noise_floor_by(engine, data_file)
+    where = "the pinned engine's expert" if engine else "this checkout's expert"
+    if floor is None and task in DATA_EXPERT and engine is not None:
+        commit = DATA_EXPERT[task]
+        floor, how = _noise_floor_by(_expert_of(commit, engine), data_file)
+        where = f"the expert of {commit}, which made the data set"
+    return floor, (f"re-derived now by {where}" if floor is not None else how)
 
 
 def _calendar(path: Path) -> tuple[datetime, datetime] | None:
@@ -121,15 +150,9 @@ def task_report(task: str, results: Path, data_file: Path) -> dict:
     robot = ngf_rt.Robot(ngf_rt.default_urdf())
     data = load_demos(data_file)
     refs = {n: reference_deltas(robot, data.train[:n], data.test) for n in sizes}
-    floor, how = _noise_floor(data_file)
-    floor_mm = 1e3 * floor if floor is not None else NOISE_FLOOR_MM.get(task)
-    floor_note = (
-        "re-derived now"
-        if floor is not None
-        else f"{NOISE_FLOOR_MM.get(task)} mm, computed before the expert changed (now {how})"
-        if floor_mm is not None
-        else f"not available ({how})"
-    )
+    floor, how = _noise_floor(task, data_file)
+    floor_mm = None if floor is None else 1e3 * floor
+    floor_note = how if floor is not None else f"not available ({how})"
     head = "| policy | " + " | ".join(f"N = {n}" for n in sizes) + " |"
     rule = "|---|" + "---:|" * len(sizes)
     test_lines, train_lines = [head, rule], [head, rule]
