@@ -38,7 +38,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 import ngf_rt  # noqa: E402
 from ngf_rt.demos.hdf5 import load_demos  # noqa: E402
-from ngf_rt.train.compare import compare_cells  # noqa: E402
+from ngf_rt.train.compare import claim_section  # noqa: E402
 from ngf_rt.train.metrics import reference_deltas  # noqa: E402
 from ngf_rt.train.study import _read_rows, summarise  # noqa: E402
 
@@ -50,8 +50,6 @@ POLICIES = ("ngf", "rmp", "nn", "lstm", "ndp", "eef_gf")
 #: first computed at eaf9489, README).
 DATA_EXPERT = {"pick": "eaf9489"}
 REFERENCES = ("nearest demo", "mean demo")
-#: The policy whose claim is tested, and the p-value below which a difference is called clear.
-CLAIMANT, ALPHA = "ngf", 0.05
 _NOISE_FLOOR_CODE = """
 import json, sys, ngf_rt
 from ngf_rt.demos import load_demos
@@ -173,7 +171,6 @@ def task_report(task: str, results: Path, data_file: Path) -> dict:
         if done:
             lowest.append(f"N = {n}: {min(done)[1]}")
     seconds = sum(r.seconds for r in rows if math.isfinite(r.seconds))
-    claim, verdicts = _claim(rows, policies, sizes, epochs, cells)
     return {
         "task": task,
         "rows": rows,
@@ -187,71 +184,10 @@ def task_report(task: str, results: Path, data_file: Path) -> dict:
         "test": test_lines,
         "train": train_lines,
         "lowest": lowest,
-        "claim": claim,
-        "verdicts": verdicts,
+        "claim": claim_section(rows, table, policies, sizes, epochs),
         "cpu_hours": seconds / 3600,
         "calendar": _calendar(results),
     }
-
-
-def _claim(
-    rows: list, policies: list[str], sizes: list[int], epochs: int, cells: dict
-) -> tuple[list[str], list[str]]:
-    """The paper's claim per N, tested: CLAIMANT against each baseline (a table of the mean
-    differences with their p-values) and a verdict line per N."""
-    others = [p for p in policies if p != CLAIMANT]
-    if CLAIMANT not in policies or not others:
-        return [], []
-    pairs = {(c.demos, c.other): c for c in compare_cells(rows, CLAIMANT, others, sizes, epochs)}
-    head = "| baseline | " + " | ".join(f"N = {n}" for n in sizes) + " |"
-    lines = [head, "|---|" + "---:|" * len(sizes)]
-    for other in others:
-        out = []
-        for n in sizes:
-            c = pairs.get((n, other))
-            if c is None:
-                out.append("-")
-                continue
-            d = f"{1e3 * c.difference:+.1f}"
-            p = "n/a" if c.p_value is None else f"{c.p_value:.{2 if c.p_value >= 0.01 else 3}f}"
-            clear = c.p_value is not None and c.p_value < ALPHA
-            out.append(f"**{d}** (p={p})" if clear else f"{d} (p={p})")
-        lines.append(f"| {other} | " + " | ".join(out) + " |")
-    verdicts = []
-    for n in sizes:
-        mine = cells[(CLAIMANT, n)]
-        if not mine["seeds"]:
-            if mine["failed"]:
-                verdicts.append(
-                    f"- N = {n}: NGF has no finished run ({mine['failed']} of {mine['failed']} "
-                    "failed): the claim does not hold"
-                )
-            continue
-        here = [pairs[(n, o)] for o in others if (n, o) in pairs]
-        if not here:
-            continue
-        below = [c.other for c in here if c.difference < 0]
-        clearly_below = [c.other for c in here if c.difference < 0 and (c.p_value or 1) < ALPHA]
-        unclear = [c.other for c in here if c.difference > 0 and (c.p_value or 1) >= ALPHA]
-        if below:
-            v = f"NGF not lowest: {', '.join(below)} lower (" + (
-                f"clearly, p < {ALPHA}: {', '.join(clearly_below)})"
-                if clearly_below
-                else f"none clearly: p >= {ALPHA})"
-            )
-        elif unclear:
-            v = f"NGF lowest, but not clearly (p >= {ALPHA}) below {', '.join(unclear)}"
-        else:
-            v = f"NGF lowest, clearly (p < {ALPHA}) below every baseline"
-        spread = min(
-            (cells[(p, n)]["test_delta_std"], p) for p in policies if cells[(p, n)]["seeds"] > 1
-        )
-        v += f"; smallest spread: {spread[1]}"
-        missing = [o for o in others if (n, o) not in pairs]
-        if missing:
-            v += f"; not run yet: {', '.join(missing)}"
-        verdicts.append(f"- N = {n}: {v}")
-    return lines, verdicts
 
 
 def plot(reports: list[dict], path: Path) -> None:
@@ -328,24 +264,7 @@ def main() -> None:
             "",
             "Lowest mean test Delta: " + ", ".join(rep["lowest"]),
             "",
-            *(
-                [
-                    "NGF against each baseline: the baseline's mean test Delta minus NGF's, mm "
-                    "(positive: NGF lower), and p, an exact two-sided permutation test over "
-                    f"the seeds (`ngf_rt.train.compare`; bold: p < {ALPHA}; n/a: a cell of one "
-                    "seed; not corrected for the table's several comparisons, among twenty of "
-                    "which one p < 0.05 is expected by chance alone):",
-                    "",
-                    *rep["claim"],
-                    "",
-                    "The paper's claim (NGF lowest, with the smallest variance) per N:",
-                    "",
-                    *rep["verdicts"],
-                    "",
-                ]
-                if rep["verdicts"]
-                else []
-            ),
+            *([*rep["claim"], ""] if rep["claim"] else []),
             "Training Delta (the final policy on its own training demonstrations):",
             "",
             *rep["train"],

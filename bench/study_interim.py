@@ -49,6 +49,7 @@ def main() -> None:
         references=refs,
         task=data.task,
         notes=[f"*reference: {NOISE_FLOOR}*: {how}."],
+        rows=rows,
     )
     print(paths["md"].read_text())
 

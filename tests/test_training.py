@@ -497,6 +497,19 @@ def test_study_command(demo_file, tmp_path):
     md = (out / "summary.md").read_text()
     assert "| ngf |" in md and "N = 3" in md and "Lowest mean test Delta" in md
     assert "| *reference: nearest demo* |" in md and "| *reference: stand still* |" in md
+    # the paper's claim, tested per N over the seeds: ngf against nn and ndp, with the p-value
+    # of the rows' own test Delta
+    from ngf_rt.train.compare import permutation_p_value
+    from ngf_rt.train.study import _read_rows
+
+    got = _read_rows(out / "results.csv")
+    delta = {p: [r.test_delta for r in got if (r.policy, r.demos) == (p, 3)] for p in ("ngf", "nn")}
+    p = permutation_p_value(delta["ngf"], delta["nn"])
+    diff = 1e3 * (np.mean(delta["nn"]) - np.mean(delta["ngf"]))
+    assert "NGF against each other policy" in md and "The claim (NGF lowest" in md
+    nn_line = next(line for line in md.splitlines() if line.startswith("| nn |") and "(p=" in line)
+    assert f"{diff:+.1f}" in nn_line.split("|")[3] and f"(p={p:.2f})" in nn_line.split("|")[3]
+    assert "- N = 1: NGF" in md and "- N = 3: NGF" in md
     assert (out / "delta_vs_demos.png").stat().st_size > 1000
     # a second call finds every run done and only rewrites the summary
     res = CliRunner().invoke(cli(), args)

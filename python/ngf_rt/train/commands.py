@@ -687,6 +687,7 @@ def study_command(
         references=references,
         notes=notes,
         task=ds.task,
+        rows=rows,
     )
     click.echo(paths["md"].read_text())
     click.echo(f"-> {paths['csv']}, {paths['md']}, {paths['png']}")

@@ -9,7 +9,9 @@ least as large (in magnitude) as the observed one. Exact (every split is enumera
 
 `compare_cells` applies it to a study's rows: one policy (the paper's, NGF) against each other
 policy at each number of demonstrations, which is what the paper's Fig. 4 claim is about
-("NGF has the lowest imitation error at every N").
+("NGF has the lowest imitation error, with the smallest variance, at every N");
+`claim_section` writes that as markdown (a table of the differences and p-values, and a
+verdict per N), for `ngf study`'s summary and the paper study's report.
 """
 
 from __future__ import annotations
@@ -18,12 +20,16 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from itertools import combinations
+from typing import Any
 
 import numpy as np
 
 from ngf_rt.train.study import DEFAULT_NET_SIZE, StudyRow, succeeded
 
-__all__ = ["CellComparison", "compare_cells", "permutation_p_value"]
+__all__ = ["ALPHA", "CellComparison", "claim_section", "compare_cells", "permutation_p_value"]
+
+#: The p-value below which a difference is called clear.
+ALPHA = 0.05
 
 #: The most splits `permutation_p_value` enumerates (C(20, 10) = 184 756 is allowed).
 MAX_SPLITS = 200_000
@@ -116,3 +122,99 @@ def compare_cells(
                 )
             )
     return out
+
+
+def claim_section(
+    rows: Sequence[StudyRow],
+    table: Sequence[dict[str, Any]],
+    policies: Sequence[str],
+    sizes: Sequence[int],
+    epochs: int,
+    *,
+    claimant: str = "ngf",
+    net_size: str = DEFAULT_NET_SIZE,
+    alpha: float = ALPHA,
+) -> list[str]:
+    """Markdown: `claimant` against each other policy per N (the mean difference of test
+    Delta in mm, and p), then a verdict per N on "lowest, with the smallest variance".
+
+    `table` is `study.summarise`'s (for the cells' spreads and failures). Empty where
+    `claimant` or every other policy is missing.
+    """
+    others = [p for p in policies if p != claimant]
+    if claimant not in policies or not others:
+        return []
+    cells = {(c["policy"], c["demos"]): c for c in table if c.get("net_size", net_size) == net_size}
+    pairs = {
+        (c.demos, c.other): c
+        for c in compare_cells(rows, claimant, others, sizes, epochs, net_size)
+    }
+    name = claimant.upper()
+    lines = [
+        f"{name} against each other policy: its mean test Delta minus {name}'s, mm (positive: "
+        f"{name} lower), and p, an exact two-sided permutation test over the seeds "
+        f"(`ngf_rt.train.compare`; bold: p < {alpha}; n/a: a cell of one seed; not corrected "
+        "for the table's several comparisons, among twenty of which one p < 0.05 is expected "
+        "by chance alone):",
+        "",
+        "| policy | " + " | ".join(f"N = {n}" for n in sizes) + " |",
+        "|---|" + "---:|" * len(sizes),
+    ]
+    for other in others:
+        out = []
+        for n in sizes:
+            c = pairs.get((n, other))
+            if c is None:
+                out.append("-")
+                continue
+            d = f"{1e3 * c.difference:+.1f}"
+            p = "n/a" if c.p_value is None else f"{c.p_value:.{2 if c.p_value >= 0.01 else 3}f}"
+            clear = c.p_value is not None and c.p_value < alpha
+            out.append(f"**{d}** (p={p})" if clear else f"{d} (p={p})")
+        lines.append(f"| {other} | " + " | ".join(out) + " |")
+    verdicts = []
+    for n in sizes:
+        mine = cells.get((claimant, n))
+        if mine is None:
+            continue
+        if not mine["seeds"]:
+            if mine["failed"]:
+                verdicts.append(
+                    f"- N = {n}: {name} has no finished run ({mine['failed']} of "
+                    f"{mine['failed']} failed): the claim does not hold"
+                )
+            continue
+        here = [pairs[(n, o)] for o in others if (n, o) in pairs]
+        if not here:
+            continue
+        p_of = {c.other: (1.0 if c.p_value is None else c.p_value) for c in here}
+        below = [c.other for c in here if c.difference < 0]
+        clearly_below = [o for o in below if p_of[o] < alpha]
+        unclear = [c.other for c in here if c.difference > 0 and p_of[c.other] >= alpha]
+        if below:
+            v = f"{name} not lowest: {', '.join(below)} lower (" + (
+                f"clearly, p < {alpha}: {', '.join(clearly_below)})"
+                if clearly_below
+                else f"none clearly: p >= {alpha})"
+            )
+        elif unclear:
+            v = f"{name} lowest, but not clearly (p >= {alpha}) below {', '.join(unclear)}"
+        else:
+            v = f"{name} lowest, clearly (p < {alpha}) below every other policy"
+        spreads = [
+            (cells[(p, n)]["test_delta_std"], p) for p in policies if cells[(p, n)]["seeds"] > 1
+        ]
+        if spreads:
+            v += f"; smallest spread: {min(spreads)[1]}"
+        missing = [o for o in others if (n, o) not in pairs]
+        if missing:
+            v += f"; no run yet: {', '.join(missing)}"
+        verdicts.append(f"- N = {n}: {v}")
+    if verdicts:
+        lines += [
+            "",
+            f"The claim ({name} lowest, with the smallest variance) per N:",
+            "",
+            *verdicts,
+        ]
+    return lines

@@ -768,9 +768,14 @@ def write_summary(
     references: dict[int, dict[str, float]] | None = None,
     notes: Sequence[str] = (),
     task: str | None = None,
+    rows: Sequence[StudyRow] = (),
 ) -> dict[str, Path]:
     """`summary.csv`, `summary.md` (test and training Delta in mm, mean +- std) and
     `delta_vs_demos.png`.
+
+    `rows`: the study's rows; where given, and ngf is among `policies` with another policy,
+    `summary.md` also tests the paper's claim per N (`compare.claim_section`: ngf against each
+    other policy over the seeds).
 
     `references`: per size N, Delta of policy-free references (`metrics.reference_deltas`,
     `metrics.noise_floor`), shown as extra table rows and dashed grey lines; `notes`: lines
@@ -833,6 +838,12 @@ def write_summary(
             if cands:
                 best.append(f"N = {n}: {min(cands)[1]}")
         lines += ["", "Lowest mean test Delta: " + ", ".join(best)]
+        if rows:
+            from ngf_rt.train.compare import claim_section
+
+            epochs = max(r.epochs for r in rows)
+            claim = claim_section(rows, table, policies, sizes, epochs, net_size=size)
+            lines += ["", *claim] if claim else []
         # how well each cell fits its own demonstrations: a low training Delta beside a high
         # test Delta is generalisation, not optimisation, that is missing
         lines += [
@@ -869,12 +880,12 @@ def write_summary(
     styles = {"mean demo": ":", "nearest demo": "--", "noise floor": "-."}
     for ax, size in zip(axes[0], net_sizes):
         for pol in policies:
-            rows = [cell[(size, pol, n)] for n in sizes if cell[(size, pol, n)]["seeds"]]
-            if not rows:
+            done = [cell[(size, pol, n)] for n in sizes if cell[(size, pol, n)]["seeds"]]
+            if not done:
                 continue
-            x = np.array([r["demos"] for r in rows])
-            m = 1e3 * np.array([r["test_delta_mean"] for r in rows])
-            sd = 1e3 * np.array([r["test_delta_std"] for r in rows])
+            x = np.array([c["demos"] for c in done])
+            m = 1e3 * np.array([c["test_delta_mean"] for c in done])
+            sd = 1e3 * np.array([c["test_delta_std"] for c in done])
             # error bars as well as the band: a cell on its own (one N) has no band to draw
             line = ax.errorbar(x, m, yerr=sd, marker="o", capsize=3, label=pol.upper())
             ax.fill_between(x, m - sd, m + sd, alpha=0.2, color=line[0].get_color())
