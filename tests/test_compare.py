@@ -8,7 +8,7 @@ from itertools import permutations
 import numpy as np
 import pytest
 
-from ngf_rt.train.compare import compare_cells, permutation_p_value
+from ngf_rt.train.compare import claim_section, compare_cells, permutation_p_value
 from ngf_rt.train.study import StudyRow
 
 
@@ -75,3 +75,23 @@ def test_compare_cells_compares_seeds_of_one_cell_and_leaves_failed_runs_out() -
     assert rmp.p_value == pytest.approx(permutation_p_value([0.15, 0.16, 0.14], [0.18, 0.19, 0.2]))
     nn = out[(10, "nn")]
     assert nn.difference == pytest.approx(0.12 - 0.15) and nn.p_value is None  # one seed
+
+
+def test_claim_section_gives_a_verdict_per_n() -> None:
+    from ngf_rt.train.study import summarise
+
+    lo, hi = [0.140, 0.141, 0.142, 0.143, 0.144], [0.160, 0.161, 0.162, 0.163, 0.164]
+    rows = [_row("ngf", 10, s, d) for s, d in enumerate(lo)]  # N = 10: ngf clearly lowest
+    rows += [_row("rmp", 10, s, d) for s, d in enumerate(hi)]
+    rows += [_row("ngf", 30, s, d) for s, d in enumerate(hi)]  # N = 30: rmp clearly lower
+    rows += [_row("rmp", 30, s, d) for s, d in enumerate(lo)]
+    rows += [_row("ngf", 60, s, math.nan, "diverged at epoch 7") for s in range(5)]
+    rows += [_row("rmp", 60, s, d) for s, d in enumerate(lo)]
+    sizes = [10, 30, 60]
+    table = summarise(rows, ["ngf", "rmp"], sizes, 2000)
+    md = "\n".join(claim_section(rows, table, ["ngf", "rmp"], sizes, 2000))
+    assert "| rmp | **+20.0** (p=0.008) | **-20.0** (p=0.008) | - |" in md
+    assert "- N = 10: NGF lowest, clearly (p < 0.05) below every other policy" in md
+    assert "- N = 30: NGF not lowest: rmp lower (clearly, p < 0.05: rmp)" in md
+    assert "- N = 60: NGF has no finished run (5 of 5 failed): the claim does not hold" in md
+    assert claim_section(rows, table, ["rmp"], sizes, 2000) == []  # no ngf: nothing to test
