@@ -727,22 +727,28 @@ def test_study_status_says_where_each_run_stands(demo_file, tmp_path):
     )
     ckpt = out / "runs" / "nn_n003_s1" / study.RUN_CHECKPOINT
     ckpt.parent.mkdir(parents=True)
-    torch.save({"epoch": 7}, ckpt)
+    torch.save({"epoch": 1}, ckpt)
     with claimed_by_a_live_process(out / "runs" / "nn_n003_s2") as holder:
         runs = study.study_status(out, policies=["nn"], sizes=[3], seeds=4, epochs=2)
         assert [(r.seed, r.state, r.epoch) for r in runs] == [
             (0, "done", None),
-            (1, "interrupted", 7),
+            (1, "interrupted", 1),
             (2, "running", None),
             (3, "to do", None),
         ]
         assert runs[2].holder == holder
+        # the cost so far and to come: the row's 1 s; half a run (a checkpoint at epoch 1 of
+        # 2) and two whole ones at the cell's mean
+        est = study.estimate_left(out, runs, epochs=2)
+        assert (est.done_seconds, est.left_seconds, est.unestimated) == (1.0, 2.5, 0)
+        assert study.estimate_left(out, runs, epochs=3).unestimated == 3  # no 3-epoch row
         args = ["study", "--data", str(demo_file), "--demos", "3", "--seeds", "4",
                 "--policies", "nn", "--epochs", "2", "-o", str(out), "--status"]  # fmt: skip
         res = CliRunner().invoke(cli(), args)
         assert res.exit_code == 0, res.output + repr(res.exception)
         assert "4 runs of 2 epochs: 1 done, 1 running, 1 interrupted, 1 to do" in res.output
-        assert "seed 1: interrupted, checkpoint at epoch 7" in res.output
+        assert "seed 1: interrupted, checkpoint at epoch 1" in res.output
+        assert "CPU-hours: 0.00 done (the rows' seconds), about 0.00 to do" in res.output
     assert len((out / "results.csv").read_text().splitlines()) == 2  # nothing was run
     runs = study.study_status(out, policies=["nn"], sizes=[3], seeds=4, epochs=2)
     assert runs[2].state == "to do"  # its claim's process is gone

@@ -435,7 +435,7 @@ def _print_status(
     """`ngf study --status`: the runs that are not done, and a count of each state."""
     from collections import Counter
 
-    from ngf_rt.train.study import study_status
+    from ngf_rt.train.study import estimate_left, study_status
 
     runs = study_status(
         out, policies=policies, sizes=sizes, seeds=seeds, epochs=epochs, net_sizes=net_sizes
@@ -444,6 +444,15 @@ def _print_status(
     click.echo(
         f"{out}: {len(runs)} runs of {epochs} epochs: "
         + ", ".join(f"{counts[k]} {k}" for k in ("done", "running", "interrupted", "to do"))
+    )
+    est = estimate_left(out, runs, epochs)
+    unknown = (
+        f"; {est.unestimated} runs in cells with no row yet, not counted" if est.unestimated else ""
+    )
+    click.echo(
+        f"  CPU-hours: {est.done_seconds / 3600:.2f} done (the rows' seconds), about "
+        f"{est.left_seconds / 3600:.2f} to do (each cell's mean so far, less its checkpoints)"
+        + unknown
     )
     for r in runs:
         if r.state == "done":

@@ -47,9 +47,11 @@ __all__ = [
     "DEFAULT_NET_SIZE",
     "RunSpec",
     "RunStatus",
+    "StudyEstimate",
     "StudyProgress",
     "StudyRow",
     "StudyRunsFailed",
+    "estimate_left",
     "run_one",
     "run_study",
     "study_status",
@@ -513,6 +515,41 @@ def study_status(
                 st.state, st.holder = "running", holder
         status.append(st)
     return status
+
+
+@dataclass
+class StudyEstimate:
+    """What a study folder's runs have cost and what the rest will (`estimate_left`)."""
+
+    #: the sum of the rows' `seconds` (one engine thread per run: CPU seconds)
+    done_seconds: float
+    #: the runs not done whose cell has a finished row: that cell's mean `seconds`, less what
+    #: a checkpoint already holds (its share of the epochs)
+    left_seconds: float
+    #: runs not done whose cell has no finished row yet (no estimate for them)
+    unestimated: int
+
+
+def estimate_left(out: str | Path, runs: Sequence[RunStatus], epochs: int) -> StudyEstimate:
+    """The CPU seconds a study folder's runs took, and an estimate for those of `runs` (from
+    `study_status`) not done yet, from the rows' own cell means."""
+    rows = [r for r in _read_rows(Path(out) / "results.csv") if r.epochs == int(epochs)]
+    cost: dict[tuple[str, int, str], list[float]] = {}
+    for r in rows:
+        if succeeded(r.status) and math.isfinite(r.seconds):
+            cost.setdefault((r.policy, r.demos, r.net_size), []).append(r.seconds)
+    left, unestimated = 0.0, 0
+    for st in runs:
+        if st.state == "done":
+            continue
+        seconds = cost.get((st.policy, st.demos, st.net_size))
+        if not seconds:
+            unestimated += 1
+            continue
+        share = 1.0 - min(max((st.epoch or 0) / int(epochs), 0.0), 1.0)
+        left += share * float(np.mean(seconds))
+    done = float(sum(r.seconds for r in rows if math.isfinite(r.seconds)))
+    return StudyEstimate(done, left, unestimated)
 
 
 def _live_claim(run_dir: Path) -> str | None:
