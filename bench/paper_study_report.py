@@ -4,7 +4,10 @@ difference and an exact permutation test over the seeds, `ngf_rt.train.compare`)
 CPU-hours and the calendar time the rows took, and a Fig. 4-style figure with one panel per
 task.
 
-    python bench/paper_study_report.py [-o docs/results/paper_study]
+    python bench/paper_study_report.py [-o docs/results/paper_study] [--readme README.md]
+
+`--readme FILE` also rewrites the block between the two `paper-study-report` markers in FILE
+with each task's tables and the claim per N, so that the README's figures are the rows'.
 
 Reads the committed rows (`docs/results/study_TASK_paper/results.csv`) and the pinned data sets
 (`data/TASK.h5`, as `bench/paper_study.sh` unpacks them). Runs while the study is still going
@@ -127,12 +130,14 @@ def _calendar(path: Path) -> tuple[datetime, datetime] | None:
     return times[0], times[-1]
 
 
-def _cell(c: dict) -> tuple[str, str]:
-    """`mean +- std (n=..)` of test and of training Delta in mm, or "-"."""
+def _cell(c: dict, lowest: bool = False) -> tuple[str, str]:
+    """`mean +- std (n=..)` of test and of training Delta in mm, or "-"; the test mean in bold
+    where it is its column's `lowest`."""
     if c["seeds"] == 0:
         return ("-" if c["failed"] == 0 else f"{c['failed']} of {c['failed']} failed"), "-"
     n = f"n={c['seeds']}" + (f", {c['failed']} failed" if c["failed"] else "")
-    test = f"{1e3 * c['test_delta_mean']:.1f} +- {1e3 * c['test_delta_std']:.1f} ({n})"
+    mean = f"{1e3 * c['test_delta_mean']:.1f}"
+    test = f"{f'**{mean}**' if lowest else mean} +- {1e3 * c['test_delta_std']:.1f} ({n})"
     train = f"{1e3 * c['train_delta_mean']:.1f} +- {1e3 * c['train_delta_std']:.1f}"
     return test, train
 
@@ -154,8 +159,13 @@ def task_report(task: str, results: Path, data_file: Path) -> dict:
     head = "| policy | " + " | ".join(f"N = {n}" for n in sizes) + " |"
     rule = "|---|" + "---:|" * len(sizes)
     test_lines, train_lines = [head, rule], [head, rule]
+    best = {
+        n: min((cells[(p, n)]["test_delta_mean"], p) for p in policies if cells[(p, n)]["seeds"])[1]
+        for n in sizes
+        if any(cells[(p, n)]["seeds"] for p in policies)
+    }
     for p in policies:
-        pair = [_cell(cells[(p, n)]) for n in sizes]
+        pair = [_cell(cells[(p, n)], lowest=best.get(n) == p) for n in sizes]
         test_lines.append(f"| {p} | " + " | ".join(t for t, _ in pair) + " |")
         train_lines.append(f"| {p} | " + " | ".join(t for _, t in pair) + " |")
     for name in REFERENCES:
@@ -185,6 +195,7 @@ def task_report(task: str, results: Path, data_file: Path) -> dict:
         "train": train_lines,
         "lowest": lowest,
         "claim": claim_section(rows, table, policies, sizes, epochs),
+        "claim_short": claim_section(rows, table, policies, sizes, epochs, explain=False),
         "cpu_hours": seconds / 3600,
         "calendar": _calendar(results),
     }
@@ -229,9 +240,54 @@ def plot(reports: list[dict], path: Path) -> None:
     plt.close(fig)
 
 
+README_BEGIN = (
+    "<!-- paper-study-report:begin (python bench/paper_study_report.py --readme README.md) -->"
+)
+README_END = "<!-- paper-study-report:end -->"
+
+
+def _claims(reports: list[dict]) -> list[list[str]]:
+    """Each report's claim section, the first one that has any explained, the rest short."""
+    out, explained = [], False
+    for rep in reports:
+        out.append(rep["claim_short"] if explained else rep["claim"])
+        explained = explained or bool(rep["claim"])
+    return out
+
+
+def readme_block(reports: list[dict]) -> list[str]:
+    """Each task's test and training tables and the claim per N, for the README."""
+    lines = [README_BEGIN]
+    for rep, claim in zip(reports, _claims(reports)):
+        lines += [
+            "",
+            f"**{rep['task']}** ({rep['epochs']} epochs, {len(rep['rows'])} runs, "
+            f"{rep['cpu_hours']:.1f} CPU-hours; noise floor {rep['floor_note']}), test Delta, mm, "
+            "mean +- std over seeds:",
+            "",
+            *rep["test"],
+            "",
+            *([*claim, ""] if claim else []),
+            "Training Delta (the final policy on its own training demonstrations), mm:",
+            "",
+            *rep["train"],
+        ]
+    return [*lines, "", README_END]
+
+
+def rewrite_readme(path: Path, block: list[str]) -> None:
+    """Replace the text between the markers (inclusive) in `path` by `block`."""
+    text = path.read_text()
+    begin, end = text.find(README_BEGIN), text.find(README_END)
+    if begin < 0 or end < begin:
+        raise SystemExit(f"{path}: no {README_BEGIN!r} ... {README_END!r} block to rewrite")
+    path.write_text(text[:begin] + "\n".join(block) + text[end + len(README_END) :])
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("-o", "--out", type=Path, default=Path("docs/results/paper_study"))
+    ap.add_argument("--readme", type=Path, help="also rewrite this file's report block")
     args = ap.parse_args()
     reports = [
         task_report(t, Path(f"docs/results/study_{t}_paper/results.csv"), Path(f"data/{t}.h5"))
@@ -246,7 +302,7 @@ def main() -> None:
         "`seconds`, one engine thread each). Test and training Delta (eq. 12), mm, mean +- "
         "sample std over seeds; a failed run (diverged) is counted apart."
     )
-    for rep in reports:
+    for rep, claim in zip(reports, _claims(reports)):
         cal = rep["calendar"]
         span = (
             f"; rows committed {cal[0]:%Y-%m-%d %H:%M} ... {cal[1]:%Y-%m-%d %H:%M} UTC"
@@ -264,7 +320,7 @@ def main() -> None:
             "",
             "Lowest mean test Delta: " + ", ".join(rep["lowest"]),
             "",
-            *([*rep["claim"], ""] if rep["claim"] else []),
+            *([*claim, ""] if claim else []),
             "Training Delta (the final policy on its own training demonstrations):",
             "",
             *rep["train"],
@@ -276,6 +332,9 @@ def main() -> None:
     lines += ["", f"![test Delta against the number of demonstrations]({fig.name})", ""]
     (args.out / "report.md").write_text("\n".join(lines))
     print("\n".join(lines))
+    if args.readme is not None:
+        rewrite_readme(args.readme, readme_block(reports))
+        print(f"-> {args.readme} (its report block)")
 
 
 if __name__ == "__main__":

@@ -134,12 +134,15 @@ def claim_section(
     claimant: str = "ngf",
     net_size: str = DEFAULT_NET_SIZE,
     alpha: float = ALPHA,
+    explain: bool = True,
 ) -> list[str]:
     """Markdown: `claimant` against each other policy per N (the mean difference of test
-    Delta in mm, and p), then a verdict per N on "lowest, with the smallest variance".
+    Delta in mm, and p), then a verdict per N on "lowest, with the smallest variance" (the
+    spreads compared are those of cells with at least the claimant's number of seeds).
 
-    `table` is `study.summarise`'s (for the cells' spreads and failures). Empty where
-    `claimant` or every other policy is missing.
+    `table` is `study.summarise`'s (for the cells' spreads and failures); `explain`: open
+    with what the numbers are (else a short lead, for a document that has explained them
+    once). Empty where `claimant` or every other policy is missing.
     """
     others = [p for p in policies if p != claimant]
     if claimant not in policies or not others:
@@ -150,17 +153,24 @@ def claim_section(
         for c in compare_cells(rows, claimant, others, sizes, epochs, net_size)
     }
     name = claimant.upper()
-    lines = [
+    lead = (
         f"{name} against each other policy: its mean test Delta minus {name}'s, mm (positive: "
         f"{name} lower), and p, an exact two-sided permutation test over the seeds "
         f"(`ngf_rt.train.compare`; bold: p < {alpha}; n/a: a cell of one seed; not corrected "
         "for the table's several comparisons, among twenty of which one p < 0.05 is expected "
-        "by chance alone):",
+        "by chance alone):"
+        if explain
+        else f"{name} against each other policy (mean test Delta difference, mm, and p):"
+    )
+    lines = [
+        lead,
         "",
         "| policy | " + " | ".join(f"N = {n}" for n in sizes) + " |",
         "|---|" + "---:|" * len(sizes),
     ]
-    for other in others:
+    if not pairs:
+        lines = []
+    for other in others if pairs else ():
         out = []
         for n in sizes:
             c = pairs.get((n, other))
@@ -202,8 +212,11 @@ def claim_section(
         else:
             v = f"{name} lowest, clearly (p < {alpha}) below every other policy"
         spreads = [
-            (cells[(p, n)]["test_delta_std"], p) for p in policies if cells[(p, n)]["seeds"] > 1
+            (cells[(p, n)]["test_delta_std"], p)
+            for p in policies
+            if cells[(p, n)]["seeds"] >= max(2, mine["seeds"])
         ]
+
         if spreads:
             v += f"; smallest spread: {min(spreads)[1]}"
         missing = [o for o in others if (n, o) not in pairs]
@@ -211,10 +224,6 @@ def claim_section(
             v += f"; no run yet: {', '.join(missing)}"
         verdicts.append(f"- N = {n}: {v}")
     if verdicts:
-        lines += [
-            "",
-            f"The claim ({name} lowest, with the smallest variance) per N:",
-            "",
-            *verdicts,
-        ]
+        head = f"The claim ({name} lowest, with the smallest variance) per N:"
+        lines += [*([""] if lines else []), head, "", *verdicts]
     return lines
