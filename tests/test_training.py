@@ -742,6 +742,8 @@ def test_study_status_says_where_each_run_stands(demo_file, tmp_path):
         est = study.estimate_left(out, runs, epochs=2)
         assert (est.done_seconds, est.left_seconds, est.unestimated) == (1.0, 2.5, 0)
         assert study.estimate_left(out, runs, epochs=3).unestimated == 3  # no 3-epoch row
+        # only the planned runs' rows count as done
+        assert study.estimate_left(out, runs[1:], epochs=2).done_seconds == 0.0
         args = ["study", "--data", str(demo_file), "--demos", "3", "--seeds", "4",
                 "--policies", "nn", "--epochs", "2", "-o", str(out), "--status"]  # fmt: skip
         res = CliRunner().invoke(cli(), args)

@@ -521,7 +521,8 @@ def study_status(
 class StudyEstimate:
     """What a study folder's runs have cost and what the rest will (`estimate_left`)."""
 
-    #: the sum of the rows' `seconds` (one engine thread per run: CPU seconds)
+    #: the sum of the `seconds` of the planned runs' rows (one engine thread per run: CPU
+    #: seconds)
     done_seconds: float
     #: the runs not done whose cell has a finished row: that cell's mean `seconds`, less what
     #: a checkpoint already holds (its share of the epochs)
@@ -531,8 +532,8 @@ class StudyEstimate:
 
 
 def estimate_left(out: str | Path, runs: Sequence[RunStatus], epochs: int) -> StudyEstimate:
-    """The CPU seconds a study folder's runs took, and an estimate for those of `runs` (from
-    `study_status`) not done yet, from the rows' own cell means."""
+    """The CPU seconds the runs of `runs` (from `study_status`) took, and an estimate for
+    those not done yet, from the cell means of the folder's rows."""
     rows = [r for r in _read_rows(Path(out) / "results.csv") if r.epochs == int(epochs)]
     cost: dict[tuple[str, int, str], list[float]] = {}
     for r in rows:
@@ -548,7 +549,14 @@ def estimate_left(out: str | Path, runs: Sequence[RunStatus], epochs: int) -> St
             continue
         share = 1.0 - min(max((st.epoch or 0) / int(epochs), 0.0), 1.0)
         left += share * float(np.mean(seconds))
-    done = float(sum(r.seconds for r in rows if math.isfinite(r.seconds)))
+    planned = {(st.policy, st.demos, st.seed, st.net_size) for st in runs}
+    done = float(
+        sum(
+            r.seconds
+            for r in rows
+            if (r.policy, r.demos, r.seed, r.net_size) in planned and math.isfinite(r.seconds)
+        )
+    )
     return StudyEstimate(done, left, unestimated)
 
 
