@@ -110,7 +110,14 @@ def _noise_floor(task: str, data_file: Path) -> tuple[float | None, str]:
         commit = DATA_EXPERT[task]
         floor, how = _noise_floor_by(_expert_of(commit, engine), data_file)
         where = f"the expert of {commit}, which made the data set"
-    return floor, (f"re-derived now by {where}" if floor is not None else how)
+    return floor, (f"re-derived now by {where}; {how}" if floor is not None else how)
+
+
+def _mean_motion_mm(how: str) -> float | None:
+    """The Delta of the expert's average motion (the re-draws' time-indexed mean), in mm, as
+    `metrics.noise_floor` states it."""
+    m = re.search(r"time-indexed mean .* scores ([0-9.]+) mm", how)
+    return float(m.group(1)) if m else None
 
 
 def _calendar(path: Path) -> tuple[datetime, datetime] | None:
@@ -155,7 +162,8 @@ def task_report(task: str, results: Path, data_file: Path) -> dict:
     refs = {n: reference_deltas(robot, data.train[:n], data.test) for n in sizes}
     floor, how = _noise_floor(task, data_file)
     floor_mm = None if floor is None else 1e3 * floor
-    floor_note = how if floor is not None else f"not available ({how})"
+    mean_motion_mm = None if floor is None else _mean_motion_mm(how)
+    floor_note = how.split(";")[0] if floor is not None else f"not available ({how})"
     head = "| policy | " + " | ".join(f"N = {n}" for n in sizes) + " |"
     rule = "|---|" + "---:|" * len(sizes)
     test_lines, train_lines = [head, rule], [head, rule]
@@ -175,6 +183,12 @@ def task_report(task: str, results: Path, data_file: Path) -> dict:
         test_lines.append(
             "| *reference: noise floor* | " + " | ".join(f"{floor_mm:.1f}" for _ in sizes) + " |"
         )
+    if mean_motion_mm is not None:
+        test_lines.append(
+            "| *reference: the expert's mean motion* | "
+            + " | ".join(f"{mean_motion_mm:.1f}" for _ in sizes)
+            + " |"
+        )
     lowest = []
     for n in sizes:
         done = [(cells[(p, n)]["test_delta_mean"], p) for p in policies if cells[(p, n)]["seeds"]]
@@ -191,6 +205,7 @@ def task_report(task: str, results: Path, data_file: Path) -> dict:
         "refs": refs,
         "floor_mm": floor_mm,
         "floor_note": floor_note,
+        "floor_detail": how.split(";", 1)[1].strip() if floor is not None and ";" in how else "",
         "test": test_lines,
         "train": train_lines,
         "lowest": lowest,
@@ -325,7 +340,8 @@ def main() -> None:
             "",
             *rep["train"],
             "",
-            f"Noise floor: {rep['floor_note']}.",
+            f"Noise floor: {rep['floor_note']}"
+            + (f" ({rep['floor_detail']})." if rep["floor_detail"] else "."),
         ]
     fig = args.out / "delta_vs_demos.png"
     plot(reports, fig)
