@@ -25,6 +25,7 @@ and prints the markdown.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -44,6 +45,7 @@ from ngf_rt.demos.hdf5 import load_demos  # noqa: E402
 from ngf_rt.train.compare import claim_section  # noqa: E402
 from ngf_rt.train.metrics import reference_deltas  # noqa: E402
 from ngf_rt.train.study import _read_rows, summarise  # noqa: E402
+from ngf_rt.train.trainer import network_size  # noqa: E402
 
 TASKS = ("pick", "push", "tray")
 #: The order of the table's rows and of the plot's legend: the paper's policy and its baselines.
@@ -216,6 +218,64 @@ def task_report(task: str, results: Path, data_file: Path) -> dict:
     }
 
 
+#: Appendix J's ablation: the policies, their sizes (Table 4) and the one N it runs at (pick).
+ABLATION_POLICIES, ABLATION_SIZES, ABLATION_N = (
+    ("ngf", "rmp", "nn"),
+    ("small", "median", "large"),
+    30,
+)
+
+
+def sizes_report(main_rows: Path, ablation_rows: Path) -> dict:
+    """Test Delta per policy and Table 4 size on pick at N = 30 (Fig. 12's cells): the
+    ablation study's rows, and for the size that is a policy's Table 2 network (ngf and rmp
+    "median", nn "large") the main study's N = 30 rows, which are those runs."""
+    rows = [r for r in _read_rows(ablation_rows) if r.demos == ABLATION_N]
+    for r in _read_rows(main_rows):
+        if r.demos != ABLATION_N or r.policy not in ABLATION_POLICIES:
+            continue
+        same = [
+            z
+            for z in ABLATION_SIZES
+            if network_size(r.policy, "pick", z) == network_size(r.policy, "pick", "table2")
+        ]
+        rows += [dataclasses.replace(r, net_size=z) for z in same]
+    epochs = max((r.epochs for r in rows), default=2000)
+    table = summarise(rows, ABLATION_POLICIES, [ABLATION_N], epochs, ABLATION_SIZES)
+    cells = {(c["policy"], c["net_size"]): c for c in table}
+    lines = [
+        "| policy | " + " | ".join(ABLATION_SIZES) + " |",
+        "|---|" + "---:|" * len(ABLATION_SIZES),
+    ]
+    for p in ABLATION_POLICIES:
+        nets = " / ".join(str(tuple(network_size(p, "pick", z))) for z in ABLATION_SIZES)
+        out = [_cell(cells[(p, z)])[0] for z in ABLATION_SIZES]
+        lines.append(f"| {p} {nets} | " + " | ".join(out) + " |")
+    return {"rows": rows, "cells": cells, "table": lines}
+
+
+def plot_sizes(rep: dict, path: Path) -> None:
+    """Fig. 12's form: test Delta at N = 30 against the network size, one line per policy."""
+    fig, ax = plt.subplots(figsize=(5, 3.8))
+    x = list(range(len(ABLATION_SIZES)))
+    for i, p in enumerate(ABLATION_POLICIES):
+        cs = [rep["cells"][(p, z)] for z in ABLATION_SIZES]
+        xs = [xi + 0.06 * (i - 1) for xi, c in zip(x, cs) if c["seeds"]]  # side by side
+        m = [1e3 * c["test_delta_mean"] for c in cs if c["seeds"]]
+        sd = [1e3 * c["test_delta_std"] for c in cs if c["seeds"]]
+        if xs:
+            ax.errorbar(xs, m, yerr=sd, marker="o", capsize=3, color=f"C{i}", label=p.upper())
+    ax.set_xticks(x, list(ABLATION_SIZES))
+    ax.set_xlabel("network size (Appendix J, Table 4)")
+    ax.set_ylabel("test imitation error Delta (mm)")
+    ax.set_title(f"pick, N = {ABLATION_N}: network-size ablation ({len(rep['rows'])} runs)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def plot(reports: list[dict], path: Path) -> None:
     """Test Delta against N, one panel per task, mean +- std over seeds (Fig. 4a's form)."""
     fig, axes = plt.subplots(1, len(reports), figsize=(4.2 * len(reports), 3.8), squeeze=False)
@@ -261,6 +321,17 @@ README_BEGIN = (
 README_END = "<!-- paper-study-report:end -->"
 
 
+def _sizes_lines(sizes: dict) -> list[str]:
+    """The ablation's heading and table."""
+    return [
+        f"**Network sizes** (Appendix J: pick, N = {ABLATION_N}, {len(sizes['rows'])} runs; "
+        "a policy's Table 2 size is its main-study N = 30 cell), test Delta, mm, mean +- std "
+        "(after each policy its hidden widths, small / median / large):",
+        "",
+        *sizes["table"],
+    ]
+
+
 def _claims(reports: list[dict]) -> list[list[str]]:
     """Each report's claim section, the first one that has any explained, the rest short."""
     out, explained = [], False
@@ -270,7 +341,7 @@ def _claims(reports: list[dict]) -> list[list[str]]:
     return out
 
 
-def readme_block(reports: list[dict]) -> list[str]:
+def readme_block(reports: list[dict], sizes: dict | None = None) -> list[str]:
     """Each task's test and training tables and the claim per N, for the README."""
     lines = [README_BEGIN]
     for rep, claim in zip(reports, _claims(reports)):
@@ -287,6 +358,8 @@ def readme_block(reports: list[dict]) -> list[str]:
             "",
             *rep["train"],
         ]
+    if sizes is not None:
+        lines += ["", *_sizes_lines(sizes)]
     return [*lines, "", README_END]
 
 
@@ -343,13 +416,19 @@ def main() -> None:
             f"Noise floor: {rep['floor_note']}"
             + (f" ({rep['floor_detail']})." if rep["floor_detail"] else "."),
         ]
+    sizes = sizes_report(
+        Path("docs/results/study_pick_paper/results.csv"),
+        Path("docs/results/study_pick_sizes/results.csv"),
+    )
+    plot_sizes(sizes, args.out / "sizes.png")
+    lines += ["", *_sizes_lines(sizes), "", "![the network-size ablation](sizes.png)"]
     fig = args.out / "delta_vs_demos.png"
     plot(reports, fig)
     lines += ["", f"![test Delta against the number of demonstrations]({fig.name})", ""]
     (args.out / "report.md").write_text("\n".join(lines))
     print("\n".join(lines))
     if args.readme is not None:
-        rewrite_readme(args.readme, readme_block(reports))
+        rewrite_readme(args.readme, readme_block(reports, sizes))
         print(f"-> {args.readme} (its report block)")
 
 
