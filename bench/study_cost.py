@@ -18,9 +18,10 @@ Estimates for cells without rows, each stated where it is used:
     give 1.9x, but there NGF diverged early and stopped);
   * lstm, ndp (torch, float32) without rows: 2000 epochs at the CPU seconds per epoch that
     `bench/epoch_cost.py` measured for the cell (`docs/results/epoch_cost.csv`), times the
-    ratio of the eef_gf pick N = 80 rows' `seconds` to 2000 of that cell's measured epochs
-    (what a CPU second of an epoch costs a row as the study runs on this machine: two runs on
-    two cores, and whatever else the machine does);
+    ratio of a row's `seconds` to 2000 of its cell's measured epochs (what a CPU second of an
+    epoch costs a row as the study runs on this machine: two runs on two cores, and whatever
+    else the machine does), averaged over the torch cells that have rows, or, before any has,
+    taken from the eef_gf pick N = 80 rows;
   * tray's engine cells without rows: the pick N = 10 estimate times 6 / 10;
   * the size ablation (pick, N = 30): the median cell times 0.5 (small) or 2.5 (large), about
     the ratio of their multiply-adds (Table 4).
@@ -74,7 +75,14 @@ def main() -> None:
     sizes_rows = rows_of("pick_sizes")
     mean = lambda v: sum(v) / len(v)  # noqa: E731
     cost = epoch_costs()
-    calibrated = mean(pick[CALIBRATION[1:] + ("",)]) / (EPOCHS * cost[CALIBRATION])
+    # a row's seconds per measured CPU second: from the torch cells that have rows where there
+    # are any (the same code as the cells estimated), else from the calibration cell
+    by_task = {"pick": pick, "push": push, "tray": tray}
+    torch_cells = [(t, p, n) for (t, p, n) in cost if p in TORCH and by_task[t].get((p, n, ""))]
+    calibration = torch_cells or [CALIBRATION]
+    calibrated = mean(
+        [mean(by_task[t][(p, n, "")]) / (EPOCHS * cost[(t, p, n)]) for t, p, n in calibration]
+    )
 
     def torch_est(task: str, pol: str, n: int) -> float:
         return EPOCHS * cost[(task, pol, n)] * calibrated
@@ -140,7 +148,9 @@ def main() -> None:
     print()
     print(
         f"(lstm / ndp estimates: measured CPU seconds per epoch x {EPOCHS} x {calibrated:.2f}, "
-        f"the {' '.join(map(str, CALIBRATION))} rows' seconds per measured CPU second)"
+        "the rows' seconds per measured CPU second of "
+        + ", ".join(" ".join(map(str, c)) for c in calibration)
+        + ")"
     )
     print()
     print("Wall-clock for the runs still to do on K cores (one run per core, longest first):")
