@@ -206,6 +206,7 @@ def task_report(task: str, results: Path, data_file: Path) -> dict:
         "cells": cells,
         "refs": refs,
         "floor_mm": floor_mm,
+        "mean_motion_mm": mean_motion_mm,
         "floor_note": floor_note,
         "floor_detail": how.split(";", 1)[1].strip() if floor is not None and ";" in how else "",
         "test": test_lines,
@@ -295,6 +296,9 @@ def plot(reports: list[dict], path: Path) -> None:
             ax.plot(rep["sizes"], ys, color="grey", ls=ls, marker="_", ms=14, label=f"ref: {name}")
         if rep["floor_mm"] is not None:
             ax.axhline(rep["floor_mm"], color="black", lw=0.8, ls="-.", label="ref: noise floor")
+        if rep["mean_motion_mm"] is not None:
+            ax.axhline(rep["mean_motion_mm"], color="black", lw=0.8, ls=":",
+                       label="ref: expert's mean motion")  # fmt: skip
         if failed:  # a policy with no finished run has no point: say so where it would be
             ax.text(0.03, 0.97, "no run finished: " + ", ".join(failed), transform=ax.transAxes,
                     va="top", fontsize=8)  # fmt: skip
