@@ -134,6 +134,14 @@ study tray_paper --task tray --data data/tray.h5 --demos 6 --policies ngf rmp nn
 study tray_paper --task tray --data data/tray.h5 --demos 6 --policies lstm ndp --dtype float32
 study push_paper --task push --data data/push.h5 "${four[@]}" --policies eef_gf
 study push_paper --task push --data data/push.h5 "${four[@]}" --policies lstm ndp --dtype float32
+# push's runtime policies in closed loop in MuJoCo (Fig. 4's success and safe rates; resumable,
+# one copy at a time under the lock, with this checkout's simulation rather than the pinned
+# engine's; pick's pinned data set cannot be evaluated so: its own replays lift the box in no
+# scene, README)
+flock runs/sim.lock env -u PYTHONPATH python3 bench/paper_study_sim.py --task push \
+  || echo "paper_study: the push closed-loop evaluation failed" >&2
+commit_rows
+git commit -q -m "study (paper settings): push closed-loop rates" -- docs/results/study_push_paper/sim* || true
 # Appendix J on pick at N = 30: Table 4's sizes; the cells whose networks are Table 2's (ngf
 # and rmp "median", nn "large") are the main study's N = 30 rows, not run twice
 study pick_sizes --task pick --data data/pick.h5 --demos 30 --policies ngf rmp --sizes small large
