@@ -30,6 +30,7 @@ import json
 import math
 import os
 import re
+import statistics
 import subprocess
 import sys
 from datetime import datetime
@@ -45,6 +46,7 @@ from ngf_rt.demos.hdf5 import load_demos  # noqa: E402
 from ngf_rt.train.compare import claim_section  # noqa: E402
 from ngf_rt.train.metrics import reference_deltas  # noqa: E402
 from ngf_rt.train.study import _read_rows, summarise  # noqa: E402
+from ngf_rt.train.study_sim import read_sim_rows  # noqa: E402
 from ngf_rt.train.trainer import network_size  # noqa: E402
 
 TASKS = ("pick", "push", "tray")
@@ -345,6 +347,42 @@ def _claims(reports: list[dict]) -> list[list[str]]:
     return out
 
 
+def sim_lines(task: str, sizes: list[int]) -> list[str]:
+    """The task's closed-loop rates (`bench/paper_study_sim.py`'s `sim.csv`): success within
+    two attempts / safe deployments, % mean +- std over the seeds evaluated; none without it."""
+    folder = Path(f"docs/results/study_{task}_paper")
+    rows = read_sim_rows(folder / "sim.csv")
+    if not rows:
+        return []
+    head = "| policy | " + " | ".join(f"N = {n}" for n in sizes) + " |"
+    lines = [head, "|---|" + "---:|" * len(sizes)]
+    for p in POLICIES:
+        cells = []
+        for n in sizes:
+            rs = [r for r in rows if (r.policy, r.demos) == (p, n)]
+            if not rs:
+                cells.append("-")
+                continue
+
+            def pct(field: str, rs: list = rs) -> str:
+                v = [100.0 * getattr(r, field) for r in rs]
+                sd = statistics.stdev(v) if len(v) > 1 else 0.0
+                return f"{statistics.mean(v):.0f} +- {sd:.0f}"
+
+            cells.append(f"{pct('after_second')} / {pct('safe')} (n={len(rs)})")
+        if any(c != "-" for c in cells):
+            lines.append(f"| {p} | " + " | ".join(cells) + " |")
+    replay = (folder / "sim_summary.md").read_text().split("*Reference:")
+    note = f" *Reference: {replay[1].strip()}" if len(replay) > 1 else ""
+    return [
+        f"Closed loop in MuJoCo (`python bench/paper_study_sim.py --task {task}`): success "
+        f"within two attempts / safe deployments, % of the test scenes, mean +- std over "
+        f"seeds.{note}",
+        "",
+        *lines,
+    ]
+
+
 def readme_block(reports: list[dict], sizes: dict | None = None) -> list[str]:
     """Each task's test and training tables and the claim per N, for the README."""
     lines = [README_BEGIN]
@@ -362,6 +400,8 @@ def readme_block(reports: list[dict], sizes: dict | None = None) -> list[str]:
             "",
             *rep["train"],
         ]
+        sim = sim_lines(rep["task"], rep["sizes"])
+        lines += ["", *sim] if sim else []
     if sizes is not None:
         lines += ["", *_sizes_lines(sizes)]
     return [*lines, "", README_END]
