@@ -460,6 +460,8 @@ def main() -> None:
             f"Noise floor: {rep['floor_note']}"
             + (f" ({rep['floor_detail']})." if rep["floor_detail"] else "."),
         ]
+        sim = sim_lines(rep["task"], rep["sizes"])
+        lines += ["", *sim] if sim else []
     sizes = sizes_report(
         Path("docs/results/study_pick_paper/results.csv"),
         Path("docs/results/study_pick_sizes/results.csv"),
