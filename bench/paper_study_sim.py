@@ -52,6 +52,11 @@ def main() -> None:
         )
 
     sim_rows = evaluate_study(rows, folder, f"data/{args.task}.h5", jobs=args.jobs, on_row=said)
+    if not sim_rows:
+        raise SystemExit(
+            f"paper_study_sim: no runtime policy file of {folder / 'results.csv'} is on this "
+            "machine (the runs' folders under runs/ are not committed): nothing to evaluate"
+        )
     sizes = sorted({r.demos for r in rows})
     paths = write_sim_summary(sim_rows, folder, policies=list(POLICIES), sizes=sizes)
     replay = summarise(evaluate_files(f"data/{args.task}.h5", None, attempts=1))

@@ -190,7 +190,8 @@ def write_sim_summary(
         ax.set_title(label)
         ax.set_ylim(0, 105)
     axes[0].set_ylabel("% of test scenes (MuJoCo)")
-    axes[0].legend(fontsize=8)
+    if shown:
+        axes[0].legend(fontsize=8)
     fig.tight_layout()
     with atomic_path(png) as tmp:
         fig.savefig(tmp, dpi=120, format="png")
