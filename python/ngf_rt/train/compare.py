@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from ngf_rt.train.study import DEFAULT_NET_SIZE, StudyRow, succeeded
+from ngf_rt.train.study import DEFAULT_NET_SIZE, StudyRow, cell_key, finished
 
 __all__ = ["ALPHA", "CellComparison", "claim_section", "compare_cells", "permutation_p_value"]
 
@@ -83,13 +83,8 @@ class CellComparison:
 def _test_deltas(
     rows: Sequence[StudyRow], policy: str, demos: int, epochs: int, net_size: str
 ) -> list[float]:
-    return [
-        r.test_delta
-        for r in rows
-        if (r.policy, r.demos, r.epochs, r.net_size) == (policy, demos, epochs, net_size)
-        and succeeded(r.status)
-        and math.isfinite(r.test_delta)
-    ]
+    cell = [r for r in rows if cell_key(r) == (policy, demos, epochs, net_size)]
+    return [r.test_delta for r in finished(cell)]
 
 
 def compare_cells(

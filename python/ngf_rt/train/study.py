@@ -754,9 +754,8 @@ def summarise(
     for size in net_sizes:
         for pol in policies:
             for n in sizes:
-                key = (pol, int(n), int(epochs), size)
-                runs = [r for r in rows if (r.policy, r.demos, r.epochs, r.net_size) == key]
-                cell = [r for r in runs if succeeded(r.status) and math.isfinite(r.test_delta)]
+                runs = [r for r in rows if cell_key(r) == (pol, int(n), int(epochs), size)]
+                cell = finished(runs)
                 test = np.array([r.test_delta for r in cell])
                 train = np.array([r.train_delta for r in cell])
                 table.append(
@@ -773,6 +772,17 @@ def summarise(
                     }
                 )
     return table
+
+
+def cell_key(r: StudyRow) -> tuple[str, int, int, str]:
+    """The cell a row belongs to: (policy, N, epochs, net size)."""
+    return (r.policy, r.demos, r.epochs, r.net_size)
+
+
+def finished(rows: Sequence[StudyRow]) -> list[StudyRow]:
+    """The rows that count in a cell's statistics: succeeded, with a finite test Delta (a
+    failed run is counted apart)."""
+    return [r for r in rows if succeeded(r.status) and math.isfinite(r.test_delta)]
 
 
 def _sd(x: np.ndarray) -> float:
