@@ -372,8 +372,13 @@ def sim_lines(task: str, sizes: list[int]) -> list[str]:
             cells.append(f"{pct('after_second')} / {pct('safe')} (n={len(rs)})")
         if any(c != "-" for c in cells):
             lines.append(f"| {p} | " + " | ".join(cells) + " |")
-    replay = (folder / "sim_summary.md").read_text().split("*Reference:")
-    note = f" *Reference: {replay[1].strip()}" if len(replay) > 1 else ""
+    note = ""
+    if (folder / "sim_replay.json").exists():  # bench/paper_study_sim.py's replay reference
+        rep = json.loads((folder / "sim_replay.json").read_text())
+        note = (
+            f" Reference: the {rep['scenes']} test demonstrations replayed by the controller "
+            f"succeed in {100 * rep['success']:.0f} %, safe {100 * rep['safe']:.0f} %."
+        )
     return [
         f"Closed loop in MuJoCo (`python bench/paper_study_sim.py --task {task}`): success "
         f"within two attempts / safe deployments, % of the test scenes, mean +- std over "

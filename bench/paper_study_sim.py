@@ -8,7 +8,8 @@ torch-only), each of the task's 20 test scenes is run through `ngf_rt.sim` with 
 second attempt, as the paper's real-robot evaluation (Appendix G.2: 20 object poses, two
 attempts). One row per run is appended to `docs/results/study_TASK_paper/sim.csv` as its
 evaluation finishes (`study_sim.evaluate_study`), so an interrupted evaluation resumes where
-it stopped; then `sim_summary.md` and `sim_success.png` are rewritten beside it, the summary
+it stopped; then `sim_summary.md` and `sim_success.png` are rewritten beside it (and the
+replays' rates in `sim_replay.json`), the summary
 with a reference row: the test demonstrations themselves replayed by the controller (what a
 policy that imitated them perfectly would reach; pick's pinned data set predates the grasp's
 squeeze, 948de6c, and its replays lift the box in none of the scenes). The policies
@@ -19,6 +20,7 @@ drives it are this checkout's (`sim_provenance.txt` says which commit evaluated 
 from __future__ import annotations
 
 import argparse
+import json
 import subprocess
 from datetime import datetime, timezone
 from pathlib import Path
@@ -60,6 +62,10 @@ def main() -> None:
     sizes = sorted({r.demos for r in rows})
     paths = write_sim_summary(sim_rows, folder, policies=list(POLICIES), sizes=sizes)
     replay = summarise(evaluate_files(f"data/{args.task}.h5", None, attempts=1))
+    (folder / "sim_replay.json").write_text(
+        json.dumps({"scenes": replay.scenes, "success": replay.first_attempt, "safe": replay.safe})
+        + "\n"
+    )
     with paths["md"].open("a") as fh:
         fh.write(
             f"\n*Reference: the {replay.scenes} test demonstrations replayed by the controller*: "
